@@ -1,0 +1,1 @@
+"""Per-patch robust IRLS slip estimation (pure core modules plus the estimator node)."""

@@ -1,0 +1,64 @@
+"""Information form of a per-patch slip fit, shared by estimator, consensus and controller.
+
+A patch's weighted least-squares problem for the three slip outputs
+(beta_l, beta_r, alpha) shares one feature matrix X (N x p) but has one weight
+vector per output, so the information matrix is block diagonal:
+
+    F = blockdiag(X' W_l X, X' W_r X, X' W_alpha X)      (3 blocks of p x p)
+    a = [X' W_l y_l, X' W_r y_r, X' W_alpha y_alpha]      (3 vectors of p)
+    theta = F^-1 a                                        (seed Algorithm 1, lines 25-27)
+
+Only the three p x p blocks are stored (never the dense 3p x 3p matrix).
+Sums of F and a over robots are the pooled (centralised) normal equations,
+which is what average consensus (seed eq. 17-18) agrees on, up to a factor n.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+NUM_OUTPUTS = 3  # beta_l (m/s), beta_r (m/s), alpha (rad)
+OUTPUT_NAMES = ("beta_l", "beta_r", "alpha")
+
+
+@dataclass
+class PatchInformation:
+    """Normal equations of one patch: F blocks (3, p, p), a (3, p), sample count."""
+
+    F: np.ndarray
+    a: np.ndarray
+    num_samples: int = 0
+
+    def __post_init__(self) -> None:
+        self.F = np.asarray(self.F, dtype=float)
+        self.a = np.asarray(self.a, dtype=float)
+        if self.F.ndim != 3 or self.F.shape[0] != NUM_OUTPUTS or self.F.shape[1] != self.F.shape[2]:
+            raise ValueError(f"F must have shape (3, p, p), got {self.F.shape}")
+        if self.a.shape != self.F.shape[:2]:
+            raise ValueError(f"a must have shape {self.F.shape[:2]}, got {self.a.shape}")
+
+    @property
+    def num_features(self) -> int:
+        return int(self.F.shape[1])
+
+    @classmethod
+    def zeros(cls, num_features: int) -> "PatchInformation":
+        return cls(np.zeros((NUM_OUTPUTS, num_features, num_features)),
+                   np.zeros((NUM_OUTPUTS, num_features)), 0)
+
+    def __add__(self, other: "PatchInformation") -> "PatchInformation":
+        return PatchInformation(self.F + other.F, self.a + other.a,
+                                self.num_samples + other.num_samples)
+
+    def scaled(self, factor: float) -> "PatchInformation":
+        return PatchInformation(self.F * factor, self.a * factor, self.num_samples)
+
+
+@dataclass
+class LocalInformation:
+    """One robot's information for every patch it has a fit for, keyed by patch index."""
+
+    robot: int
+    fit_index: int = 0
+    patches: dict[int, PatchInformation] = field(default_factory=dict)

@@ -1,0 +1,12 @@
+# The global (or local) per-patch slip map that controllers use for compensation.
+std_msgs/Header header          # stamp: sim time at which the model became available
+uint32 robot                    # robot whose consensus node produced it
+uint32 round                    # consensus round id (count)
+uint32 irls_iteration           # distributed-IRLS outer iterations behind it (count)
+string feature_set              # feature map name, e.g. "seed" or "full"
+uint32 degree                   # polynomial degree
+float64[2] input_offset         # feature scaling offsets for (wheel_l, wheel_r) (rad/s)
+float64[2] input_scale          # feature scaling divisors for (wheel_l, wheel_r) (rad/s)
+uint32[] contributors           # robots whose information is in this model
+uint32[] skipped                # robots skipped in this round (dead or not answering)
+PatchModel[] patches
