@@ -13,5 +13,6 @@ export ROS_DOMAIN_ID="${SLIP_TEST_DOMAIN_ID:-$(( (RANDOM % 80) + 10 ))}"
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 export PYTHONDONTWRITEBYTECODE=1
 cd "$ROOT"
-exec python -m pytest -p no:cacheprovider test src/slip_sim/test src/slip_controller/test \
-  src/slip_estimator/test src/slip_consensus/test "$@"
+TEST_DIRS=(test)
+for d in src/*/test; do [ -d "$d" ] && TEST_DIRS+=("$d"); done
+exec python -m pytest -p no:cacheprovider "${TEST_DIRS[@]}" "$@"
