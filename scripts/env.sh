@@ -22,6 +22,9 @@ else
   case ":${CMAKE_PREFIX_PATH:-}:" in *":$VIRTUAL_ENV:"*) ;; *) export CMAKE_PREFIX_PATH="$VIRTUAL_ENV${CMAKE_PREFIX_PATH:+:$CMAKE_PREFIX_PATH}";; esac
 fi
 export RMW_IMPLEMENTATION="${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}"
+# One BLAS thread per process: the fleet runs ~20 processes on 2 cores, and threaded OpenBLAS
+# made the small X'WX products ~20x slower there (bench/bench_irls.py).
+export OPENBLAS_NUM_THREADS="${OPENBLAS_NUM_THREADS:-1}"
 # shellcheck disable=SC1091
 COLCON_CURRENT_PREFIX="$SLIP_ROOT/install" source "$SLIP_ROOT/install/setup.bash"
 [ "$_slip_nounset" = 1 ] && set -u

@@ -25,6 +25,7 @@ setup(
     tests_require=["pytest"],
     entry_points={
         "console_scripts": [
+            "consensus = slip_consensus.consensus_node:main",
         ],
     },
 )

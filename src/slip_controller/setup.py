@@ -25,6 +25,7 @@ setup(
     tests_require=["pytest"],
     entry_points={
         "console_scripts": [
+            "controller = slip_controller.controller_node:main",
         ],
     },
 )

@@ -25,6 +25,7 @@ setup(
     tests_require=["pytest"],
     entry_points={
         "console_scripts": [
+            "estimator = slip_estimator.estimator_node:main",
         ],
     },
 )

@@ -25,6 +25,8 @@ setup(
     tests_require=["pytest"],
     entry_points={
         "console_scripts": [
+            "world = slip_sim.world_node:main",
+            "simulator = slip_sim.simulator_node:main",
         ],
     },
 )

@@ -15,6 +15,7 @@ which is what average consensus (seed eq. 17-18) agrees on, up to a factor n.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Optional
 
 import numpy as np
 
@@ -24,11 +25,19 @@ OUTPUT_NAMES = ("beta_l", "beta_r", "alpha")
 
 @dataclass
 class PatchInformation:
-    """Normal equations of one patch: F blocks (3, p, p), a (3, p), sample count."""
+    """Normal equations of one patch: F blocks (3, p, p), a (3, p), sample count.
+
+    Optional, for the fleet's distributed IRLS (slip_estimator.fleet_irls): ``histogram``
+    (3, NUM_BINS) integer counts of |residual| per output, and ``input_range`` (2, 2)
+    [[wl_min, wl_max], [wr_min, wr_max]] of the wheel speeds behind the information (rad/s).
+    Adding two informations sums F, a, counts and histograms and unites the input ranges.
+    """
 
     F: np.ndarray
     a: np.ndarray
     num_samples: int = 0
+    histogram: Optional[np.ndarray] = None
+    input_range: Optional[np.ndarray] = None
 
     def __post_init__(self) -> None:
         self.F = np.asarray(self.F, dtype=float)
@@ -37,6 +46,12 @@ class PatchInformation:
             raise ValueError(f"F must have shape (3, p, p), got {self.F.shape}")
         if self.a.shape != self.F.shape[:2]:
             raise ValueError(f"a must have shape {self.F.shape[:2]}, got {self.a.shape}")
+        if self.histogram is not None:
+            self.histogram = np.asarray(self.histogram, dtype=np.int64)
+            if self.histogram.ndim != 2 or self.histogram.shape[0] != NUM_OUTPUTS or np.any(self.histogram < 0):
+                raise ValueError(f"histogram must be (3, bins) non-negative counts, got {self.histogram.shape}")
+        if self.input_range is not None:
+            self.input_range = np.asarray(self.input_range, dtype=float).reshape(2, 2)
 
     @property
     def num_features(self) -> int:
@@ -48,11 +63,20 @@ class PatchInformation:
                    np.zeros((NUM_OUTPUTS, num_features)), 0)
 
     def __add__(self, other: "PatchInformation") -> "PatchInformation":
+        if (self.histogram is None) != (other.histogram is None):
+            raise ValueError("cannot add information with and without a residual histogram")
+        hist = None if self.histogram is None else self.histogram + other.histogram
+        if self.input_range is None or other.input_range is None:
+            rng = self.input_range if other.input_range is None else other.input_range
+        else:
+            rng = np.stack([np.minimum(self.input_range[:, 0], other.input_range[:, 0]),
+                            np.maximum(self.input_range[:, 1], other.input_range[:, 1])], axis=1)
         return PatchInformation(self.F + other.F, self.a + other.a,
-                                self.num_samples + other.num_samples)
+                                self.num_samples + other.num_samples, hist, rng)
 
     def scaled(self, factor: float) -> "PatchInformation":
-        return PatchInformation(self.F * factor, self.a * factor, self.num_samples)
+        return PatchInformation(self.F * factor, self.a * factor, self.num_samples,
+                                self.histogram, self.input_range)
 
 
 @dataclass

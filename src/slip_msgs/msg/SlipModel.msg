@@ -2,6 +2,7 @@
 std_msgs/Header header          # stamp: sim time at which the model became available
 uint32 robot                    # robot whose consensus node produced it
 uint32 round                    # consensus round id (count)
+uint32 update                   # estimator update (fit_index) the contributions belong to (count)
 uint32 irls_iteration           # distributed-IRLS outer iterations behind it (count)
 string feature_set              # feature map name, e.g. "seed" or "full"
 uint32 degree                   # polynomial degree

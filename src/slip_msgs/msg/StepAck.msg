@@ -1,6 +1,9 @@
-# Lockstep handshake: a node reports that it has finished the work of one simulation step.
-builtin_interfaces/Time stamp   # the sim time of the step it finished (the /clock value it answered)
+# Lockstep handshake between the nodes and the world (topic /lockstep/ack).
+uint8 READY=0                   # the node is up and matched with its peers; repeated until the first step
+uint8 STEP=1                    # the node finished its work for the step at `stamp`
+uint8 MODEL=2                   # a controller adopted the slip model of consensus round `model_round`
+uint8 kind
+builtin_interfaces/Time stamp   # sim time of the step the ack refers to
 uint32 robot                    # robot index
-string node                     # node kind: "simulator", "controller", "estimator", "consensus"
-uint32 model_round              # controller: consensus round of the model in use (count)
-bool busy                       # estimator/consensus: an update is in progress, hold the clock
+string node                     # node kind: "simulator", "controller", "estimator", "consensus", "recorder"
+uint32 model_round              # MODEL: consensus round of the adopted model (count)

@@ -1,0 +1,48 @@
+# The seed's experiment (report sections IV-V): five MAXXII robots, the 17-point loop of 50 s,
+# the Table II friction map, Table I sensor noise, IRLS compensation, 5 laps.
+# Every key can be overridden on the command line of scripts/fleet.py (see --help).
+robots: 5
+seed: 13
+laps: 5
+strategy: irls            # none | exponential | irls
+control_period: 0.02      # s, lockstep step (controller rate 50 Hz, physics sub-stepped inside)
+physics_dt: 0.01          # s
+realtime: false           # true: pace the clock to the wall clock instead of lockstep
+trajectory:
+  lap_time: 50.0          # s, t_tot
+  ramp_time: 5.0          # s, start-up ramp from rest
+  via_points: [[-4, 1], [-3.5, -0.7], [-3, -3], [-1.5, -3.5], [-0.3, -4], [1, -3.5], [2.5, -4],
+               [3.5, -2.5], [4, -1], [3.5, 0.5], [4, 2], [3.5, 3.5], [2, 4], [0, 3], [-1.5, 2.5],
+               [-2.5, 3], [-3.5, 2.5]]
+  start_gap: [5.0, 10.0]  # s, seeded gaps between the robots' start points on the loop
+terrain:                  # Table II; row 0 = southmost band, col 0 = westmost
+  origin: [-4.5, -4.5]
+  patch_size: 3.0
+  friction: [[0.1, 0.13349, 0.1], [0.09041, 0.1, 0.09041], [0.13349, 0.13349, 0.15680]]
+noise:                    # Table I (position and yaw are not in Table I: RTK/IMU-grade defaults)
+  enabled: true
+  encoder_sigma: 0.01
+  gps_velocity_sigma: 0.02
+  gyro_sigma: 0.01
+  gps_position_sigma: 0.002
+  yaw_sigma: 0.001
+controller:
+  k_p: 10.0
+  k_theta: 1.0
+estimator:
+  feature_set: full       # full (bivariate cubic with cross terms) | seed (Algorithm 1's set)
+  degree: 3
+  consensus_mode: distributed_irls   # distributed_irls | one_shot (seed)
+  local_mode: robust      # local fit of one_shot: robust | seed | ols
+  irls_rounds: 8
+  first_update_laps: 1.0  # first fit at the end of lap 1 (seed)
+  update_laps: 0.5        # then every half lap (seed)
+  update_timeout: 20.0    # wall s
+consensus:
+  weights: exact          # exact (two-pass token sum) | max_degree (eq. 17) | metropolis
+  ack_timeout: 0.5        # wall s before a ring message is re-sent
+  max_retries: 3
+  round_timeout: 10.0     # wall s
+  fault_drop: 0.0         # fault injection: fraction of ring messages dropped
+  fault_duplicate: 0.0    # fraction of ring messages sent twice
+  key_file: ""            # HMAC key file for signed tokens ('' = SLIP_FLEET_KEY or unsigned)

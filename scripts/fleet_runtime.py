@@ -1,0 +1,213 @@
+"""Process management of a fleet run (used by fleet.py, compare.py and the tests).
+
+Starts the world, the recorder (when available and asked for) and four nodes per robot as
+separate OS processes with their parameters in ROS parameter files, watches them, shows
+progress, and stops everything cleanly: SIGINT to each process group, then SIGTERM, then SIGKILL.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from slip_controller.fleet_config import NODE_KINDS, load_config, make_plan, robot_parameters, world_parameters
+from slip_controller.tracking_table import format_table
+
+PACKAGE_OF = {"world": "slip_sim", "simulator": "slip_sim", "controller": "slip_controller",
+              "estimator": "slip_estimator", "consensus": "slip_consensus", "recorder": "slip_sim"}
+STOP_GRACE = 5.0     # s after SIGINT before SIGTERM, and again before SIGKILL
+
+
+def parse_overrides(items: list[str]) -> dict:
+    out = {}
+    for item in items:
+        if "=" not in item:
+            raise SystemExit(f"--set needs KEY=VALUE, got {item!r}")
+        key, value = item.split("=", 1)
+        out[key.strip()] = yaml.safe_load(value)
+    return out
+
+
+def executable(root: Path, kind: str) -> Path:
+    pkg = PACKAGE_OF[kind]
+    return root / "install" / pkg / "lib" / pkg / kind
+
+
+@dataclass
+class NodeProcess:
+    name: str                 # e.g. "robot_0/controller"
+    robot: int                # -1 for fleet-wide nodes
+    kind: str
+    popen: subprocess.Popen
+    log_path: Path
+    reported: bool = False
+
+    def tail(self, lines: int = 15) -> str:
+        try:
+            return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-lines:])
+        except OSError:
+            return "(no log)"
+
+
+def write_params(path: Path, fq_name: str, params: dict) -> None:
+    path.write_text(yaml.safe_dump({fq_name: {"ros__parameters": params}}, sort_keys=True))
+
+
+@dataclass
+class FleetRun:
+    plan: object
+    out: Path
+    root: Path
+    record: bool = True
+    keep_going: bool = False
+    progress: bool = True
+    processes: list[NodeProcess] = field(default_factory=list)
+
+    @classmethod
+    def from_config(cls, config: str, overrides: dict, *, out: str | None, root: Path, **kw) -> "FleetRun":
+        cfg = load_config(config, overrides)
+        plan = make_plan(cfg)
+        out_dir = Path(out) if out else root / "runs" / cfg["strategy"]
+        return cls(plan, out_dir, root, **kw)
+
+    # ---- start ------------------------------------------------------------------------------
+    def _spawn(self, kind: str, robot: int, params: dict) -> NodeProcess:
+        ns = f"/robot_{robot}" if robot >= 0 else ""
+        name = f"robot_{robot}/{kind}" if robot >= 0 else kind
+        fq = f"{ns}/{kind}"
+        pfile = self.out / "params" / f"{name.replace('/', '_')}.yaml"
+        write_params(pfile, fq, params)
+        log_path = self.out / "logs" / f"{name.replace('/', '_')}.log"
+        cmd = [str(executable(self.root, kind)), "--ros-args", "--params-file", str(pfile)]
+        if ns:
+            cmd += ["-r", f"__ns:={ns}"]
+        log = open(log_path, "w")
+        popen = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                 start_new_session=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        log.close()
+        proc = NodeProcess(name, robot, kind, popen, log_path)
+        self.processes.append(proc)
+        return proc
+
+    def recorder_available(self) -> bool:
+        return executable(self.root, "recorder").is_file()
+
+    def start(self) -> None:
+        (self.out / "params").mkdir(parents=True, exist_ok=True)
+        (self.out / "logs").mkdir(parents=True, exist_ok=True)
+        (self.out / "fleet.yaml").write_text(yaml.safe_dump(self.plan.config, sort_keys=False))
+        extra = ["monitor"]
+        recording = self.record and self.recorder_available()
+        if recording:
+            extra.append("recorder")
+        self._spawn("world", -1, world_parameters(self.plan, extra_ready=extra))
+        if recording:
+            self._spawn("recorder", -1, {"use_sim_time": True, "output": str(self.out / "bag"),
+                                         "robots": len(self.plan.robots)})
+        for robot in self.plan.robots:
+            params = robot_parameters(self.plan, robot)
+            for kind in NODE_KINDS:
+                self._spawn(kind, robot, params[kind])
+
+    # ---- stop -------------------------------------------------------------------------------
+    def stop(self) -> None:
+        alive = [p for p in self.processes if p.popen.poll() is None]
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+            for p in alive:
+                try:
+                    os.killpg(p.popen.pid, sig)
+                except ProcessLookupError:
+                    pass
+            deadline = time.monotonic() + STOP_GRACE
+            while time.monotonic() < deadline and any(p.popen.poll() is None for p in alive):
+                time.sleep(0.05)
+            alive = [p for p in alive if p.popen.poll() is None]
+            if not alive:
+                break
+        for p in self.processes:
+            p.popen.wait()
+
+    # ---- run --------------------------------------------------------------------------------
+    def dead_processes(self) -> list[NodeProcess]:
+        return [p for p in self.processes if p.popen.poll() is not None and not p.reported]
+
+    def execute(self) -> int:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        from slip_controller.monitor_node import FleetMonitor
+
+        cfg = self.plan.config
+        print(f"fleet: {len(self.plan.robots)} robots, strategy {cfg['strategy']}, {cfg['laps']} laps "
+              f"({self.plan.duration:.1f} s sim), seed {cfg['seed']} -> {self.out}", flush=True)
+        rclpy.init()
+        monitor = FleetMonitor(self.plan)
+        executor = SingleThreadedExecutor()
+        executor.add_node(monitor)
+        status = 0
+        interrupted = False
+        wall0 = time.monotonic()
+        first_clock_wall = None
+        last_print = 0.0
+        try:
+            self.start()
+            while not monitor.finished:
+                executor.spin_once(timeout_sec=0.1)
+                if first_clock_wall is None and monitor.sim_time > 0:
+                    first_clock_wall = time.monotonic()
+                for p in self.dead_processes():
+                    p.reported = True
+                    print(f"\nfleet: node {p.name} died (exit code {p.popen.returncode}); last log lines:\n"
+                          f"{p.tail()}", file=sys.stderr, flush=True)
+                    if not self.keep_going or p.robot < 0:
+                        status = 1
+                if status:
+                    break
+                if not any(p.popen.poll() is None for p in self.processes if p.robot >= 0):
+                    print("fleet: no robot left running", file=sys.stderr)
+                    status = 1
+                    break
+                now = time.monotonic()
+                if self.progress and now - last_print > 3.0 and first_clock_wall is not None:
+                    last_print = now
+                    t = monitor.sim_time
+                    lap = min(int(self.plan.trajectory.sample(t).lap), int(float(cfg["laps"])))
+                    rtf = t / max(now - first_clock_wall, 1e-9)
+                    print(f"  t = {t:7.2f} / {self.plan.duration:.2f} s  lap {lap}/{cfg['laps']}  "
+                          f"real-time factor {rtf:4.2f}  wall {now - wall0:6.1f} s", flush=True)
+        except KeyboardInterrupt:
+            interrupted = True
+            print("\nfleet: interrupted, stopping every node", file=sys.stderr, flush=True)
+        finally:
+            self.stop()
+            executor.remove_node(monitor)
+            monitor.destroy_node()
+            rclpy.try_shutdown()
+        wall = time.monotonic() - wall0
+        for event in monitor.events:
+            if event.get("event") in ("dead", "rejoined"):
+                print(f"fleet: world reported robot {event.get('robot')} {event.get('node')} "
+                      f"{event['event']} at t = {event.get('stamp_ns', 0) * 1e-9:.2f} s", flush=True)
+        if interrupted:
+            return 130
+        monitor.flush()
+        monitor.errors.write(self.out, cfg["strategy"])
+        rows = monitor.errors.rows()
+        summary = {"strategy": cfg["strategy"], "robots": len(self.plan.robots), "laps": cfg["laps"],
+                   "seed": cfg["seed"], "sim_time_s": monitor.sim_time, "wall_time_s": wall,
+                   "real_time_factor": monitor.sim_time / wall if wall > 0 else 0.0,
+                   "completed": bool(monitor.finished), "exit_status": status,
+                   "events": monitor.events}
+        (self.out / "run.json").write_text(json.dumps(summary, indent=2))
+        print(f"\nper-lap mean tracking error ({cfg['strategy']}, mean over robots):")
+        print(format_table({cfg["strategy"]: rows}))
+        print(f"\nwall time {wall:.1f} s, sim time {monitor.sim_time:.1f} s, "
+              f"real-time factor {summary['real_time_factor']:.2f}; results in {self.out}", flush=True)
+        return status

@@ -1,0 +1,223 @@
+"""Consensus node (one per robot): the ring token protocol over topics, and the global model.
+
+Each robot has one inbox topic, /robot_<i>/ring_inbox (std_msgs/String, JSON tokens of
+slip_consensus.token_codec). The pure state machine token_protocol.RingNode decides what to send
+to whom; this node feeds it the messages it receives, its estimator's local information
+(`local_information`) and wall-clock ticks (protocol timeouts are wall time: the sim clock is
+held during updates), and publishes what it returns on the peers' inboxes.
+
+A completed round whose contributions all belong to this robot's current (update, IRLS round)
+becomes the global per-patch model (fleet_round.combine_round) published on `slip_model`
+(reliable, transient local) for the controller and the estimator; rounds that mix rounds of
+different robots (one was still computing) are ignored: the leader's next round (every
+`round_period`) carries the fresh set. Statistics go to `consensus_status`.
+
+Tokens are signed with HMAC-SHA256 when a fleet key is configured (`key_file`, or the
+SLIP_FLEET_KEY environment variable); without one the node runs unsigned and says so.
+Fault injection for tests: `fault_drop` / `fault_duplicate` drop or repeat outgoing messages.
+"""
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from std_msgs.msg import String
+
+from slip_estimator.msg_conversions import msg_to_local_information, patch_models_to_msg
+from slip_estimator.slip_map import PatchModel
+from slip_msgs.msg import ConsensusStatus
+from slip_msgs.msg import LocalInformation as LocalInformationMsg
+from slip_msgs.msg import SlipModel, StepAck
+from slip_sim.readiness import Readiness
+from slip_sim.ros_util import (ESTIMATE_QOS, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS, Param,
+                               ParameterValidationError, declare_parameters, one_of, positive,
+                               probability, run_node)
+
+from slip_consensus.fleet_round import WEIGHT_SCHEMES, combine_round, is_consistent, round_key
+from slip_consensus.token_protocol import ProtocolConfig, RingNode
+
+KEY_ENV = "SLIP_FLEET_KEY"
+
+
+def load_key(key_file: str) -> Optional[bytes]:
+    """The fleet key from a file (stripped) or the environment; None when neither is set."""
+    if key_file:
+        key = Path(key_file).read_bytes().strip()
+        if not key:
+            raise ValueError(f"key file {key_file} is empty")
+        return key
+    env = os.environ.get(KEY_ENV, "")
+    return env.encode() if env else None
+
+
+class ConsensusNode(Node):
+    def __init__(self, **kwargs) -> None:
+        super().__init__("consensus", **kwargs)
+        p = declare_parameters(self, [
+            Param("robot", 0, "Robot index (namespace /robot_<robot>)", lambda v: None if v >= 0 else "must be >= 0"),
+            Param("ring", [0, 1, 2, 3, 4], "Robot ids in ring order (neighbours are adjacent entries)",
+                  lambda v: None if len(v) >= 1 and len(set(v)) == len(v) else "must be distinct robot ids"),
+            Param("weights", "exact", "Consensus on the collected set: exact (sum), max_degree (eq. 17) or metropolis",
+                  one_of(*WEIGHT_SCHEMES)),
+            Param("consensus_tolerance", 1e-12, "Relative tolerance of iterated consensus (max_degree, metropolis)", positive),
+            Param("ack_timeout", 0.5, "Wall seconds before an unacknowledged ring message is re-sent (s)", positive),
+            Param("max_retries", 3, "Re-sends before a silent peer is skipped", lambda v: None if v >= 0 else "must be >= 0"),
+            Param("round_timeout", 10.0, "Wall seconds before the leader restarts a round (s)", positive),
+            Param("round_period", 0.3, "Wall seconds between rounds started by the leader (s)", positive),
+            Param("tick_period", 0.02, "Wall seconds between protocol timer ticks (s)", positive),
+            Param("max_token_bytes", 1_000_000, "Largest token accepted (bytes)", lambda v: None if v >= 256 else "must be >= 256"),
+            Param("key_file", "", f"File holding the fleet HMAC key ('' = ${KEY_ENV}, or unsigned)"),
+            Param("fault_drop", 0.0, "Fault injection: fraction of outgoing ring messages dropped", probability),
+            Param("fault_duplicate", 0.0, "Fault injection: fraction of outgoing ring messages sent twice", probability),
+            Param("fault_seed", 0, "Seed of the fault-injection generator"),
+        ])
+        self.robot = int(p["robot"])
+        self.ring_order = [int(r) for r in p["ring"]]
+        if self.robot not in self.ring_order:
+            raise ParameterValidationError(f"{self.get_fully_qualified_name()}: robot {self.robot} is not in 'ring' {self.ring_order}")
+        try:
+            key = load_key(p["key_file"])
+        except (OSError, ValueError) as exc:
+            raise ParameterValidationError(f"{self.get_fully_qualified_name()}: parameter 'key_file': {exc}") from exc
+        if key is None:
+            self.get_logger().warning("no fleet key configured: ring tokens are UNSIGNED and unauthenticated")
+        else:
+            self.get_logger().info("ring tokens are signed with the fleet key (HMAC-SHA256)")
+        self.p = p
+        config = ProtocolConfig(ack_timeout=p["ack_timeout"], max_retries=int(p["max_retries"]),
+                                round_timeout=p["round_timeout"], round_period=p["round_period"],
+                                max_token_bytes=int(p["max_token_bytes"]), key=key)
+        self.ring = RingNode(self.robot, self.ring_order, config)
+        self.fault_rng = np.random.default_rng(int(p["fault_seed"]))
+        self.features = None
+        self.current_key: Optional[int] = None
+        self.done_keys: set[int] = set()
+        self.model_round = 0
+        self.bytes_sent = 0
+        self.bytes_received = 0
+        self.rejected_local = 0
+        self.injected = {"dropped": 0, "duplicated": 0}
+        self.last_round_wall = 0.0
+        self.key_since_wall = time.monotonic()
+        self.t0 = time.monotonic()
+        self.update_stamp = Time()
+
+        self.inbox_pubs = {r: self.create_publisher(String, f"/robot_{r}/ring_inbox", RELIABLE_QOS)
+                           for r in self.ring_order if r != self.robot}
+        self.model_pub = self.create_publisher(SlipModel, "slip_model", ESTIMATE_QOS)
+        self.status_pub = self.create_publisher(ConsensusStatus, "consensus_status", RELIABLE_QOS)
+        self.ack_pub = self.create_publisher(StepAck, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS)
+        inbox = self.create_subscription(String, f"/robot_{self.robot}/ring_inbox", self._on_inbox, RELIABLE_QOS)
+        local = self.create_subscription(LocalInformationMsg, "local_information", self._on_local, ESTIMATE_QOS)
+        self.create_timer(p["tick_period"], self._on_tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.readiness = Readiness(self, self.ack_pub, self.robot, "consensus",
+                                   publishers=[(pub, 1) for pub in self.inbox_pubs.values()] + [(self.model_pub, 0)],
+                                   subscriptions=[(local, 1), (inbox, 0)])
+
+    def _now(self) -> float:
+        return time.monotonic() - self.t0
+
+    # ---- transport ----------------------------------------------------------------------------
+    def _send(self, outgoing) -> None:
+        for out in outgoing:
+            pub = self.inbox_pubs.get(out.to)
+            if pub is None:
+                continue
+            copies = 1
+            if self.p["fault_drop"] and self.fault_rng.random() < self.p["fault_drop"]:
+                self.injected["dropped"] += 1
+                copies = 0
+            elif self.p["fault_duplicate"] and self.fault_rng.random() < self.p["fault_duplicate"]:
+                self.injected["duplicated"] += 1
+                copies = 2
+            for _ in range(copies):
+                pub.publish(String(data=out.text))
+                self.bytes_sent += len(out.text)
+
+    def _on_inbox(self, msg: String) -> None:
+        self.bytes_received += len(msg.data)
+        self._send(self.ring.on_message(None, msg.data, self._now()))
+        self._collect_results()
+
+    def _on_tick(self) -> None:
+        self._send(self.ring.on_tick(self._now()))
+        self._collect_results()
+
+    # ---- local information ------------------------------------------------------------------------
+    def _on_local(self, msg: LocalInformationMsg) -> None:
+        self.readiness.stop()
+        try:
+            info, features, iteration = msg_to_local_information(msg)
+            if info.robot != self.robot:
+                raise ValueError(f"local information of robot {info.robot} on robot {self.robot}'s topic")
+            key = round_key(info.fit_index, iteration)
+            info.fit_index = key
+            self.ring.on_local_estimate(info)
+        except ValueError as exc:
+            self.rejected_local += 1
+            self.get_logger().error(f"rejected local information: {exc}")
+            return
+        self.features, self.current_key, self.key_since_wall = features, key, time.monotonic()
+        self.update_stamp = msg.header.stamp
+
+    # ---- rounds -> global model -----------------------------------------------------------------
+    def _collect_results(self) -> None:
+        for result in self.ring.pop_results():
+            key = self.current_key
+            if key is None or key in self.done_keys or not is_consistent(result.estimates, key) \
+                    or self.robot not in result.estimates:
+                continue
+            self.done_keys.add(key)
+            self._publish_model(result, key)
+
+    def _publish_model(self, result, key: int) -> None:
+        update, iteration = divmod(key, 1000)
+        rounds, its = combine_round(result.estimates, self.robot, self.p["weights"], self.ring_order,
+                                    self.p["consensus_tolerance"])
+        models, scales = {}, {}
+        for patch, g in rounds.items():
+            if g.theta is None or g.info.input_range is None:
+                continue
+            models[patch] = PatchModel(patch, g.theta, self.features, g.info.input_range, g.info.num_samples)
+            if g.scale is not None:
+                scales[patch] = g.scale
+        self.model_round += 1
+        msg = patch_models_to_msg(models, self.features, robot=self.robot, round_id=self.model_round,
+                                  update=update, irls_iteration=iteration, contributors=result.contributors,
+                                  skipped=result.skipped, scales=scales)
+        msg.header.stamp = self.update_stamp
+        self.model_pub.publish(msg)
+        self.last_round_wall = time.monotonic() - self.key_since_wall
+        self._publish_status(result, iteration)
+
+    def _publish_status(self, result, iteration: int) -> None:
+        st = self.ring.stats
+        s = ConsensusStatus()
+        s.header.stamp = self.update_stamp
+        s.robot, s.round, s.irls_iteration = self.robot, self.model_round, int(iteration)
+        s.contributors = [int(c) for c in result.contributors]
+        s.skipped = [int(c) for c in result.skipped]
+        s.rounds_completed = int(st["rounds_completed"])
+        s.messages_sent, s.messages_received = int(st["sent"]), int(st["received"])
+        s.bytes_sent, s.bytes_received = int(self.bytes_sent), int(self.bytes_received)
+        s.retransmissions, s.duplicates = int(st["retransmissions"]), int(st["duplicates"])
+        s.rejected = int(st["rejected"]) + self.rejected_local
+        kinds = sorted(k for k in st if k.startswith("rejected_") and st[k])
+        s.rejected_kinds = [k[len("rejected_"):] for k in kinds]
+        s.rejected_counts = [int(st[k]) for k in kinds]
+        s.round_wall_time = float(self.last_round_wall)
+        self.status_pub.publish(s)
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(ConsensusNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

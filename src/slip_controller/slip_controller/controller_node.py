@@ -1,0 +1,200 @@
+"""Controller node (one per robot): trajectory, Lyapunov control and slip compensation.
+
+For every GPS + IMU pair with the same stamp t it samples the robot's reference at t (with its
+phase offset), computes the compensated wheel command (control_law, seed eq. 7-10 and 19) and
+publishes it stamped t, with a tracking status. Strategies: `none` (unicycle baseline),
+`exponential` (constants of the patch the robot is on, model.md 8), `irls` (the latest global
+slip model from the consensus node; before the first one arrives it behaves as `none`).
+
+Topics (robot namespace): gps, imu in (sensor QoS); slip_model in (reliable, transient local);
+wheel_cmd out (JointState velocity, rad/s); tracking_status out; actual_path out (1 Hz, RViz).
+"""
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Odometry, Path
+from rclpy.node import Node
+from sensor_msgs.msg import Imu, JointState
+
+from slip_estimator.msg_conversions import msg_to_patch_models
+from slip_msgs.msg import SlipModel, StepAck, TrackingStatus
+from slip_sim.readiness import Readiness
+from slip_sim.ros_util import (ESTIMATE_QOS, LATCHED_QOS, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS,
+                               SENSOR_QOS, WHEEL_JOINTS, Param, ParameterValidationError,
+                               all_finite, declare_parameters, finite_array, one_of, positive,
+                               run_node, terrain_from, terrain_params, to_ns)
+from slip_sim.vehicle import VehicleParams
+
+from slip_controller.control_law import compute_wheel_command
+from slip_controller.lyapunov import ControllerGains, wrap_angle
+from slip_controller.predictors import ExponentialPredictor, LearnedPredictor, NoCompensation
+from slip_controller.ros_params import trajectory_from, trajectory_params
+
+STRATEGIES = ("none", "exponential", "irls")
+MAX_PENDING = 64          # unmatched sensor stamps kept while waiting for the partner message
+PATH_EVERY = 50           # steps between actual_path updates
+PATH_MAX_POSES = 3000
+
+
+def yaw_of(q) -> float:
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+class ControllerNode(Node):
+    def __init__(self, **kwargs) -> None:
+        super().__init__("controller", **kwargs)
+        vp = VehicleParams()
+        p = declare_parameters(self, [
+            Param("robot", 0, "Robot index (namespace /robot_<robot>)", lambda v: None if v >= 0 else "must be >= 0"),
+            Param("strategy", "irls", "Slip compensation: none, exponential or irls", one_of(*STRATEGIES)),
+            Param("phase", 0.0, "Start phase of this robot on the loop, spline time (s)", lambda v: None if math.isfinite(v) else "must be finite"),
+            Param("k_p", 10.0, "Position gain k_p of seed eq. 9 (1/s)", positive),
+            Param("k_theta", 1.0, "Heading gain k_theta of seed eq. 9 (1/s)", positive),
+            Param("track_spacing", vp.track_spacing, "Track spacing B (m)", positive),
+            Param("sprocket_radius", vp.sprocket_radius, "Sprocket radius r (m)", positive),
+            Param("exponential_constants", "", "YAML of exponential-model constants per friction; '' = shipped table"),
+            *trajectory_params(),
+            *terrain_params(),
+        ])
+        self.robot = int(p["robot"])
+        self.strategy = p["strategy"]
+        self.phase = float(p["phase"])
+        self.B, self.r = float(p["track_spacing"]), float(p["sprocket_radius"])
+        self.gains = ControllerGains(p["k_p"], p["k_theta"])
+        self.trajectory = trajectory_from(p)
+        self.terrain = terrain_from(p)
+        self.predictor = NoCompensation()
+        if self.strategy == "exponential":
+            from slip_controller.exponential import load_constants
+            try:
+                table = load_constants(p["exponential_constants"] or None)
+            except (OSError, ValueError) as exc:
+                raise ParameterValidationError(
+                    f"{self.get_fully_qualified_name()}: parameter 'exponential_constants': {exc}") from exc
+            self.predictor = ExponentialPredictor(self.terrain, table)
+        self.model_round = 0
+        self.rejected: dict[str, int] = {}
+        self.last_command = (0.0, 0.0)
+        self.gps: OrderedDict[int, Odometry] = OrderedDict()
+        self.imu: OrderedDict[int, Imu] = OrderedDict()
+        self.steps = 0
+        self.path = Path()
+        self.path.header.frame_id = "map"
+
+        self.cmd_pub = self.create_publisher(JointState, "wheel_cmd", RELIABLE_QOS)
+        self.status_pub = self.create_publisher(TrackingStatus, "tracking_status", RELIABLE_QOS)
+        self.path_pub = self.create_publisher(Path, "actual_path", LATCHED_QOS)
+        self.ack_pub = self.create_publisher(StepAck, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS)
+        gps_sub = self.create_subscription(Odometry, "gps", self._on_gps, SENSOR_QOS)
+        imu_sub = self.create_subscription(Imu, "imu", self._on_imu, SENSOR_QOS)
+        subs = [(gps_sub, 1), (imu_sub, 1)]
+        if self.strategy == "irls":
+            subs.append((self.create_subscription(SlipModel, "slip_model", self._on_model, ESTIMATE_QOS), 1))
+        self.readiness = Readiness(self, self.ack_pub, self.robot, "controller",
+                                   publishers=[(self.cmd_pub, 1)], subscriptions=subs)
+        self.get_logger().info(f"robot {self.robot}: strategy {self.strategy}, phase {self.phase:.3f} s")
+
+    def _reject(self, kind: str, detail: str) -> None:
+        self.rejected[kind] = self.rejected.get(kind, 0) + 1
+        if self.rejected[kind] == 1:  # log once per kind; the count keeps growing
+            self.get_logger().error(f"rejected {kind}: {detail} (further ones counted, not logged)")
+
+    # ---- sensors ------------------------------------------------------------------------------
+    def _on_gps(self, msg: Odometry) -> None:
+        self._pair(self.gps, to_ns(msg.header.stamp), msg)
+
+    def _on_imu(self, msg: Imu) -> None:
+        self._pair(self.imu, to_ns(msg.header.stamp), msg)
+
+    def _pair(self, buf: OrderedDict, t_ns: int, msg) -> None:
+        self.readiness.stop()
+        buf[t_ns] = msg
+        while len(buf) > MAX_PENDING:
+            buf.popitem(last=False)
+        if t_ns in self.gps and t_ns in self.imu:
+            gps, imu = self.gps.pop(t_ns), self.imu.pop(t_ns)
+            for old in [k for k in self.gps if k < t_ns]:
+                del self.gps[old]
+            for old in [k for k in self.imu if k < t_ns]:
+                del self.imu[old]
+            self._control(t_ns, gps, imu)
+
+    def _control(self, t_ns: int, gps: Odometry, imu: Imu) -> None:
+        t = t_ns * 1e-9
+        x, y = gps.pose.pose.position.x, gps.pose.pose.position.y
+        q = imu.orientation
+        ref = self.trajectory.sample(t, self.phase)
+        status = TrackingStatus()
+        status.header.stamp, status.header.frame_id = gps.header.stamp, "map"
+        status.robot, status.strategy, status.model_round = self.robot, self.strategy, self.model_round
+        status.lap = int(ref.lap)
+        status.lap_fraction = float((ref.s / self.trajectory.length) % 1.0)
+        status.x_desired, status.y_desired, status.theta_desired = ref.x, ref.y, float(wrap_angle(ref.theta))
+        status.v_desired, status.omega_desired = ref.v, ref.omega
+        if not all_finite(x, y, q.x, q.y, q.z, q.w):
+            # Keep the loop alive: hold the last command for this step, and say so.
+            self._reject("non_finite_sensor", f"gps/imu at t = {t:.3f} s has non-finite values")
+            wl, wr = self.last_command
+            status.error_x = status.error_y = status.error_xy = status.error_theta = math.nan
+        else:
+            try:
+                cmd = compute_wheel_command(x, y, yaw_of(q), ref, self.predictor, self.gains, self.B, self.r)
+                wl, wr = cmd.wheel_l, cmd.wheel_r
+                if not all_finite(wl, wr):
+                    raise ValueError("non-finite command")
+            except ValueError as exc:
+                self._reject("control", f"t = {t:.3f} s: {exc}; holding the last command")
+                wl, wr = self.last_command
+            else:
+                e = cmd.errors
+                status.error_x, status.error_y = float(e.e_x), float(e.e_y)
+                status.error_xy, status.error_theta = float(e.e_xy), float(e.e_theta)
+                pr = cmd.prediction
+                status.beta_l_compensation, status.beta_r_compensation = pr.beta_l, pr.beta_r
+                status.alpha_compensation, status.alpha_rate_compensation = pr.alpha, pr.alpha_dot
+        self.last_command = (wl, wr)
+        status.wheel_l_command, status.wheel_r_command = wl, wr
+        out = JointState()
+        out.header.stamp, out.header.frame_id = gps.header.stamp, f"robot_{self.robot}/base_link"
+        out.name, out.velocity = list(WHEEL_JOINTS), [wl, wr]
+        self.cmd_pub.publish(out)
+        self.status_pub.publish(status)
+        self.steps += 1
+        if self.steps % PATH_EVERY == 1 and all_finite(x, y):
+            pose = PoseStamped()
+            pose.header = status.header
+            pose.pose.position.x, pose.pose.position.y = x, y
+            pose.pose.orientation = q
+            self.path.poses.append(pose)
+            del self.path.poses[:-PATH_MAX_POSES]
+            self.path.header.stamp = gps.header.stamp
+            self.path_pub.publish(self.path)
+
+    # ---- global slip model ----------------------------------------------------------------------
+    def _on_model(self, msg: SlipModel) -> None:
+        try:
+            models = msg_to_patch_models(msg)
+            predictor = LearnedPredictor(self.terrain, models)
+        except ValueError as exc:
+            self._reject("slip_model", f"round {msg.round}: {exc}")
+            return
+        if msg.round < self.model_round:
+            self._reject("stale_model", f"round {msg.round} older than {self.model_round}")
+            return
+        self.predictor = predictor
+        self.model_round = int(msg.round)
+        self.get_logger().info(f"adopted slip model of round {msg.round} (iteration {msg.irls_iteration}, "
+                               f"{len(models)} patches, contributors {list(msg.contributors)})")
+        self.ack_pub.publish(StepAck(kind=StepAck.MODEL, stamp=msg.header.stamp, robot=self.robot,
+                                     node="controller", model_round=int(msg.round)))
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(ControllerNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,71 @@
+"""Fleet monitor: the orchestrator's eyes on a run (evaluation only, not a robot node).
+
+Follows /clock for progress, /world/events for dead or rejoining nodes, and every robot's
+noise-free ground_truth to accumulate the per-lap tracking error table (tracking_table.LapErrors).
+It reports READY as the fleet-wide node "monitor" so the world waits for it before step 0 and no
+ground-truth sample is missed.
+"""
+from __future__ import annotations
+
+import json
+import math
+
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+from std_msgs.msg import String
+
+from slip_msgs.msg import StepAck
+from slip_sim.readiness import Readiness
+from slip_sim.ros_util import CLOCK_QOS, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS, to_ns
+
+from slip_controller.tracking_table import LapErrors
+
+
+class FleetMonitor(Node):
+    def __init__(self, plan, **kwargs) -> None:
+        super().__init__("monitor", **kwargs)
+        self.plan = plan
+        self.errors = LapErrors(plan.trajectory, plan.phases, int(math.ceil(float(plan.config["laps"]))))
+        self._poses: dict[int, list[tuple[float, float, float, float]]] = {r: [] for r in plan.robots}
+        self.sim_time = 0.0
+        self.events: list[dict] = []
+        self.finished = False
+        self.create_subscription(ClockMsg, "/clock", self._on_clock, CLOCK_QOS)
+        self.create_subscription(String, "/world/events", self._on_event, RELIABLE_QOS)
+        subs = []
+        for robot in plan.robots:
+            subs.append(self.create_subscription(
+                Odometry, f"/robot_{robot}/ground_truth",
+                lambda msg, r=robot: self._on_truth(r, msg), RELIABLE_QOS))
+        self.ack_pub = self.create_publisher(StepAck, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS)
+        self.readiness = Readiness(self, self.ack_pub, 0, "monitor", subscriptions=[(s, 1) for s in subs])
+
+    def _on_clock(self, msg: ClockMsg) -> None:
+        self.readiness.stop()
+        self.sim_time = to_ns(msg.clock) * 1e-9
+
+    def _on_event(self, msg: String) -> None:
+        try:
+            event = json.loads(msg.data)
+        except ValueError:
+            return
+        self.events.append(event)
+        if event.get("event") == "finished":
+            self.finished = True
+
+    def _on_truth(self, robot: int, msg: Odometry) -> None:
+        q = msg.pose.pose.orientation
+        yaw = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+        pending = self._poses[robot]
+        pending.append((to_ns(msg.header.stamp) * 1e-9, msg.pose.pose.position.x, msg.pose.pose.position.y, yaw))
+        if len(pending) >= 500:   # evaluate the reference in batches: one spline call per 500 poses
+            self.flush()
+
+    def flush(self) -> None:
+        """Fold the buffered poses into the error table (call before reading it)."""
+        for robot, pending in self._poses.items():
+            if pending:
+                t, x, y, yaw = (list(c) for c in zip(*pending))
+                self.errors.add(robot, t, x, y, yaw)
+                pending.clear()

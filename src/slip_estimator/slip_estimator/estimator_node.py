@@ -1,0 +1,275 @@
+"""Estimator node (one per robot): slip samples from the sensors, per-patch fits, local information.
+
+It time-aligns encoders, GPS and IMU by stamp, computes a slip sample (seed eq. 11-16) and files
+it under the patch the robot is on (SlipMap: bounded buffers, documented rejection rules). At the
+end of lap 1 and then every half lap (seed schedule, parameters) it starts an update:
+
+- `distributed_irls` (default): `irls_rounds` rounds of slip_estimator.fleet_irls. Each round it
+  publishes its per-patch information (and residual histogram) on `local_information`; its
+  consensus node agrees on the sums with the ring and answers with the global model on
+  `slip_model`; the estimator re-weights its samples against it for the next round.
+- `one_shot`: the seed's scheme, one round carrying the locally converged IRLS information.
+
+Lockstep: the ack of the step at which an update starts is held until the controller reports
+(MODEL ack) that it holds the final global model, or `update_timeout` wall seconds pass; the world
+keeps the clock there meanwhile, so results do not depend on machine speed.
+"""
+from __future__ import annotations
+
+import time
+from collections import OrderedDict
+from typing import Optional
+
+import numpy as np
+from nav_msgs.msg import Odometry
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from sensor_msgs.msg import Imu, JointState
+
+from slip_msgs.msg import LocalInformation as LocalInformationMsg
+from slip_msgs.msg import SlipModel, SlipSample, StepAck
+from slip_sim.readiness import Readiness
+from slip_sim.ros_util import (ESTIMATE_QOS, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS, SENSOR_QOS,
+                               WHEEL_JOINTS, Param, ParameterValidationError, declare_parameters,
+                               finite_array, from_ns, non_negative, one_of, positive, run_node,
+                               terrain_from, terrain_params, to_ns)
+from slip_sim.slip import slip_from_measurements
+from slip_sim.vehicle import VehicleParams
+
+from slip_estimator.features import FeatureMap
+from slip_estimator.fleet_irls import robot_contribution
+from slip_estimator.information import LocalInformation
+from slip_estimator.irls import DEFAULT_MAX_CONDITION
+from slip_estimator.msg_conversions import (local_information_to_msg, msg_to_patch_models,
+                                            msg_to_scales)
+from slip_estimator.slip_map import REJECT_REASONS, SlipMap
+
+MAX_PENDING = 64
+
+
+def _yaw(q) -> float:
+    return float(np.arctan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z)))
+
+
+class EstimatorNode(Node):
+    def __init__(self, **kwargs) -> None:
+        super().__init__("estimator", **kwargs)
+        vp = VehicleParams()
+        p = declare_parameters(self, [
+            Param("robot", 0, "Robot index (namespace /robot_<robot>)", lambda v: None if v >= 0 else "must be >= 0"),
+            Param("track_spacing", vp.track_spacing, "Track spacing B (m)", positive),
+            Param("sprocket_radius", vp.sprocket_radius, "Sprocket radius r (m)", positive),
+            Param("feature_set", "full", "Regressors: 'full' bivariate polynomial or the seed's 'seed' set",
+                  one_of("full", "seed")),
+            Param("degree", 3, "Polynomial degree of the features", lambda v: None if 1 <= v <= 6 else "must be in 1..6"),
+            Param("wheel_range", [0.0, 11.0], "Valid wheel-speed range; also fixes the feature scaling (rad/s)",
+                  lambda v: finite_array(2)(v) or (None if v[1] > v[0] else "needs max > min")),
+            Param("consensus_mode", "distributed_irls",
+                  "distributed_irls (pooled robust fit) or one_shot (seed: average of local fits)",
+                  one_of("distributed_irls", "one_shot")),
+            Param("local_mode", "robust", "Local fit for one_shot: robust, seed (Algorithm 1) or ols",
+                  one_of("robust", "seed", "ols")),
+            Param("seed_iterations", 1, "Algorithm 1 iterations in local_mode 'seed'", lambda v: None if v >= 1 else "must be >= 1"),
+            Param("irls_rounds", 8, "Ring rounds (reweightings) per update in distributed_irls",
+                  lambda v: None if 1 <= v <= 100 else "must be in 1..100"),
+            Param("max_samples_per_patch", 5000, "Samples kept per patch (bounded memory)",
+                  lambda v: None if v >= 10 else "must be >= 10"),
+            Param("buffer_policy", "recent", "Which samples a full patch keeps: recent or reservoir",
+                  one_of("recent", "reservoir")),
+            Param("warmup_time", 5.0, "Samples before this sim time since start are start-up transients (s)", non_negative),
+            Param("max_wheel_accel", 20.0, "Samples whose wheel speeds change faster are transients (rad/s^2)", positive),
+            Param("max_condition", DEFAULT_MAX_CONDITION, "Condition-number bound of a patch's scaled F blocks", positive),
+            Param("first_update_time", 50.0, "Sim time of the first fit, the end of lap 1 (s)", positive),
+            Param("update_period", 25.0, "Sim time between fits after the first, half a lap (s)", positive),
+            Param("update_timeout", 20.0, "Wall seconds an update may take before the clock is released (s)", positive),
+            Param("wait_for_controller", True, "Hold the clock until the controller holds the new model (irls)"),
+            Param("lockstep", True, "Hold the lockstep ack during updates (false in realtime mode)"),
+            *terrain_params(),
+        ])
+        self.robot = int(p["robot"])
+        self.B, self.r = p["track_spacing"], p["sprocket_radius"]
+        self.terrain = terrain_from(p)
+        lo, hi = p["wheel_range"]
+        self.features = (FeatureMap.seed(p["degree"]) if p["feature_set"] == "seed"
+                         else FeatureMap.full(p["degree"], (lo, hi)))
+        try:
+            self.slip_map = SlipMap(self.terrain, self.features, p["local_mode"], robot=self.robot,
+                                    max_samples_per_patch=p["max_samples_per_patch"],
+                                    buffer_policy=p["buffer_policy"], rng=np.random.default_rng(self.robot),
+                                    wheel_range=(lo, hi), warmup_time=p["warmup_time"], start_time=0.0,
+                                    max_wheel_accel=p["max_wheel_accel"],
+                                    seed_iterations=p["seed_iterations"], max_condition=p["max_condition"])
+        except ValueError as exc:
+            raise ParameterValidationError(f"{self.get_fully_qualified_name()}: {exc}") from exc
+        self.p = p
+        self.rounds = 1 if p["consensus_mode"] == "one_shot" else int(p["irls_rounds"])
+        self.next_update_ns = int(round(p["first_update_time"] * 1e9))
+        self.period_ns = int(round(p["update_period"] * 1e9))
+        self.update = 0                  # updates started
+        self.updating = False
+        self.held_step_ns: Optional[int] = None
+        self.round_in_update = 0
+        self.final_round_id: Optional[int] = None
+        self.controller_round = 0        # latest model round the controller reported holding
+        self.snapshot: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self.update_started_wall = 0.0
+        self.update_timeouts = 0
+        self.rejected_inputs: dict[str, int] = {}
+        self.enc: OrderedDict[int, JointState] = OrderedDict()
+        self.gps: OrderedDict[int, Odometry] = OrderedDict()
+        self.imu: OrderedDict[int, Imu] = OrderedDict()
+
+        self.sample_pub = self.create_publisher(SlipSample, "slip_samples", RELIABLE_QOS)
+        self.info_pub = self.create_publisher(LocalInformationMsg, "local_information", ESTIMATE_QOS)
+        self.ack_pub = self.create_publisher(StepAck, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS)
+        subs = [
+            self.create_subscription(JointState, "encoders", lambda m: self._on_sensor(self.enc, m), SENSOR_QOS),
+            self.create_subscription(Odometry, "gps", lambda m: self._on_sensor(self.gps, m), SENSOR_QOS),
+            self.create_subscription(Imu, "imu", lambda m: self._on_sensor(self.imu, m), SENSOR_QOS),
+        ]
+        self.create_subscription(SlipModel, "slip_model", self._on_model, ESTIMATE_QOS)
+        self.create_subscription(StepAck, LOCKSTEP_ACK_TOPIC, self._on_ack, RELIABLE_QOS)
+        self.create_timer(0.2, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.readiness = Readiness(self, self.ack_pub, self.robot, "estimator",
+                                   publishers=[(self.info_pub, 1)], subscriptions=[(s, 1) for s in subs])
+
+    def _reject_input(self, kind: str, detail: str) -> None:
+        self.rejected_inputs[kind] = self.rejected_inputs.get(kind, 0) + 1
+        if self.rejected_inputs[kind] == 1:
+            self.get_logger().error(f"rejected {kind}: {detail} (further ones counted, not logged)")
+
+    # ---- samples ------------------------------------------------------------------------------
+    def _on_sensor(self, buf: OrderedDict, msg) -> None:
+        self.readiness.stop()
+        t_ns = to_ns(msg.header.stamp)
+        buf[t_ns] = msg
+        while len(buf) > MAX_PENDING:
+            buf.popitem(last=False)
+        if t_ns in self.enc and t_ns in self.gps and t_ns in self.imu:
+            enc, gps, imu = self.enc.pop(t_ns), self.gps.pop(t_ns), self.imu.pop(t_ns)
+            for b in (self.enc, self.gps, self.imu):
+                for old in [k for k in b if k < t_ns]:
+                    del b[old]
+            self._file_sample(t_ns, enc, gps, imu)
+            self._after_step(t_ns)
+
+    def _file_sample(self, t_ns: int, enc: JointState, gps: Odometry, imu: Imu) -> None:
+        t = t_ns * 1e-9
+        if len(enc.velocity) != 2:
+            self._reject_input("encoders", f"expected 2 velocities, got {len(enc.velocity)}")
+            return
+        wl, wr = float(enc.velocity[0]), float(enc.velocity[1])
+        if list(enc.name) == [WHEEL_JOINTS[1], WHEEL_JOINTS[0]]:
+            wl, wr = wr, wl
+        x, y = gps.pose.pose.position.x, gps.pose.pose.position.y
+        vx, vy = gps.twist.twist.linear.x, gps.twist.twist.linear.y
+        bl, br, al = (float(v) for v in slip_from_measurements(
+            wl, wr, vx, vy, _yaw(imu.orientation), imu.angular_velocity.z, self.B, self.r))
+        before = dict(self.slip_map.rejected)
+        accepted = self.slip_map.add_sample(t, x, y, wl, wr, bl, br, al)
+        reason = "" if accepted else next((k for k in REJECT_REASONS if self.slip_map.rejected[k] != before[k]), "unknown")
+        sample = SlipSample()
+        sample.header.stamp, sample.header.frame_id = enc.header.stamp, f"robot_{self.robot}/base_link"
+        sample.wheel_l, sample.wheel_r, sample.beta_l, sample.beta_r, sample.alpha = wl, wr, bl, br, al
+        sample.patch = int(self.terrain.patch_at(x, y)) if np.isfinite(x) and np.isfinite(y) else -1
+        sample.accepted, sample.reject_reason = bool(accepted), reason
+        self.sample_pub.publish(sample)
+
+    def _ack(self, t_ns: int) -> None:
+        self.ack_pub.publish(StepAck(kind=StepAck.STEP, stamp=from_ns(t_ns), robot=self.robot, node="estimator"))
+
+    def _after_step(self, t_ns: int) -> None:
+        if not self.updating and t_ns >= self.next_update_ns:
+            while self.next_update_ns <= t_ns:
+                self.next_update_ns += self.period_ns
+            self._start_update(t_ns)
+            if self.p["lockstep"]:
+                self.held_step_ns = t_ns
+                return
+        self._ack(t_ns)
+
+    # ---- updates ------------------------------------------------------------------------------
+    def _start_update(self, t_ns: int) -> None:
+        self.update += 1
+        self.updating = True
+        self.round_in_update = 0
+        self.final_round_id = None
+        self.update_started_wall = time.monotonic()
+        self.update_stamp = from_ns(t_ns)
+        self.snapshot = {}
+        for patch in range(self.terrain.num_patches):
+            _, wl, wr, Y = self.slip_map.patch_data(patch)
+            if Y.shape[0]:
+                rng = np.array([[wl.min(), wl.max()], [wr.min(), wr.max()]])
+                self.snapshot[patch] = (self.features.transform(wl, wr), Y, rng)
+        counts = {k: v[1].shape[0] for k, v in self.snapshot.items()}
+        self.get_logger().info(f"update {self.update} at t = {t_ns * 1e-9:.2f} s: samples per patch {counts}")
+        if self.p["consensus_mode"] == "one_shot":
+            self.slip_map.fit()
+            info = self.slip_map.local_information()
+            for patch, pi in info.patches.items():
+                pi.input_range = self.snapshot[patch][2] if patch in self.snapshot else None
+            self._publish_round(info.patches)
+        else:
+            self._publish_round({k: robot_contribution(X, Y, input_range=rng)
+                                 for k, (X, Y, rng) in self.snapshot.items()})
+
+    def _publish_round(self, patches) -> None:
+        info = LocalInformation(self.robot, self.update, dict(patches))
+        msg = local_information_to_msg(info, self.features, self.round_in_update)
+        msg.header.stamp = self.update_stamp
+        self.info_pub.publish(msg)
+
+    def _on_model(self, msg: SlipModel) -> None:
+        if not self.updating or msg.update != self.update or msg.irls_iteration != self.round_in_update:
+            return  # a model of another update or round (e.g. replayed by transient local)
+        if self.round_in_update + 1 >= self.rounds:
+            self.final_round_id = int(msg.round)
+            if not self.p["wait_for_controller"] or self.controller_round >= self.final_round_id:
+                self._finish_update("done")
+            return
+        try:
+            models, scales = msg_to_patch_models(msg), msg_to_scales(msg)
+        except ValueError as exc:
+            self._reject_input("slip_model", str(exc))
+            return
+        self.round_in_update += 1
+        patches = {}
+        for k, (X, Y, rng) in self.snapshot.items():
+            theta = models[k].theta if k in models else None
+            patches[k] = robot_contribution(X, Y, theta, scales.get(k) if theta is not None else None,
+                                            input_range=rng)
+        self._publish_round(patches)
+
+    def _on_ack(self, msg: StepAck) -> None:
+        if msg.kind != StepAck.MODEL or msg.robot != self.robot or msg.node != "controller":
+            return
+        # The controller may ack the final model before this node has seen it: remember the round.
+        self.controller_round = max(self.controller_round, int(msg.model_round))
+        if self.updating and self.final_round_id is not None and self.controller_round >= self.final_round_id:
+            self._finish_update("done")
+
+    def _finish_update(self, how: str) -> None:
+        elapsed = time.monotonic() - self.update_started_wall
+        self.get_logger().info(f"update {self.update} {how} after {elapsed:.2f} s wall "
+                               f"({self.round_in_update + 1} of {self.rounds} rounds)")
+        self.updating = False
+        self.snapshot = {}
+        if self.held_step_ns is not None:
+            self._ack(self.held_step_ns)
+            self.held_step_ns = None
+
+    def _on_timer(self) -> None:
+        if self.updating and time.monotonic() - self.update_started_wall > self.p["update_timeout"]:
+            self.update_timeouts += 1
+            self.get_logger().error(f"update {self.update} timed out after {self.p['update_timeout']} s "
+                                    f"in round {self.round_in_update}; releasing the clock, models unchanged")
+            self._finish_update("timed out")
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(EstimatorNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,139 @@
+"""Distributed IRLS as the fleet runs it: one ring round per reweighting, nothing but sums.
+
+Every robot keeps its own samples. In each round it sends, per patch, the information of its
+samples (F_i, a_i, n_i) and a histogram of its absolute residuals; the ring gives every robot
+every robot's contribution, so each sums them exactly (in robot-id order, so every robot gets
+bit-identical floats) and solves theta = F^-1 a (seed eq. 18 reaches the same sum; model.md 9).
+
+The robust scale must be agreed too, and a median is not a sum. The fleet therefore uses the
+median of the *pooled histogram* of |r| over fixed log-spaced bins (`SCALE_EDGES`), with
+geometric interpolation inside a bin: counts are integers, so the pooled histogram, and the scale
+from it, are exactly what a centralised computation on the pooled samples gives, however the
+samples are split between robots. (`consensus.distributed_median_abs` finds the exact pooled
+MAD, at the price of several extra ring rounds per reweighting; the fleet saves them.)
+
+Rounds (lagged by one, so each round needs a single exchange):
+  round 0: unit weights (OLS information), no histogram          -> theta_0
+  round 1: unit weights again, histogram of r(theta_0)            -> theta_1 = theta_0, s_1
+  round j: Huber weights of r(theta_{j-1}) / s_{j-1}, histogram of r(theta_{j-1})
+                                                                  -> theta_j, s_j
+At a fixed point this is the pooled Huber M-estimate with the scale re-estimated from its own
+residuals; `centralised_fleet_irls` runs the same rounds on pooled data (the reference the fleet
+must match to rounding), and `fit_irls(mode="robust")` is the exact-MAD estimator it approximates.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional, Sequence
+
+import numpy as np
+
+from slip_estimator.information import NUM_OUTPUTS, PatchInformation
+from slip_estimator.irls import (DEFAULT_MAX_CONDITION, MAD_NORMAL, SCALE_FLOOR, information,
+                                 residuals_of, solve_information, weights_for)
+
+# |r| histogram edges: 96 log-spaced bins from 1e-6 to 1 (m/s for beta, rad for alpha; slip
+# residuals are 1e-3..1e-1), plus an underflow bin [0, 1e-6) and an overflow bin [1, inf).
+SCALE_EDGES = np.geomspace(1e-6, 1.0, 97)
+NUM_BINS = SCALE_EDGES.size + 1
+
+
+def residual_histogram(residuals: np.ndarray) -> np.ndarray:
+    """Counts (3, NUM_BINS) of |r| per output: bin 0 underflow, then SCALE_EDGES bins, last overflow."""
+    r = np.abs(np.asarray(residuals, dtype=float).reshape(NUM_OUTPUTS, -1))
+    if not np.all(np.isfinite(r)):
+        raise ValueError("residuals must be finite")
+    idx = np.searchsorted(SCALE_EDGES, r, side="right")   # 0 .. len(edges)
+    return np.stack([np.bincount(idx[k], minlength=NUM_BINS) for k in range(NUM_OUTPUTS)]).astype(np.int64)
+
+
+def histogram_median(counts: np.ndarray) -> np.ndarray:
+    """Median of |r| per output from a (pooled) histogram, interpolated inside its bin.
+
+    Geometric interpolation in the log bins, linear in the underflow bin; NaN for an empty row.
+    """
+    c = np.asarray(counts, dtype=np.int64).reshape(NUM_OUTPUTS, NUM_BINS)
+    out = np.full(NUM_OUTPUTS, np.nan)
+    for k in range(NUM_OUTPUTS):
+        total = int(c[k].sum())
+        if total == 0:
+            continue
+        half = 0.5 * total
+        cum = np.cumsum(c[k])
+        b = int(np.searchsorted(cum, half, side="left"))    # first bin where cum >= half
+        before = cum[b - 1] if b > 0 else 0
+        frac = (half - before) / c[k, b]
+        if b == 0:
+            out[k] = frac * SCALE_EDGES[0]
+        elif b == NUM_BINS - 1:
+            out[k] = SCALE_EDGES[-1]                       # beyond the last edge: clamp
+        else:
+            lo, hi = SCALE_EDGES[b - 1], SCALE_EDGES[b]
+            out[k] = lo * (hi / lo) ** frac
+    return out
+
+
+def histogram_scale(counts: np.ndarray) -> np.ndarray:
+    """Robust scale per output, median(|r|) / 0.6745 from the histogram (as irls.mad_scale)."""
+    return np.maximum(histogram_median(counts) / MAD_NORMAL, SCALE_FLOOR)
+
+
+@dataclass
+class GlobalRound:
+    """The agreed outcome of one round for one patch (identical on every robot)."""
+
+    info: PatchInformation                     # summed information (and histogram, input range)
+    theta: Optional[np.ndarray]                # (3, p) or None: under-determined / ill-conditioned
+    scale: Optional[np.ndarray]                # (3,) residual scale for the next round's weights
+
+
+def robot_contribution(X: np.ndarray, Y: np.ndarray, theta: Optional[np.ndarray] = None,
+                       scale: Optional[np.ndarray] = None, kind: str = "huber",
+                       input_range: Optional[np.ndarray] = None) -> PatchInformation:
+    """A robot's contribution: information weighted against (theta, scale) and |r| histogram.
+
+    theta None: OLS information, no histogram (round 0). theta without scale: OLS information and
+    the histogram of r(theta) (round 1). Both: robust weights of r(theta)/scale (round j >= 2).
+    """
+    if theta is None:
+        info = information(X, Y)
+    else:
+        r = residuals_of(X, Y, theta)
+        w = None if scale is None else weights_for(r, np.asarray(scale, float), kind)
+        info = information(X, Y, w)
+        info.histogram = residual_histogram(r)
+    info.input_range = input_range
+    return info
+
+
+def combine_contributions(contributions: Sequence[PatchInformation],
+                          max_condition: float = DEFAULT_MAX_CONDITION) -> GlobalRound:
+    """Sum the robots' contributions in the given order and solve (the caller orders by robot id)."""
+    if not contributions:
+        raise ValueError("no contributions to combine")
+    total = contributions[0]
+    for c in contributions[1:]:
+        total = total + c
+    theta = solve_information(total, max_condition) if total.num_samples > 0 else None
+    hist = total.histogram
+    scale = histogram_scale(hist) if hist is not None and hist.sum() > 0 else None
+    return GlobalRound(total, theta, scale)
+
+
+def next_round_inputs(previous: Optional[GlobalRound]) -> tuple[Optional[np.ndarray], Optional[np.ndarray]]:
+    """(theta, scale) a robot weights against in the round after ``previous`` (None: round 0)."""
+    if previous is None or previous.theta is None:
+        return None, None
+    return previous.theta, previous.scale
+
+
+def centralised_fleet_irls(X: np.ndarray, Y: np.ndarray, rounds: int, kind: str = "huber",
+                           max_condition: float = DEFAULT_MAX_CONDITION) -> list[GlobalRound]:
+    """The same rounds on the pooled samples, as one robot holding everything would run them."""
+    out: list[GlobalRound] = []
+    prev: Optional[GlobalRound] = None
+    for _ in range(int(rounds)):
+        theta, scale = next_round_inputs(prev)
+        prev = combine_contributions([robot_contribution(X, Y, theta, scale, kind)], max_condition)
+        out.append(prev)
+    return out

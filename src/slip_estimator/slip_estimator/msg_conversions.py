@@ -1,0 +1,148 @@
+"""Conversions between the estimation core's objects and slip_msgs messages (no rclpy).
+
+LocalInformation <-> slip_msgs/LocalInformation (only the independent entries of each symmetric
+block travel), {patch: PatchModel} <-> slip_msgs/SlipModel.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from slip_msgs.msg import LocalInformation as LocalInformationMsg
+from slip_msgs.msg import PatchInformation as PatchInformationMsg
+from slip_msgs.msg import PatchModel as PatchModelMsg
+from slip_msgs.msg import SlipModel as SlipModelMsg
+
+from slip_estimator.features import FeatureMap
+from slip_estimator.fleet_irls import NUM_BINS
+from slip_estimator.information import NUM_OUTPUTS, LocalInformation, PatchInformation
+from slip_estimator.slip_map import PatchModel
+
+
+def pack_upper(F: np.ndarray) -> np.ndarray:
+    """(3, p, p) symmetric blocks -> 3 * p(p+1)/2 upper-triangle entries, row-major per block."""
+    p = F.shape[1]
+    iu = np.triu_indices(p)
+    return np.concatenate([F[k][iu] for k in range(F.shape[0])])
+
+
+def unpack_upper(flat: np.ndarray, p: int) -> np.ndarray:
+    flat = np.asarray(flat, dtype=float)
+    m = p * (p + 1) // 2
+    if flat.size != NUM_OUTPUTS * m:
+        raise ValueError(f"information_upper has {flat.size} entries, expected {NUM_OUTPUTS * m} for p = {p}")
+    iu = np.triu_indices(p)
+    F = np.zeros((NUM_OUTPUTS, p, p))
+    for k in range(NUM_OUTPUTS):
+        F[k][iu] = flat[k * m:(k + 1) * m]
+        F[k] = F[k] + F[k].T - np.diag(np.diag(F[k]))
+    return F
+
+
+def local_information_to_msg(info: LocalInformation, features: FeatureMap,
+                             irls_iteration: int = 0) -> LocalInformationMsg:
+    msg = LocalInformationMsg()
+    msg.robot, msg.fit_index, msg.irls_iteration = int(info.robot), int(info.fit_index), int(irls_iteration)
+    msg.feature_set, msg.degree = features.kind, int(features.degree)
+    msg.input_offset = [float(v) for v in features.offset]
+    msg.input_scale = [float(v) for v in features.scale]
+    for patch in sorted(info.patches):
+        pi = info.patches[patch]
+        m = PatchInformationMsg()
+        m.patch, m.num_samples, m.num_features = int(patch), int(pi.num_samples), int(pi.num_features)
+        m.information_upper = pack_upper(pi.F).tolist()
+        m.information_vector = pi.a.ravel().tolist()
+        if pi.input_range is not None:
+            m.input_range = [float(v) for v in pi.input_range.ravel()]
+        if pi.histogram is not None:
+            m.residual_histogram = [int(v) for v in pi.histogram.ravel()]
+        msg.patches.append(m)
+    return msg
+
+
+def msg_to_features(msg) -> FeatureMap:
+    return FeatureMap(msg.feature_set, int(msg.degree), tuple(msg.input_offset), tuple(msg.input_scale))
+
+
+def msg_to_local_information(msg: LocalInformationMsg) -> tuple[LocalInformation, FeatureMap, int]:
+    """Decode and validate; raises ValueError on inconsistent or non-finite content."""
+    features = msg_to_features(msg)
+    p = features.num_features
+    patches: dict[int, PatchInformation] = {}
+    for m in msg.patches:
+        if int(m.num_features) != p:
+            raise ValueError(f"patch {m.patch}: num_features {m.num_features} != {p} of {features.kind}")
+        a = np.asarray(m.information_vector, dtype=float)
+        if a.size != NUM_OUTPUTS * p:
+            raise ValueError(f"patch {m.patch}: information_vector has {a.size} entries, expected {NUM_OUTPUTS * p}")
+        F = unpack_upper(m.information_upper, p)
+        if not (np.all(np.isfinite(F)) and np.all(np.isfinite(a))):
+            raise ValueError(f"patch {m.patch}: non-finite information")
+        if int(m.patch) in patches:
+            raise ValueError(f"patch {m.patch} appears twice")
+        hist = None
+        if len(m.residual_histogram):
+            if len(m.residual_histogram) != NUM_OUTPUTS * NUM_BINS:
+                raise ValueError(f"patch {m.patch}: residual_histogram has {len(m.residual_histogram)} "
+                                 f"entries, expected {NUM_OUTPUTS * NUM_BINS}")
+            hist = np.asarray(m.residual_histogram, dtype=np.int64).reshape(NUM_OUTPUTS, NUM_BINS)
+        rng = np.asarray(m.input_range, dtype=float).reshape(2, 2)
+        if not np.all(np.isfinite(rng)):
+            raise ValueError(f"patch {m.patch}: non-finite input_range")
+        patches[int(m.patch)] = PatchInformation(F, a.reshape(NUM_OUTPUTS, p), int(m.num_samples),
+                                                 hist, rng if int(m.num_samples) > 0 else None)
+    return LocalInformation(int(msg.robot), int(msg.fit_index), patches), features, int(msg.irls_iteration)
+
+
+def patch_models_to_msg(models: dict[int, PatchModel], features: FeatureMap, *, robot: int,
+                        round_id: int, update: int, irls_iteration: int, contributors, skipped,
+                        scales: dict[int, np.ndarray] | None = None,
+                        condition: dict[int, float] | None = None) -> SlipModelMsg:
+    msg = SlipModelMsg()
+    msg.robot, msg.round, msg.irls_iteration = int(robot), int(round_id), int(irls_iteration)
+    msg.update = int(update)
+    msg.feature_set, msg.degree = features.kind, int(features.degree)
+    msg.input_offset = [float(v) for v in features.offset]
+    msg.input_scale = [float(v) for v in features.scale]
+    msg.contributors = [int(c) for c in contributors]
+    msg.skipped = [int(s) for s in skipped]
+    for patch in sorted(models):
+        model = models[patch]
+        m = PatchModelMsg()
+        m.patch, m.valid, m.num_samples = int(patch), True, int(model.num_samples)
+        m.num_features = int(features.num_features)
+        m.coefficients = model.theta.ravel().tolist()
+        m.input_min = [float(model.input_range[0, 0]), float(model.input_range[1, 0])]
+        m.input_max = [float(model.input_range[0, 1]), float(model.input_range[1, 1])]
+        m.condition_number = float((condition or {}).get(patch, 0.0))
+        scale = (scales or {}).get(patch)
+        if scale is not None:
+            m.residual_scale = [float(v) for v in scale]
+        msg.patches.append(m)
+    return msg
+
+
+def msg_to_patch_models(msg: SlipModelMsg) -> dict[int, PatchModel]:
+    """Valid patches of a SlipModel message as PatchModel objects; raises ValueError when malformed."""
+    features = msg_to_features(msg)
+    p = features.num_features
+    models: dict[int, PatchModel] = {}
+    for m in msg.patches:
+        if not m.valid:
+            continue
+        theta = np.asarray(m.coefficients, dtype=float)
+        if theta.size != NUM_OUTPUTS * p:
+            raise ValueError(f"patch {m.patch}: {theta.size} coefficients, expected {NUM_OUTPUTS * p}")
+        rng = np.array([[m.input_min[0], m.input_max[0]], [m.input_min[1], m.input_max[1]]], dtype=float)
+        models[int(m.patch)] = PatchModel(int(m.patch), theta.reshape(NUM_OUTPUTS, p), features, rng,
+                                          int(m.num_samples))
+    return models
+
+
+def msg_to_scales(msg: SlipModelMsg) -> dict[int, np.ndarray]:
+    """Agreed residual scales of the valid patches that have one (all entries > 0)."""
+    out = {}
+    for m in msg.patches:
+        s = np.asarray(m.residual_scale, dtype=float)
+        if m.valid and np.all(np.isfinite(s)) and np.all(s > 0):
+            out[int(m.patch)] = s
+    return out

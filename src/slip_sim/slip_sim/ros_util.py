@@ -1,0 +1,199 @@
+"""ROS-side helpers shared by every node of the fleet (this module imports rclpy; the cores never do).
+
+- QoS profiles (house style: sensor topics use sensor-data QoS; estimates and maps reliable +
+  transient local);
+- declared, described and validated parameters, with a one-line failure;
+- the terrain parameters every node that needs them declares the same way;
+- the lockstep READY handshake;
+- `run_node`, the main() idiom of ros2/examples.
+"""
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+from typing import Any, Callable, Sequence
+
+import numpy as np
+import rclpy
+from builtin_interfaces.msg import Time
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
+                       qos_profile_sensor_data)
+from rcl_interfaces.msg import ParameterDescriptor
+
+from slip_sim.terrain import TerrainMap
+
+SENSOR_QOS = qos_profile_sensor_data
+LATCHED_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+ESTIMATE_QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST,
+                          reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# Lockstep acks, commands and ring messages: reliable, deep enough never to overwrite in lockstep.
+RELIABLE_QOS = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_LAST,
+                          reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)
+CLOCK_QOS = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST,
+                       reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
+
+LOCKSTEP_ACK_TOPIC = "/lockstep/ack"
+WHEEL_JOINTS = ("left_sprocket_joint", "right_sprocket_joint")
+
+
+class ParameterValidationError(ValueError):
+    """A parameter has a bad value; the message is the one line the node prints before it stops."""
+
+
+@dataclass(frozen=True)
+class Param:
+    """A parameter to declare: name, default, description and an optional check.
+
+    The check returns None when the value is fine, else a short reason ("must be > 0").
+    """
+
+    name: str
+    default: Any
+    description: str
+    check: Callable[[Any], str | None] | None = None
+
+
+def positive(v: Any) -> str | None:
+    return None if np.isfinite(v) and v > 0 else "must be a finite number > 0"
+
+
+def non_negative(v: Any) -> str | None:
+    return None if np.isfinite(v) and v >= 0 else "must be a finite number >= 0"
+
+
+def probability(v: Any) -> str | None:
+    return None if 0.0 <= v <= 1.0 else "must be in [0, 1]"
+
+
+def one_of(*choices: str) -> Callable[[Any], str | None]:
+    def check(v: Any) -> str | None:
+        return None if v in choices else f"must be one of {', '.join(choices)}"
+    return check
+
+
+def finite_array(length: int | None = None, min_length: int = 0) -> Callable[[Any], str | None]:
+    def check(v: Any) -> str | None:
+        arr = np.asarray(list(v), dtype=float)
+        if not np.all(np.isfinite(arr)):
+            return "must hold finite numbers"
+        if length is not None and arr.size != length:
+            return f"must have {length} entries, got {arr.size}"
+        if arr.size < min_length:
+            return f"must have at least {min_length} entries"
+        return None
+    return check
+
+
+def declare_parameters(node: Node, specs: Sequence[Param]) -> dict[str, Any]:
+    """Declare every parameter with its description and default, validate, return the values."""
+    values: dict[str, Any] = {}
+    for spec in specs:
+        descriptor = ParameterDescriptor(description=spec.description)
+        value = node.declare_parameter(spec.name, spec.default, descriptor).value
+        if isinstance(spec.default, float) and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)  # let users write 10 for 10.0 on the command line
+        if spec.check is not None:
+            try:
+                reason = spec.check(value)
+            except (TypeError, ValueError) as exc:
+                reason = f"is malformed ({exc})"
+            if reason:
+                raise ParameterValidationError(
+                    f"{node.get_fully_qualified_name()}: parameter '{spec.name}' = {value!r} {reason}")
+        values[spec.name] = value
+    return values
+
+
+# ---- terrain parameters (the same names on every node) -------------------------
+
+def terrain_params() -> list[Param]:
+    default = TerrainMap.seed_default()
+    return [
+        Param("terrain_friction", [float(v) for v in default.friction.ravel()],
+              "Friction coefficient of each patch, row-major, row 0 = southmost band (-)",
+              finite_array(min_length=1)),
+        Param("terrain_rows", int(default.rows), "Patch rows of the terrain map (count)",
+              lambda v: None if v >= 1 else "must be >= 1"),
+        Param("terrain_cols", int(default.cols), "Patch columns of the terrain map (count)",
+              lambda v: None if v >= 1 else "must be >= 1"),
+        Param("terrain_patch_size", float(default.patch_size), "Side of a square patch (m)", positive),
+        Param("terrain_origin", [float(default.x_min), float(default.y_min)],
+              "South-west corner (x_min, y_min) of the map in the map frame (m)", finite_array(2)),
+    ]
+
+
+def terrain_from(values: dict[str, Any]) -> TerrainMap:
+    rows, cols = int(values["terrain_rows"]), int(values["terrain_cols"])
+    friction = np.asarray(values["terrain_friction"], dtype=float)
+    if friction.size != rows * cols:
+        raise ParameterValidationError(
+            f"parameter 'terrain_friction' has {friction.size} entries but terrain_rows x terrain_cols = {rows * cols}")
+    try:
+        return TerrainMap(x_min=float(values["terrain_origin"][0]), y_min=float(values["terrain_origin"][1]),
+                          patch_size=float(values["terrain_patch_size"]),
+                          friction=friction.reshape(rows, cols))
+    except ValueError as exc:
+        raise ParameterValidationError(f"terrain parameters: {exc}") from exc
+
+
+# ---- time ----------------------------------------------------------------------------------------
+
+def to_ns(stamp: Time) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def from_ns(ns: int) -> Time:
+    return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
+
+
+def ns_to_s(ns: int) -> float:
+    return ns * 1e-9
+
+
+def s_to_ns(seconds: float) -> int:
+    return int(round(seconds * 1e9))
+
+
+def all_finite(*values: float) -> bool:
+    return bool(np.all(np.isfinite(np.asarray(values, dtype=float))))
+
+
+# ---- main() idiom --------------------------------------------------------------------------------
+
+def run_node(factory: Callable[..., Node], args: list[str] | None = None) -> int:
+    """Spin one node: the try/spin/except/finally idiom of ros2/examples.
+
+    A ParameterValidationError stops the node with its one-line reason and exit code 2.
+    """
+    from rclpy.executors import SingleThreadedExecutor
+
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = factory()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except ParameterValidationError as exc:
+        print(f"error: {exc}", file=sys.stderr, flush=True)
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def parameter_overrides(values: dict[str, Any]) -> list[Parameter]:
+    """Parameters for Node(parameter_overrides=...) when nodes are built in-process (tests, benches)."""
+    return [Parameter(name, value=value) for name, value in values.items()]

@@ -1,0 +1,196 @@
+"""Simulator node (one per robot): integrates the terramechanics model, publishes noisy sensors.
+
+Per step at sim time t_k (lockstep): on the /clock tick it publishes the sensors measured at the
+state of t_k (encoders, gps, imu, all stamped t_k) and the noise-free ground truth; when the wheel
+command stamped t_k arrives it integrates the vehicle to t_k + dt and acks the step on
+/lockstep/ack. In realtime mode it integrates on every tick with the latest command instead.
+
+Topics (in the robot's namespace):
+  wheel_cmd     sensor_msgs/JointState in   sprocket speed commands (velocity, rad/s)
+  encoders      sensor_msgs/JointState out  measured sprocket speeds (velocity, rad/s)
+  gps           nav_msgs/Odometry      out  position (pose) and ENU world velocity (twist, in the
+                                            header frame "map": a GPS measures velocity in ENU)
+  imu           sensor_msgs/Imu        out  yaw (orientation) and yaw rate (angular_velocity.z)
+  ground_truth  nav_msgs/Odometry      out  true pose and body-frame twist, evaluation only
+"""
+from __future__ import annotations
+
+import math
+
+from geometry_msgs.msg import Quaternion
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import Imu, JointState
+
+from slip_msgs.msg import StepAck
+from slip_sim.ros_util import (CLOCK_QOS, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS, SENSOR_QOS, WHEEL_JOINTS,
+                               Param, ParameterValidationError, all_finite, declare_parameters,
+                               finite_array, from_ns, non_negative, positive, run_node, s_to_ns,
+                               terrain_from, terrain_params, to_ns)
+from slip_sim.readiness import Readiness
+from slip_sim.sensors import SensorModel, SensorNoise
+from slip_sim.vehicle import TrackedVehicle, VehicleParams, VehicleState
+
+
+def yaw_quaternion(yaw: float) -> Quaternion:
+    return Quaternion(x=0.0, y=0.0, z=math.sin(yaw / 2.0), w=math.cos(yaw / 2.0))
+
+
+class SimulatorNode(Node):
+    def __init__(self, **kwargs) -> None:
+        super().__init__("simulator", **kwargs)
+        vp = VehicleParams()
+        noise = SensorNoise()
+        p = declare_parameters(self, [
+            Param("robot", 0, "Robot index (namespace /robot_<robot>)", lambda v: None if v >= 0 else "must be >= 0"),
+            Param("seed", 0, "Seed of this robot's sensor noise generator"),
+            Param("control_period", 0.02, "Simulation step = control period (s)", positive),
+            Param("physics_dt", 0.01, "Physics sub-step inside a control period (s)", positive),
+            Param("realtime", False, "Integrate on every clock tick with the latest command (no lockstep)"),
+            Param("initial_pose", [0.0, 0.0, 0.0], "Start pose x (m), y (m), yaw (rad) in the map frame", finite_array(3)),
+            Param("motor_time_constant", 0.0, "First-order lag of the sprocket speed, 0 = ideal motors (s)", non_negative),
+            Param("noise_enabled", True, "Add the Gaussian sensor noise (false: sensors report the truth)"),
+            Param("encoder_sigma", noise.encoder_sigma, "Encoder noise sigma (rad/s, seed Table I)", non_negative),
+            Param("gps_velocity_sigma", noise.gps_velocity_sigma, "GPS velocity noise sigma per axis (m/s, Table I)", non_negative),
+            Param("gyro_sigma", noise.gyro_sigma, "Gyro yaw-rate noise sigma (rad/s, Table I)", non_negative),
+            Param("gps_position_sigma", noise.gps_position_sigma, "GPS position noise sigma per axis (m)", non_negative),
+            Param("yaw_sigma", noise.yaw_sigma, "IMU yaw noise sigma (rad)", non_negative),
+            Param("mass", vp.mass, "Vehicle mass (kg)", positive),
+            Param("track_spacing", vp.track_spacing, "Track spacing B, centre to centre (m)", positive),
+            Param("sprocket_radius", vp.sprocket_radius, "Sprocket radius r (m)", positive),
+            *terrain_params(),
+        ])
+        if p["physics_dt"] > p["control_period"] + 1e-12:
+            raise ParameterValidationError(
+                f"{self.get_fully_qualified_name()}: parameter 'physics_dt' = {p['physics_dt']} exceeds control_period = {p['control_period']}")
+        self.robot = int(p["robot"])
+        self.dt = float(p["control_period"])
+        self.realtime = bool(p["realtime"])
+        try:
+            params = VehicleParams(mass=p["mass"], track_spacing=p["track_spacing"],
+                                   sprocket_radius=p["sprocket_radius"],
+                                   motor_time_constant=p["motor_time_constant"])
+            self.noise = SensorNoise(encoder_sigma=p["encoder_sigma"], gps_velocity_sigma=p["gps_velocity_sigma"],
+                                     gyro_sigma=p["gyro_sigma"], gps_position_sigma=p["gps_position_sigma"],
+                                     yaw_sigma=p["yaw_sigma"], enabled=p["noise_enabled"])
+        except (TypeError, ValueError) as exc:
+            raise ParameterValidationError(f"{self.get_fully_qualified_name()}: {exc}") from exc
+        x0, y0, th0 = p["initial_pose"]
+        self.vehicle = TrackedVehicle(params, terrain_from(p), dt=p["physics_dt"],
+                                      state=VehicleState(x=x0, y=y0, theta=th0))
+        self.sensors = SensorModel(self.noise, int(p["seed"]))
+        self.cov = self.noise.covariances()
+        self.base_frame = f"robot_{self.robot}/base_link"
+
+        self.state_ns = 0            # sim time of self.vehicle.state
+        self.published_ns = -1       # last tick whose sensors went out
+        self.command = (0.0, 0.0)
+        self.rejected_commands = 0
+        self.encoders_pub = self.create_publisher(JointState, "encoders", SENSOR_QOS)
+        self.gps_pub = self.create_publisher(Odometry, "gps", SENSOR_QOS)
+        self.imu_pub = self.create_publisher(Imu, "imu", SENSOR_QOS)
+        # evaluation data, not a sensor: reliable, so recordings and the monitor miss nothing
+        self.truth_pub = self.create_publisher(Odometry, "ground_truth", RELIABLE_QOS)
+        self.ack_pub = self.create_publisher(StepAck, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS)
+        cmd_sub = self.create_subscription(JointState, "wheel_cmd", self._on_command, RELIABLE_QOS)
+        self.create_subscription(ClockMsg, "/clock", self._on_clock, CLOCK_QOS)
+        self.readiness = Readiness(self, self.ack_pub, self.robot, "simulator",
+                                   publishers=[(self.gps_pub, 2), (self.imu_pub, 2), (self.encoders_pub, 1)],
+                                   subscriptions=[(cmd_sub, 1)])
+
+    # ---- clock: publish sensors at t_k ----------------------------------------------------------
+    def _on_clock(self, msg: ClockMsg) -> None:
+        t_ns = to_ns(msg.clock)
+        self.readiness.stop()
+        if self.realtime:
+            if t_ns > self.state_ns:
+                self.vehicle.step(*self.command, (t_ns - self.state_ns) * 1e-9)
+                self.state_ns = t_ns
+            self._publish_sensors(t_ns)
+            return
+        if t_ns < self.state_ns:
+            return  # an old tick delivered late: nothing to do
+        if t_ns > self.state_ns:
+            # The world went on without us (we were declared dead): catch up holding the command.
+            self.get_logger().warning(f"clock jumped from {self.state_ns * 1e-9:.3f} to {t_ns * 1e-9:.3f} s; catching up")
+            self.vehicle.step(*self.command, (t_ns - self.state_ns) * 1e-9)
+            self.state_ns = t_ns
+        if self.published_ns != t_ns:
+            self._publish_sensors(t_ns)
+
+    def _publish_sensors(self, t_ns: int) -> None:
+        st = self.vehicle.state
+        m = self.sensors.measure(st, t_ns * 1e-9)
+        stamp = from_ns(t_ns)
+        enc = JointState()
+        enc.header.stamp, enc.header.frame_id = stamp, self.base_frame
+        enc.name = list(WHEEL_JOINTS)
+        enc.velocity = [m.wheel_l, m.wheel_r]
+        self.encoders_pub.publish(enc)
+
+        gps = Odometry()
+        gps.header.stamp, gps.header.frame_id = stamp, "map"
+        gps.child_frame_id = f"robot_{self.robot}/gps_link"
+        gps.pose.pose.position.x, gps.pose.pose.position.y = m.x, m.y
+        gps.pose.pose.orientation.w = 1.0
+        pc, vc = self.cov["position"], self.cov["velocity"]
+        gps.pose.covariance[0] = gps.pose.covariance[7] = pc
+        gps.pose.covariance[14] = 1e6       # no altitude
+        gps.pose.covariance[21] = gps.pose.covariance[28] = gps.pose.covariance[35] = 1e6  # no orientation
+        gps.twist.twist.linear.x, gps.twist.twist.linear.y = m.vx, m.vy
+        gps.twist.covariance[0] = gps.twist.covariance[7] = vc
+        gps.twist.covariance[14] = 1e6
+        gps.twist.covariance[21] = gps.twist.covariance[28] = gps.twist.covariance[35] = 1e6
+        self.gps_pub.publish(gps)
+
+        imu = Imu()
+        imu.header.stamp, imu.header.frame_id = stamp, self.base_frame
+        imu.orientation = yaw_quaternion(m.yaw)
+        imu.orientation_covariance[0] = imu.orientation_covariance[4] = 1e6   # roll, pitch unknown
+        imu.orientation_covariance[8] = self.cov["yaw"]
+        imu.angular_velocity.z = m.yaw_rate
+        imu.angular_velocity_covariance[0] = imu.angular_velocity_covariance[4] = 1e6
+        imu.angular_velocity_covariance[8] = self.cov["yaw_rate"]
+        imu.linear_acceleration_covariance[0] = -1.0   # not provided (REP-145 convention)
+        self.imu_pub.publish(imu)
+
+        truth = Odometry()
+        truth.header.stamp, truth.header.frame_id = stamp, "map"
+        truth.child_frame_id = self.base_frame
+        truth.pose.pose.position.x, truth.pose.pose.position.y = st.x, st.y
+        truth.pose.pose.orientation = yaw_quaternion(st.theta)
+        truth.twist.twist.linear.x, truth.twist.twist.linear.y = st.u, st.v
+        truth.twist.twist.angular.z = st.omega
+        self.truth_pub.publish(truth)
+        self.published_ns = t_ns
+
+    # ---- command: integrate to t_k + dt -----------------------------------------------------------
+    def _on_command(self, msg: JointState) -> None:
+        if len(msg.velocity) != 2 or not all_finite(*msg.velocity):
+            self.rejected_commands += 1
+            if self.rejected_commands == 1:
+                self.get_logger().error(f"rejecting malformed/non-finite wheel command {list(msg.velocity)}; holding the last one")
+            return
+        names = list(msg.name)
+        wl, wr = float(msg.velocity[0]), float(msg.velocity[1])
+        if names == [WHEEL_JOINTS[1], WHEEL_JOINTS[0]]:
+            wl, wr = wr, wl
+        self.command = (wl, wr)
+        if self.realtime:
+            return
+        t_ns = to_ns(msg.header.stamp)
+        if t_ns != self.state_ns or self.published_ns != t_ns:
+            return  # a command for another step (late or duplicate): keep it as the latest only
+        self.vehicle.step(wl, wr, self.dt)
+        self.state_ns = t_ns + s_to_ns(self.dt)
+        ack = StepAck(kind=StepAck.STEP, stamp=from_ns(t_ns), robot=self.robot, node="simulator")
+        self.ack_pub.publish(ack)
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(SimulatorNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
