@@ -1,0 +1,107 @@
+"""Ring token size and codec speed (seed section II-A token; model.md section 9 payload).
+
+Prints, for the seed's features (p = 7) and the full cubic (p = 10): numbers and bytes per robot
+per patch on the wire (and what full symmetric matrices would cost), the size of a full
+second-pass token (5 robots x 9 patches, signed), and best-of-N times to encode it from arrays,
+to re-encode a decoded token (what a forwarding robot does: the wire form is reused) and to
+decode + validate it. Run from the repository root:
+
+    python bench/bench_token.py [--repeats 20] [--seed 0]
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+import numpy as np
+
+_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+for _pkg in ("slip_sim", "slip_estimator", "slip_consensus"):
+    _path = os.path.join(_ROOT, "src", _pkg)
+    if _path not in sys.path:
+        sys.path.insert(0, _path)
+
+from slip_estimator.features import FeatureMap  # noqa: E402
+from slip_estimator.information import LocalInformation, PatchInformation  # noqa: E402
+
+from slip_consensus.token_codec import (Token, canonical_json, decode_token,  # noqa: E402
+                                        encode_token, local_information_to_wire)
+
+ROBOTS = 5
+PATCHES = 9     # 3 x 3 grid (model.md)
+SAMPLES = 500   # per robot per patch
+KEY = b"bench-key-32-bytes-long-000000000"
+
+
+def make_info(robot: int, fmap: FeatureMap, rng: np.random.Generator) -> LocalInformation:
+    patches = {}
+    for pid in range(PATCHES):
+        wl, wr = rng.uniform(1.5, 10.5, SAMPLES), rng.uniform(1.5, 10.5, SAMPLES)
+        X = fmap.transform(wl, wr)
+        W = rng.uniform(0.2, 1.0, (3, SAMPLES))          # Huber-like weights
+        Y = rng.normal(0.0, 0.2, (3, SAMPLES))
+        F = np.stack([X.T @ (W[k][:, None] * X) for k in range(3)])
+        a = np.stack([X.T @ (W[k] * Y[k]) for k in range(3)])
+        patches[pid] = PatchInformation(0.5 * (F + np.swapaxes(F, 1, 2)), a, SAMPLES)
+    return LocalInformation(robot, 1, patches)
+
+
+def best_time(fn, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=20)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    rng = np.random.default_rng(args.seed)
+    ring = tuple(range(ROBOTS))
+    print(f"{ROBOTS} robots x {PATCHES} patches, {SAMPLES} samples per patch, HMAC-SHA256 signed")
+    print(f"{'features':>10} {'p':>3} {'numbers/patch':>13} {'bytes/robot/patch':>17} "
+          f"{'full-matrix bytes':>17} {'token bytes':>11} {'encode ms':>9} {'forward ms':>10} "
+          f"{'decode ms':>9}")
+    for name, fmap in (("seed", FeatureMap.seed()), ("full3", FeatureMap.full(3))):
+        p = fmap.num_features
+        infos = {r: make_info(r, fmap, rng) for r in ring}
+        token = Token("distribute", 12, 0, 5, 4, 3, ring, (), infos,
+                      meta={"features": name, "p": p})
+        empty = Token("distribute", 12, 0, 5, 4, 3, ring, (), {}, meta={"features": name, "p": p})
+        text = encode_token(token, KEY)
+        per_patch = (len(text) - len(encode_token(empty, KEY))) / (ROBOTS * PATCHES)
+        full = np.mean([len(canonical_json({"n": pi.num_samples, "F": pi.F.tolist(),
+                                            "a": pi.a.tolist()}))
+                        for info in infos.values() for pi in info.patches.values()])
+        wire = local_information_to_wire(infos[0])["patches"]["0"]
+        numbers = sum(map(len, wire["F"])) + sum(map(len, wire["a"]))
+        t_enc = best_time(lambda: encode_token(token, KEY), args.repeats)
+        t_dec = best_time(lambda: decode_token(text, KEY, ring), args.repeats)
+        decoded = decode_token(text, KEY, ring)
+        assert encode_token(decoded, KEY) == text
+        t_fwd = best_time(lambda: encode_token(decoded, KEY), args.repeats)
+        print(f"{name:>10} {p:>3} {numbers:>13} {per_patch:>17.0f} {full:>17.0f} "
+              f"{len(text):>11} {1e3 * t_enc:>9.2f} {1e3 * t_fwd:>10.2f} {1e3 * t_dec:>9.2f}")
+    print(f"optional residual histogram (3 x 97 counts) + input range: "
+          f"+{histogram_overhead(rng):.0f} bytes per robot per patch")
+
+
+def histogram_overhead(rng: np.random.Generator) -> float:
+    """Extra bytes per patch when the fleet IRLS residual histogram and input range ride along."""
+    from slip_estimator.fleet_irls import residual_histogram
+    info = make_info(0, FeatureMap.seed(), rng)
+    plain = len(canonical_json(local_information_to_wire(info)))
+    for patch in info.patches.values():
+        patch.histogram = residual_histogram(rng.normal(0.0, 0.02, (3, SAMPLES)))
+        patch.input_range = np.array([[1.5, 10.5], [1.5, 10.5]])
+    return (len(canonical_json(local_information_to_wire(info))) - plain) / PATCHES
+
+
+if __name__ == "__main__":
+    main()
