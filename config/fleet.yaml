@@ -11,6 +11,7 @@ realtime: false           # true: pace the clock to the wall clock instead of lo
 trajectory:
   lap_time: 50.0          # s, t_tot
   ramp_time: 5.0          # s, start-up ramp from rest
+  exact_omega_dot: true   # feedforward d(omega_d)/dt from the spline (the seed's eq. 26 sets it to 0)
   via_points: [[-4, 1], [-3.5, -0.7], [-3, -3], [-1.5, -3.5], [-0.3, -4], [1, -3.5], [2.5, -4],
                [3.5, -2.5], [4, -1], [3.5, 0.5], [4, 2], [3.5, 3.5], [2, 4], [0, 3], [-1.5, 2.5],
                [-2.5, 3], [-3.5, 2.5]]

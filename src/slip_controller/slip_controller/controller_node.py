@@ -7,7 +7,7 @@ publishes it stamped t, with a tracking status. Strategies: `none` (unicycle bas
 slip model from the consensus node; before the first one arrives it behaves as `none`).
 
 Topics (robot namespace): gps, imu in (sensor QoS); slip_model in (reliable, transient local);
-wheel_cmd out (JointState velocity, rad/s); tracking_status out; actual_path out (1 Hz, RViz).
+model_ack out (StepAck MODEL: the round of the model now in use); wheel_cmd out (JointState velocity, rad/s); tracking_status out; actual_path out (1 Hz, RViz).
 """
 from __future__ import annotations
 
@@ -88,6 +88,9 @@ class ControllerNode(Node):
         self.status_pub = self.create_publisher(TrackingStatus, "tracking_status", RELIABLE_QOS)
         self.path_pub = self.create_publisher(Path, "actual_path", LATCHED_QOS)
         self.ack_pub = self.create_publisher(StepAck, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS)
+        # MODEL acks go to this robot's estimator only: on the fleet-wide ack topic every
+        # estimator would also receive every STEP ack of every robot.
+        self.model_ack_pub = self.create_publisher(StepAck, "model_ack", RELIABLE_QOS)
         gps_sub = self.create_subscription(Odometry, "gps", self._on_gps, SENSOR_QOS)
         imu_sub = self.create_subscription(Imu, "imu", self._on_imu, SENSOR_QOS)
         subs = [(gps_sub, 1), (imu_sub, 1)]
@@ -188,8 +191,8 @@ class ControllerNode(Node):
         self.model_round = int(msg.round)
         self.get_logger().info(f"adopted slip model of round {msg.round} (iteration {msg.irls_iteration}, "
                                f"{len(models)} patches, contributors {list(msg.contributors)})")
-        self.ack_pub.publish(StepAck(kind=StepAck.MODEL, stamp=msg.header.stamp, robot=self.robot,
-                                     node="controller", model_round=int(msg.round)))
+        self.model_ack_pub.publish(StepAck(kind=StepAck.MODEL, stamp=msg.header.stamp, robot=self.robot,
+                                           node="controller", model_round=int(msg.round)))
 
 
 def main(args: list[str] | None = None) -> int:

@@ -69,7 +69,8 @@ def make_plan(cfg: dict[str, Any]) -> FleetPlan:
     cfg = copy.deepcopy(cfg)
     tr = cfg["trajectory"]
     trajectory = Trajectory([tuple(p) for p in tr["via_points"]], lap_time=float(tr["lap_time"]),
-                            ramp_time=float(tr["ramp_time"]))
+                            ramp_time=float(tr["ramp_time"]),
+                            exact_omega_dot=bool(tr.get("exact_omega_dot", True)))
     te = cfg["terrain"]
     terrain = TerrainMap(x_min=float(te["origin"][0]), y_min=float(te["origin"][1]),
                          patch_size=float(te["patch_size"]), friction=np.asarray(te["friction"], dtype=float))
@@ -93,7 +94,8 @@ def _terrain_params(terrain: TerrainMap) -> dict[str, Any]:
 def _trajectory_params(trajectory: Trajectory) -> dict[str, Any]:
     return {"via_points_x": [float(v) for v in trajectory.via_points[:, 0]],
             "via_points_y": [float(v) for v in trajectory.via_points[:, 1]],
-            "lap_time": float(trajectory.lap_time), "ramp_time": float(trajectory.ramp_time)}
+            "lap_time": float(trajectory.lap_time), "ramp_time": float(trajectory.ramp_time),
+            "exact_omega_dot": bool(trajectory.exact_omega_dot)}
 
 
 def world_parameters(plan: FleetPlan, *, extra_ready: list[str] | None = None,

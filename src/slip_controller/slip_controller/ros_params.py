@@ -17,6 +17,8 @@ def trajectory_params() -> list[Param]:
               "y of the loop's via points (m)", finite_array(min_length=3)),
         Param("lap_time", float(DEFAULT_LAP_TIME), "Time for one lap of the loop, t_tot (s)", positive),
         Param("ramp_time", float(DEFAULT_RAMP_TIME), "Start-up ramp from rest (s)", non_negative),
+        Param("exact_omega_dot", True,
+              "Use the spline's exact d(omega_d)/dt instead of the seed's omega_dot = 0 (eq. 26)"),
     ]
 
 
@@ -25,7 +27,8 @@ def trajectory_from(values: dict[str, Any]) -> Trajectory:
     if len(xs) != len(ys):
         raise ParameterValidationError("parameters 'via_points_x' and 'via_points_y' differ in length")
     try:
-        return Trajectory(list(zip(xs, ys)), lap_time=values["lap_time"], ramp_time=values["ramp_time"])
+        return Trajectory(list(zip(xs, ys)), lap_time=values["lap_time"], ramp_time=values["ramp_time"],
+                          exact_omega_dot=bool(values["exact_omega_dot"]))
     except ValueError as exc:
         raise ParameterValidationError(f"trajectory parameters: {exc}") from exc
 

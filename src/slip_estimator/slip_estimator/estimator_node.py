@@ -128,7 +128,7 @@ class EstimatorNode(Node):
             self.create_subscription(Imu, "imu", lambda m: self._on_sensor(self.imu, m), SENSOR_QOS),
         ]
         self.create_subscription(SlipModel, "slip_model", self._on_model, ESTIMATE_QOS)
-        self.create_subscription(StepAck, LOCKSTEP_ACK_TOPIC, self._on_ack, RELIABLE_QOS)
+        self.create_subscription(StepAck, "model_ack", self._on_ack, RELIABLE_QOS)
         self.create_timer(0.2, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.readiness = Readiness(self, self.ack_pub, self.robot, "estimator",
                                    publishers=[(self.info_pub, 1)], subscriptions=[(s, 1) for s in subs])
@@ -163,8 +163,11 @@ class EstimatorNode(Node):
             wl, wr = wr, wl
         x, y = gps.pose.pose.position.x, gps.pose.pose.position.y
         vx, vy = gps.twist.twist.linear.x, gps.twist.twist.linear.y
-        bl, br, al = (float(v) for v in slip_from_measurements(
-            wl, wr, vx, vy, _yaw(imu.orientation), imu.angular_velocity.z, self.B, self.r))
+        yaw, yaw_rate = _yaw(imu.orientation), imu.angular_velocity.z
+        if np.all(np.isfinite([wl, wr, vx, vy, yaw, yaw_rate])):
+            bl, br, al = (float(v) for v in slip_from_measurements(wl, wr, vx, vy, yaw, yaw_rate, self.B, self.r))
+        else:
+            bl = br = al = float("nan")   # the slip map counts it as non_finite
         before = dict(self.slip_map.rejected)
         accepted = self.slip_map.add_sample(t, x, y, wl, wr, bl, br, al)
         reason = "" if accepted else next((k for k in REJECT_REASONS if self.slip_map.rejected[k] != before[k]), "unknown")

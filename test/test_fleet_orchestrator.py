@@ -1,0 +1,94 @@
+"""The real orchestrator (scripts/fleet.py) on a short loop: processes, topics, a model update,
+the result table, a clean end, and Ctrl-C leaving no process behind."""
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+# A small loop (circle of 1.5 m radius in the middle patch, 20 s per lap) so a run with a model
+# update (end of lap 1) takes ~30 s of sim time.
+CIRCLE = [[round(1.5 * math.cos(2 * math.pi * k / 8), 4), round(1.5 * math.sin(2 * math.pi * k / 8), 4)]
+          for k in range(8)]
+SHORT = ["--robots", "2", "--seed", "3", "--set", f"trajectory.via_points={json.dumps(CIRCLE)}",
+         "--set", "trajectory.lap_time=20.0", "--set", "trajectory.start_gap=[4.0, 6.0]",
+         "--set", "estimator.irls_rounds=3", "--no-record", "--quiet"]
+
+
+def _children_of(out: Path) -> list[str]:
+    """Node processes still running for this run directory (their command lines name it)."""
+    res = subprocess.run(["pgrep", "-af", str(out / "params")], capture_output=True, text=True)
+    return [line for line in res.stdout.splitlines() if "pgrep" not in line]
+
+
+def _topics(domain_env: dict) -> set[str]:
+    code = ("import rclpy, time\nrclpy.init()\nn = rclpy.create_node('probe')\n"
+            "time.sleep(2.0)\nprint('\\n'.join(t for t, _ in n.get_topic_names_and_types()))\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=domain_env, timeout=60)
+    return set(res.stdout.split())
+
+
+@pytest.mark.slow
+def test_short_irls_run_end_to_end(tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.Popen([str(ROOT / "scripts" / "fleet.py"), "--strategy", "irls", "--laps", "1.3",
+                             "--out", str(out), *SHORT], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        # while it runs: one process per node, and the documented topics on the graph
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and len(_children_of(out)) < 9:
+            time.sleep(0.5)
+        running = _children_of(out)
+        assert len(running) == 1 + 2 * 4, running
+        topics = _topics(dict(os.environ))
+        for t in ["/clock", "/lockstep/ack", "/world/terrain_markers", "/world/reference_path"] + \
+                 [f"/robot_{r}/{n}" for r in (0, 1) for n in
+                  ("encoders", "gps", "imu", "ground_truth", "wheel_cmd", "tracking_status",
+                   "slip_model", "local_information", "ring_inbox", "slip_samples")]:
+            assert t in topics, f"{t} missing from {sorted(topics)}"
+        output, _ = proc.communicate(timeout=600)
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            proc.wait(30)
+    assert proc.returncode == 0, output
+    assert "per-lap mean tracking error" in output
+    table = json.loads((out / "tracking_errors.json").read_text())
+    assert table["strategy"] == "irls" and len(table["laps"]) == 2
+    assert all(0.0 < lap["xy_error_m"] < 0.5 for lap in table["laps"])
+    # a model update happened: both controllers adopted a global model from both robots
+    for r in (0, 1):
+        log = (out / "logs" / f"robot_{r}_controller.log").read_text()
+        assert "adopted slip model" in log and "contributors [0, 1]" in log, log[-2000:]
+    assert _children_of(out) == [], "node processes left behind"
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_everything_quickly(tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.Popen([str(ROOT / "scripts" / "fleet.py"), "--strategy", "none", "--laps", "3",
+                             "--out", str(out), *SHORT[:-1]], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and len(_children_of(out)) < 9:
+            time.sleep(0.5)
+        time.sleep(3.0)            # let the clock run
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        output, _ = proc.communicate(timeout=60)
+        stop_time = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    print(f"Ctrl-C to exit: {stop_time:.2f} s")
+    assert proc.returncode == 130, output
+    assert stop_time < 20.0
+    assert _children_of(out) == [], "node processes left behind"
