@@ -156,6 +156,19 @@ class FleetRun:
         wall0 = time.monotonic()
         first_clock_wall = None
         last_print = 0.0
+        domain = os.environ.get("ROS_DOMAIN_ID", "0")
+        print(f"fleet: ROS_DOMAIN_ID={domain} (inspect with e.g. ROS_DOMAIN_ID={domain} ros2 topic list)", flush=True)
+        # Two fleets on one DDS domain would drive each other's robots: refuse to start then.
+        settle = time.monotonic() + 1.5
+        while time.monotonic() < settle:
+            executor.spin_once(timeout_sec=0.1)
+        if monitor.count_publishers("/clock") > 0:
+            print(f"fleet: another fleet (or a bag player) already publishes /clock on ROS_DOMAIN_ID={domain}; "
+                  "stop it or run this one with another ROS_DOMAIN_ID", file=sys.stderr, flush=True)
+            executor.remove_node(monitor)
+            monitor.destroy_node()
+            rclpy.try_shutdown()
+            return 2
         try:
             self.start()
             while not monitor.finished:
@@ -190,7 +203,8 @@ class FleetRun:
             executor.remove_node(monitor)
             monitor.destroy_node()
             rclpy.try_shutdown()
-        wall = time.monotonic() - wall0
+        end_wall = time.monotonic()
+        wall = end_wall - wall0
         for event in monitor.events:
             if event.get("event") in ("dead", "rejoined"):
                 print(f"fleet: world reported robot {event.get('robot')} {event.get('node')} "
@@ -203,6 +217,9 @@ class FleetRun:
         summary = {"strategy": cfg["strategy"], "robots": len(self.plan.robots), "laps": cfg["laps"],
                    "seed": cfg["seed"], "sim_time_s": monitor.sim_time, "wall_time_s": wall,
                    "real_time_factor": monitor.sim_time / wall if wall > 0 else 0.0,
+                   # from the first clock tick on: excludes process start-up and discovery
+                   "running_real_time_factor": (monitor.sim_time / (end_wall - first_clock_wall)
+                                                if first_clock_wall else 0.0),
                    "completed": bool(monitor.finished), "exit_status": status,
                    "events": monitor.events}
         (self.out / "run.json").write_text(json.dumps(summary, indent=2))

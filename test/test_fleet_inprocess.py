@@ -1,0 +1,134 @@
+"""The whole fleet in one process (scripts/fleet_inprocess.py): graph, lockstep, a model update
+that equals the centralised fit on the pooled samples, and determinism for a seed."""
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "scripts"))
+
+from fleet_inprocess import InProcessFleet  # noqa: E402
+from rclpy.serialization import serialize_message  # noqa: E402
+from slip_controller.fleet_config import load_config, make_plan  # noqa: E402
+from slip_estimator.fleet_irls import centralised_fleet_irls  # noqa: E402
+from slip_msgs.msg import SlipModel, TrackingStatus  # noqa: E402
+
+CIRCLE = [(1.5 * math.cos(2 * math.pi * k / 8), 1.5 * math.sin(2 * math.pi * k / 8)) for k in range(8)]
+
+
+def short_plan(laps: float = 1.3, seed: int = 5, rounds: int = 3):
+    cfg = load_config(None, {"robots": 2, "laps": laps, "seed": seed, "strategy": "irls",
+                             "trajectory.via_points": [list(p) for p in CIRCLE],
+                             "trajectory.lap_time": 20.0, "trajectory.start_gap": [4.0, 6.0],
+                             "estimator.irls_rounds": rounds})
+    return make_plan(cfg)
+
+
+def _record(fleet, topic_type, name):
+    out = {r: [] for r in fleet.plan.robots}
+    for r in fleet.plan.robots:
+        fleet.world.create_subscription(topic_type, f"/robot_{r}/{name}",
+                                        lambda m, r=r: out[r].append(m), 1000)
+    return out
+
+
+def test_graph_has_the_documented_topics_and_types(ros_context):
+    plan = short_plan()
+    with InProcessFleet(plan, ros_context) as fleet:
+        fleet.spin_for(1.0)
+        topics = dict(fleet.world.get_topic_names_and_types())
+        expect = {"/clock": "rosgraph_msgs/msg/Clock", "/lockstep/ack": "slip_msgs/msg/StepAck",
+                  "/world/terrain_markers": "visualization_msgs/msg/MarkerArray",
+                  "/world/reference_path": "nav_msgs/msg/Path"}
+        for r in plan.robots:
+            expect.update({f"/robot_{r}/encoders": "sensor_msgs/msg/JointState",
+                           f"/robot_{r}/gps": "nav_msgs/msg/Odometry",
+                           f"/robot_{r}/imu": "sensor_msgs/msg/Imu",
+                           f"/robot_{r}/ground_truth": "nav_msgs/msg/Odometry",
+                           f"/robot_{r}/wheel_cmd": "sensor_msgs/msg/JointState",
+                           f"/robot_{r}/tracking_status": "slip_msgs/msg/TrackingStatus",
+                           f"/robot_{r}/slip_samples": "slip_msgs/msg/SlipSample",
+                           f"/robot_{r}/local_information": "slip_msgs/msg/LocalInformation",
+                           f"/robot_{r}/slip_model": "slip_msgs/msg/SlipModel",
+                           f"/robot_{r}/ring_inbox": "std_msgs/msg/String",
+                           f"/robot_{r}/consensus_status": "slip_msgs/msg/ConsensusStatus"})
+        for name, typ in expect.items():
+            assert name in topics and topics[name] == [typ], (name, topics.get(name))
+
+
+@pytest.mark.slow
+def test_short_run_model_update_equals_centralised_fit(ros_context):
+    plan = short_plan(laps=1.15)
+    with InProcessFleet(plan, ros_context) as fleet:
+        models = _record(fleet, SlipModel, "slip_model")
+        status = _record(fleet, TrackingStatus, "tracking_status")
+        snapshots = {}
+
+        # capture each estimator's snapshot of the pooled samples when its update starts
+        for r in plan.robots:
+            est = fleet.nodes[(r, "estimator")]
+            orig = est._start_update
+
+            def spy(t_ns, est=est, orig=orig, r=r):
+                orig(t_ns)
+                snapshots[r] = {k: (X.copy(), Y.copy()) for k, (X, Y, _) in est.snapshot.items()}
+            est._start_update = spy
+        assert fleet.run_until(lambda: fleet.world.started, 60), "fleet never became READY"
+        t_before = fleet.sim_time
+        fleet.spin_for(2.0)
+        assert fleet.sim_time > t_before, "lockstep clock does not advance"
+        assert fleet.run_until(lambda: fleet.world.finished, 900), f"stuck at t = {fleet.sim_time}"
+
+    rounds = plan.config["estimator"]["irls_rounds"]
+    assert set(snapshots) == {0, 1}
+    finals = {r: [m for m in models[r] if m.irls_iteration == rounds - 1] for r in plan.robots}
+    assert all(len(f) == 1 for f in finals.values()), {r: len(f) for r, f in finals.items()}
+    m0, m1 = finals[0][0], finals[1][0]
+    assert list(m0.contributors) == [0, 1]
+    # both robots hold bit-identical global models
+    assert [list(p.coefficients) for p in m0.patches] == [list(p.coefficients) for p in m1.patches]
+    # ... equal to the centralised fit of the same rounds on the pooled samples
+    checked = 0
+    for p in m0.patches:
+        parts = [snapshots[r][p.patch] for r in plan.robots if p.patch in snapshots[r]]
+        X = np.vstack([a for a, _ in parts])
+        Y = np.vstack([b for _, b in parts])
+        ref = centralised_fleet_irls(X, Y, rounds)[-1].theta
+        got = np.asarray(p.coefficients).reshape(ref.shape)
+        rel = np.max(np.abs(got - ref)) / np.max(np.abs(ref))
+        assert rel < 1e-9, f"patch {p.patch}: relative difference {rel}"
+        checked += 1
+    assert checked >= 1
+    # the controllers used it: compensation is non-zero after the update, zero before
+    for r in plan.robots:
+        used = [s for s in status[r] if s.model_round == m0.round]
+        assert used, "controller never used the global model"
+        assert any(abs(s.beta_l_compensation) > 1e-4 for s in used)
+        before = [s for s in status[r] if s.model_round == 0]
+        assert all(s.beta_l_compensation == 0.0 for s in before)
+
+
+@pytest.mark.slow
+def test_same_seed_gives_byte_identical_tracking_status(ros_context):
+    def run():
+        from rclpy.context import Context
+        import rclpy
+        ctx = Context()
+        rclpy.init(context=ctx)
+        try:
+            with InProcessFleet(short_plan(laps=0.4, seed=11), ctx) as fleet:
+                status = _record(fleet, TrackingStatus, "tracking_status")
+                assert fleet.run_until(lambda: fleet.world.finished, 600)
+                fleet.spin_for(0.5)
+                return {r: b"".join(serialize_message(m) for m in v) for r, v in status.items()}
+        finally:
+            ctx.try_shutdown()
+    a, b = run(), run()
+    assert all(len(v) > 1000 for v in a.values())
+    assert a == b
