@@ -156,6 +156,7 @@ class FleetRun:
         wall0 = time.monotonic()
         first_clock_wall = None
         last_print = 0.0
+        laps_reported = 0
         domain = os.environ.get("ROS_DOMAIN_ID", "0")
         print(f"fleet: ROS_DOMAIN_ID={domain} (inspect with e.g. ROS_DOMAIN_ID={domain} ros2 topic list)", flush=True)
         # Two fleets on one DDS domain would drive each other's robots: refuse to start then.
@@ -188,6 +189,15 @@ class FleetRun:
                     status = 1
                     break
                 now = time.monotonic()
+                lap_now = int(self.plan.trajectory.sample(monitor.sim_time).lap)
+                if lap_now > laps_reported + 1 and laps_reported < int(float(cfg["laps"])):
+                    # a lap is complete: fold it in, write the table so far, say it
+                    laps_reported += 1
+                    monitor.flush()
+                    monitor.errors.write(self.out, cfg["strategy"])
+                    row = monitor.errors.rows()[laps_reported - 1]
+                    print(f"  lap {laps_reported} done: mean xy error {row['xy_error_m']:.4f} m, "
+                          f"theta error {row['theta_error_rad']:.4f} rad", flush=True)
                 if self.progress and now - last_print > 3.0 and first_clock_wall is not None:
                     last_print = now
                     t = monitor.sim_time

@@ -16,6 +16,12 @@ FORCE=0
 [ "${1:-}" = "--force" ] && FORCE=1
 
 mkdir -p "$LOG_DIR"
+# One setup at a time per checkout: a second caller (e.g. two fleet.py started together) waits.
+if command -v flock >/dev/null 2>&1 && [ -z "${SLIP_SETUP_LOCKED:-}" ]; then
+  export SLIP_SETUP_LOCKED=1
+  exec 9>"$LOG_DIR/.setup.lock"
+  flock 9
+fi
 fail() { echo "setup.sh: $1" >&2; if [ -s "$SETUP_LOG" ] && [ "${2:-}" = log ]; then tail -n 25 "$SETUP_LOG" >&2; fi; exit 1; }
 run_logged() { "$@" >>"$SETUP_LOG" 2>&1; }
 
@@ -38,7 +44,10 @@ if [ -n "$SYSTEM_ROS" ]; then
 else
   REQS="$ROOT/scripts/requirements.lock"
 fi
-ENV_KEY="$(hash_of "$REQS" "$ROOT/scripts/setup.sh"; echo "$SYSTEM_ROS"; "$PYTHON" -c 'import sys; print(sys.version)')"
+# Bump when the way the environment is installed changes (not for every edit of this script:
+# rebuilding .venv under running nodes breaks them).
+ENV_LAYOUT=1
+ENV_KEY="$(hash_of "$REQS"; echo "$ENV_LAYOUT $SYSTEM_ROS"; "$PYTHON" -c 'import sys; print(sys.version)')"
 ENV_KEY="$(echo "$ENV_KEY" | sha256sum | cut -c1-32)"
 if [ ! -f "$VENV/.slip-env-stamp" ] || [ "$(cat "$VENV/.slip-env-stamp")" != "$ENV_KEY" ]; then
   : >"$SETUP_LOG"
@@ -88,5 +97,24 @@ if [ "$FORCE" = 1 ] || [ ! -f "$ROOT/install/.slip-build-stamp" ] || [ "$(cat "$
       --event-handlers console_direct- console_stderr- --cmake-args -DBUILD_TESTING=OFF -DPython3_EXECUTABLE="$VENV/bin/python"
   ) >>"$SETUP_LOG" 2>&1 || fail "colcon build failed (see log/setup.log)" log
   echo "$BUILD_KEY" >"$ROOT/install/.slip-build-stamp"
+fi
+
+# --- 3. `ros2` for the wheel environment ----------------------------------------------------------
+# The wheels have no ros2cli: .venv/bin/ros2 runs tools/ros2/ros2_lite.py (topic/node/bag verbs).
+# Wheel environment only: on a system install env.sh puts .venv/bin before /opt/ros/jazzy/bin on
+# PATH, so there the file must not exist for the real ros2 to win. A ros2 we did not write is kept.
+ROS2_WRAPPER="$VENV/bin/ros2"
+ROS2_MARK="# slip-fleet ros2 wrapper (scripts/setup.sh)"
+if [ -z "$SYSTEM_ROS" ]; then
+  WRAPPER_TEXT="#!/usr/bin/env bash
+$ROS2_MARK: tools/ros2/ros2_lite.py as \`ros2\`; enters scripts/env.sh when needed.
+if [ \"\${SLIP_ROOT:-}\" != \"$ROOT\" ]; then source \"$ROOT/scripts/env.sh\" || exit 1; fi
+exec \"$VENV/bin/python\" \"$ROOT/tools/ros2/ros2\" \"\$@\""
+  if [ ! -e "$ROS2_WRAPPER" ] || { grep -qF "$ROS2_MARK" "$ROS2_WRAPPER" && [ "$(cat "$ROS2_WRAPPER")" != "$WRAPPER_TEXT" ]; }; then
+    { printf '%s\n' "$WRAPPER_TEXT" >"$ROS2_WRAPPER.tmp" && chmod +x "$ROS2_WRAPPER.tmp" && mv -f "$ROS2_WRAPPER.tmp" "$ROS2_WRAPPER"; } \
+      || fail "could not install $ROS2_WRAPPER"
+  fi
+elif [ -e "$ROS2_WRAPPER" ] && grep -qF "$ROS2_MARK" "$ROS2_WRAPPER"; then
+  rm -f "$ROS2_WRAPPER"
 fi
 exit 0

@@ -81,8 +81,7 @@ def test_short_run_model_update_equals_centralised_fit(ros_context):
             est._start_update = spy
         assert fleet.run_until(lambda: fleet.world.started, 60), "fleet never became READY"
         t_before = fleet.sim_time
-        fleet.spin_for(2.0)
-        assert fleet.sim_time > t_before, "lockstep clock does not advance"
+        assert fleet.run_until(lambda: fleet.sim_time > t_before + 0.5, 120), "lockstep clock does not advance"
         assert fleet.run_until(lambda: fleet.world.finished, 900), f"stuck at t = {fleet.sim_time}"
 
     rounds = plan.config["estimator"]["irls_rounds"]

@@ -15,6 +15,11 @@ different robots (one was still computing) are ignored: the leader's next round 
 Tokens are signed with HMAC-SHA256 when a fleet key is configured (`key_file`, or the
 SLIP_FLEET_KEY environment variable); without one the node runs unsigned and says so.
 Fault injection for tests: `fault_drop` / `fault_duplicate` drop or repeat outgoing messages.
+Rejected input (ring tokens by kind, see token_codec.ERROR_KINDS, and local information) is
+logged once per kind and counted (`consensus_status` rejected_kinds / rejected_counts).
+
+A restarted node continues the model round numbering of the model its controller holds (read
+once from `tracking_status`), so the controller does not take its models for stale ones.
 """
 from __future__ import annotations
 
@@ -33,13 +38,14 @@ from slip_estimator.msg_conversions import msg_to_local_information, patch_model
 from slip_estimator.slip_map import PatchModel
 from slip_msgs.msg import ConsensusStatus
 from slip_msgs.msg import LocalInformation as LocalInformationMsg
-from slip_msgs.msg import SlipModel, StepAck
+from slip_msgs.msg import SlipModel, StepAck, TrackingStatus
 from slip_sim.readiness import Readiness
 from slip_sim.ros_util import (ESTIMATE_QOS, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS, Param,
                                ParameterValidationError, declare_parameters, one_of, positive,
                                probability, run_node)
 
 from slip_consensus.fleet_round import WEIGHT_SCHEMES, combine_round, is_consistent, round_key
+from slip_consensus.token_codec import ERROR_KINDS
 from slip_consensus.token_protocol import ProtocolConfig, RingNode
 
 KEY_ENV = "SLIP_FLEET_KEY"
@@ -69,8 +75,9 @@ class ConsensusNode(Node):
             Param("ack_timeout", 0.5, "Wall seconds before an unacknowledged ring message is re-sent (s)", positive),
             Param("max_retries", 3, "Re-sends before a silent peer is skipped", lambda v: None if v >= 0 else "must be >= 0"),
             Param("round_timeout", 10.0, "Wall seconds before the leader restarts a round (s)", positive),
-            Param("round_period", 0.3, "Wall seconds between rounds started by the leader (s)", positive),
-            Param("tick_period", 0.02, "Wall seconds between protocol timer ticks (s)", positive),
+            Param("round_period", 2.0, "Wall seconds between heartbeat rounds started by the leader (s)", positive),
+            Param("resync_delay", 0.05, "Wall seconds before the leader re-runs a round that mixed IRLS rounds (s)", positive),
+            Param("tick_period", 0.05, "Wall seconds between protocol timer ticks (s)", positive),
             Param("max_token_bytes", 1_000_000, "Largest token accepted (bytes)", lambda v: None if v >= 256 else "must be >= 256"),
             Param("key_file", "", f"File holding the fleet HMAC key ('' = ${KEY_ENV}, or unsigned)"),
             Param("fault_drop", 0.0, "Fault injection: fraction of outgoing ring messages dropped", probability),
@@ -102,10 +109,12 @@ class ConsensusNode(Node):
         self.bytes_sent = 0
         self.bytes_received = 0
         self.rejected_local = 0
+        self.logged_kinds: set[str] = set()
         self.injected = {"dropped": 0, "duplicated": 0}
         self.last_round_wall = 0.0
         self.key_since_wall = time.monotonic()
         self.t0 = time.monotonic()
+        self.resync_at: Optional[float] = None
         self.update_stamp = Time()
 
         self.inbox_pubs = {r: self.create_publisher(String, f"/robot_{r}/ring_inbox", RELIABLE_QOS)
@@ -115,6 +124,10 @@ class ConsensusNode(Node):
         self.ack_pub = self.create_publisher(StepAck, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS)
         inbox = self.create_subscription(String, f"/robot_{self.robot}/ring_inbox", self._on_inbox, RELIABLE_QOS)
         local = self.create_subscription(LocalInformationMsg, "local_information", self._on_local, ESTIMATE_QOS)
+        # until the first status: the round of the model the controller holds (see the docstring)
+        self._status_sub = self.create_subscription(TrackingStatus, "tracking_status", self._on_tracking,
+                                                    RELIABLE_QOS)
+        self._status_seen = False
         self.create_timer(p["tick_period"], self._on_tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.readiness = Readiness(self, self.ack_pub, self.robot, "consensus",
                                    publishers=[(pub, 1) for pub in self.inbox_pubs.values()] + [(self.model_pub, 0)],
@@ -143,11 +156,36 @@ class ConsensusNode(Node):
     def _on_inbox(self, msg: String) -> None:
         self.bytes_received += len(msg.data)
         self._send(self.ring.on_message(None, msg.data, self._now()))
+        self._log_rejections()
         self._collect_results()
 
     def _on_tick(self) -> None:
-        self._send(self.ring.on_tick(self._now()))
+        if self._status_seen and self._status_sub is not None:
+            self.destroy_subscription(self._status_sub)
+            self._status_sub = None
+        now = self._now()
+        self._send(self.ring.on_tick(now))
+        if self.resync_at is not None and now >= self.resync_at:
+            self.resync_at = None
+            if self.ring.is_leader and self.current_key not in self.done_keys:
+                self._send(self.ring.start_round(now))
         self._collect_results()
+
+    def _log_rejections(self) -> None:
+        """Log the first rejected token of each kind (the protocol counts them all)."""
+        st = self.ring.stats
+        for kind in ERROR_KINDS + ("internal_errors",):
+            name = kind if kind == "internal_errors" else f"rejected_{kind}"
+            if st[name] and kind not in self.logged_kinds:
+                self.logged_kinds.add(kind)
+                self.get_logger().error(f"rejected a ring token: {kind} (further ones counted, not logged)")
+
+    def _on_tracking(self, msg: TrackingStatus) -> None:
+        if not self._status_seen:
+            self._status_seen = True
+            if int(msg.model_round) > self.model_round:
+                self.model_round = int(msg.model_round)
+                self.get_logger().info(f"controller holds model round {msg.model_round}: continuing from there")
 
     # ---- local information ------------------------------------------------------------------------
     def _on_local(self, msg: LocalInformationMsg) -> None:
@@ -161,7 +199,8 @@ class ConsensusNode(Node):
             self.ring.on_local_estimate(info)
         except ValueError as exc:
             self.rejected_local += 1
-            self.get_logger().error(f"rejected local information: {exc}")
+            if self.rejected_local == 1:
+                self.get_logger().error(f"rejected local information: {exc} (further ones counted, not logged)")
             return
         self.features, self.current_key, self.key_since_wall = features, key, time.monotonic()
         self.update_stamp = msg.header.stamp
@@ -170,8 +209,13 @@ class ConsensusNode(Node):
     def _collect_results(self) -> None:
         for result in self.ring.pop_results():
             key = self.current_key
-            if key is None or key in self.done_keys or not is_consistent(result.estimates, key) \
-                    or self.robot not in result.estimates:
+            if key is None or key in self.done_keys:
+                continue
+            if not is_consistent(result.estimates, key) or self.robot not in result.estimates:
+                # Some robot was still computing this IRLS round: the leader runs the round again
+                # shortly instead of waiting for the next heartbeat.
+                if self.ring.is_leader:
+                    self.resync_at = self._now() + self.p["resync_delay"]
                 continue
             self.done_keys.add(key)
             self._publish_model(result, key)
@@ -211,6 +255,9 @@ class ConsensusNode(Node):
         kinds = sorted(k for k in st if k.startswith("rejected_") and st[k])
         s.rejected_kinds = [k[len("rejected_"):] for k in kinds]
         s.rejected_counts = [int(st[k]) for k in kinds]
+        if self.rejected_local:
+            s.rejected_kinds.append("local_information")
+            s.rejected_counts.append(int(self.rejected_local))
         s.round_wall_time = float(self.last_round_wall)
         self.status_pub.publish(s)
 
