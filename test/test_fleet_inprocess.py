@@ -19,13 +19,18 @@ from slip_controller.fleet_config import load_config, make_plan  # noqa: E402
 from slip_estimator.fleet_irls import centralised_fleet_irls  # noqa: E402
 from slip_msgs.msg import SlipModel, TrackingStatus  # noqa: E402
 
-CIRCLE = [(1.5 * math.cos(2 * math.pi * k / 8), 1.5 * math.sin(2 * math.pi * k / 8)) for k in range(8)]
+# A 2.0 x 1.2 m ellipse across the middle row of patches, 18 s per lap, 2 s ramp: the first
+# update (end of lap 1) comes at t = 19 s. Its speed and curvature vary, so the wheel speeds
+# cover a 2-D region; quadratic features keep the patch fits well conditioned on one short loop
+# (a constant-speed circle gives one point in wheel space: no fit, by design).
+CIRCLE = [(2.0 * math.cos(2 * math.pi * k / 8), 1.2 * math.sin(2 * math.pi * k / 8)) for k in range(8)]
 
 
 def short_plan(laps: float = 1.3, seed: int = 5, rounds: int = 3):
     cfg = load_config(None, {"robots": 2, "laps": laps, "seed": seed, "strategy": "irls",
                              "trajectory.via_points": [list(p) for p in CIRCLE],
-                             "trajectory.lap_time": 20.0, "trajectory.start_gap": [4.0, 6.0],
+                             "trajectory.lap_time": 18.0, "trajectory.ramp_time": 2.0, "estimator.degree": 2,
+                             "trajectory.start_gap": [3.0, 4.0],
                              "estimator.irls_rounds": rounds})
     return make_plan(cfg)
 

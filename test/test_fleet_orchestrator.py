@@ -14,12 +14,13 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-# A small loop (circle of 1.5 m radius in the middle patch, 20 s per lap) so a run with a model
-# update (end of lap 1) takes ~30 s of sim time.
-CIRCLE = [[round(1.5 * math.cos(2 * math.pi * k / 8), 4), round(1.5 * math.sin(2 * math.pi * k / 8), 4)]
+# A small loop (2.0 x 1.2 m ellipse, 18 s per lap, 2 s ramp) so a run with a model update (end of
+# lap 1, t = 19 s) takes ~24 s of sim time; quadratic features (see test_fleet_inprocess).
+CIRCLE = [[round(2.0 * math.cos(2 * math.pi * k / 8), 4), round(1.2 * math.sin(2 * math.pi * k / 8), 4)]
           for k in range(8)]
 SHORT = ["--robots", "2", "--seed", "3", "--set", f"trajectory.via_points={json.dumps(CIRCLE)}",
-         "--set", "trajectory.lap_time=20.0", "--set", "trajectory.start_gap=[4.0, 6.0]",
+         "--set", "trajectory.lap_time=18.0", "--set", "trajectory.ramp_time=2.0", "--set", "estimator.degree=2",
+         "--set", "trajectory.start_gap=[3.0, 4.0]",
          "--set", "estimator.irls_rounds=3", "--no-record", "--quiet"]
 
 
@@ -68,6 +69,7 @@ def test_short_irls_run_end_to_end(tmp_path):
     for r in (0, 1):
         log = (out / "logs" / f"robot_{r}_controller.log").read_text()
         assert "adopted slip model" in log and "contributors [0, 1]" in log, log[-2000:]
+        assert " 0 patches" not in log.split("adopted slip model")[-1], "the global model has no patch"
     assert _children_of(out) == [], "node processes left behind"
 
 

@@ -77,6 +77,9 @@ class ConsensusNode(Node):
             Param("round_timeout", 10.0, "Wall seconds before the leader restarts a round (s)", positive),
             Param("round_period", 2.0, "Wall seconds between heartbeat rounds started by the leader (s)", positive),
             Param("resync_delay", 0.05, "Wall seconds before the leader re-runs a round that mixed IRLS rounds (s)", positive),
+            Param("partial_after", 3.0,
+                  "Wall seconds after which a round missing some robots is accepted (they are taken as dead) (s)",
+                  positive),
             Param("tick_period", 0.05, "Wall seconds between protocol timer ticks (s)", positive),
             Param("max_token_bytes", 1_000_000, "Largest token accepted (bytes)", lambda v: None if v >= 256 else "must be >= 256"),
             Param("key_file", "", f"File holding the fleet HMAC key ('' = ${KEY_ENV}, or unsigned)"),
@@ -115,6 +118,7 @@ class ConsensusNode(Node):
         self.key_since_wall = time.monotonic()
         self.t0 = time.monotonic()
         self.resync_at: Optional[float] = None
+        self.update_since_wall = time.monotonic()
         self.update_stamp = Time()
 
         self.inbox_pubs = {r: self.create_publisher(String, f"/robot_{r}/ring_inbox", RELIABLE_QOS)
@@ -203,6 +207,8 @@ class ConsensusNode(Node):
                 self.get_logger().error(f"rejected local information: {exc} (further ones counted, not logged)")
             return
         self.features, self.current_key, self.key_since_wall = features, key, time.monotonic()
+        if iteration == 0:
+            self.update_since_wall = self.key_since_wall
         self.update_stamp = msg.header.stamp
 
     # ---- rounds -> global model -----------------------------------------------------------------
@@ -211,9 +217,13 @@ class ConsensusNode(Node):
             key = self.current_key
             if key is None or key in self.done_keys:
                 continue
-            if not is_consistent(result.estimates, key) or self.robot not in result.estimates:
-                # Some robot was still computing this IRLS round: the leader runs the round again
-                # shortly instead of waiting for the next heartbeat.
+            partial = set(result.contributors) != set(self.ring_order)
+            young = time.monotonic() - self.update_since_wall < self.p["partial_after"]
+            if not is_consistent(result.estimates, key) or self.robot not in result.estimates \
+                    or (partial and young):
+                # A robot was still computing this IRLS round, or was missing from the ring (slow
+                # rather than dead, until partial_after has passed): the leader runs the round
+                # again shortly instead of waiting for the next heartbeat.
                 if self.ring.is_leader:
                     self.resync_at = self._now() + self.p["resync_delay"]
                 continue

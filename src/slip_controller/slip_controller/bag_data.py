@@ -1,0 +1,521 @@
+"""Read a recorded fleet run into numpy arrays: the bag (rosbag2, MCAP), fleet.yaml and params/.
+
+Pure Python (rosbags, mcap, numpy; no rclpy), so the analysis and its tests run without ROS.
+
+A run directory, as ``scripts/fleet.py`` writes it, holds ``fleet.yaml`` (the resolved config),
+``params/<robot_i>_<node>.yaml`` (each node's ROS parameters) and ``bag/`` (rosbag2 directory).
+``load_run`` rebuilds the plan (trajectory, terrain, start phases) with
+``fleet_config.make_plan`` and reads, per robot, the topics the analysis needs:
+
+- ``ground_truth`` (nav_msgs/Odometry): true pose, body twist (u, v, omega);
+- ``slip_samples`` (slip_msgs/SlipSample): measured slip per step (seed eq. 11-16);
+- ``tracking_status`` (slip_msgs/TrackingStatus): reference, errors, predicted slip used;
+- ``slip_model`` (slip_msgs/SlipModel): the global per-patch models of every consensus round;
+- ``consensus_status`` (slip_msgs/ConsensusStatus): ring statistics (bytes, messages).
+
+Times are the message stamps (header.stamp = sim time), in seconds. Message types are decoded
+with the definitions stored in the bag when it has them (rosbags AnyReader), else with the
+slip_msgs definitions of this workspace; a bag whose recorder died before writing
+``metadata.yaml`` is read straight from its ``.mcap`` files.
+"""
+from __future__ import annotations
+
+import math
+import os
+import re
+import struct
+import time
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+from typing import Any, Callable, Iterator, Optional, Sequence
+
+import numpy as np
+import yaml
+
+from slip_controller.fleet_config import FleetPlan, make_plan, validate_config
+
+ROBOT_TOPICS = ("ground_truth", "slip_samples", "tracking_status", "slip_model", "consensus_status")
+_ROBOT_TOPIC_RE = re.compile(r"^/robot_(\d+)/([A-Za-z0-9_]+)$")
+PROGRESS_EVERY = 2.0   # wall s between progress lines
+
+Progress = Optional[Callable[[str], None]]
+
+
+# ---------------------------------------------------------------------------------------------
+# Types
+# ---------------------------------------------------------------------------------------------
+def slip_msgs_dirs() -> list[Path]:
+    """Directories that may hold slip_msgs/msg/*.msg: installed share dirs, then the source tree."""
+    out = []
+    for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
+        if prefix:
+            out.append(Path(prefix) / "share" / "slip_msgs" / "msg")
+    out.append(Path(__file__).resolve().parents[2] / "slip_msgs" / "msg")
+    return out
+
+
+@lru_cache(maxsize=1)
+def typestore():
+    """rosbags typestore of ROS 2 Jazzy plus this workspace's slip_msgs."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    for folder in slip_msgs_dirs():
+        files = sorted(folder.glob("*.msg"))
+        if files:
+            types: dict = {}
+            for f in files:
+                types.update(get_types_from_msg(f.read_text(), f"slip_msgs/msg/{f.stem}"))
+            store.register(types)
+            return store
+    raise FileNotFoundError("slip_msgs message definitions not found (looked in "
+                            + ", ".join(str(d) for d in slip_msgs_dirs()) + ")")
+
+
+def bag_path(run_dir: str | Path) -> Path:
+    """The bag of a run directory (``RUN/bag``), or ``run_dir`` itself when it is a bag."""
+    run_dir = Path(run_dir)
+    if (run_dir / "metadata.yaml").is_file() or any(run_dir.glob("*.mcap")):
+        return run_dir
+    return run_dir / "bag"
+
+
+def iter_raw(bag: str | Path, topics: Callable[[str], bool],
+             progress: Progress = None) -> Iterator[tuple[str, str, bytes, Any]]:
+    """Yield (topic, msgtype, CDR bytes, typestore that decodes them) for the topics accepted
+    by ``topics``, in log-time order (per file, for a bag without metadata.yaml)."""
+    bag = Path(bag)
+    if not bag.is_dir():
+        raise FileNotFoundError(f"no bag at {bag}")
+    ours = typestore()
+    if (bag / "metadata.yaml").is_file():
+        from rosbags.highlevel import AnyReader, AnyReaderError
+
+        try:
+            reader = AnyReader([bag], default_typestore=ours)
+            reader.open()
+        except AnyReaderError:
+            reader = None      # e.g. a type hash the bag and rosbags disagree on: decode ourselves
+        if reader is not None:
+            try:
+                conns = [c for c in reader.connections if topics(c.topic)]
+                total = sum(int(c.msgcount or 0) for c in conns)
+                store = reader.typestore
+                stores = {c.msgtype: store if c.msgtype in store.fielddefs else ours for c in conns}
+                yield from _counted(((c.topic, c.msgtype, raw, stores[c.msgtype])
+                                     for c, _, raw in reader.messages(connections=conns)),
+                                    total, bag, progress)
+            finally:
+                reader.close()
+            return
+        from rosbags.rosbag2 import Reader
+
+        with Reader(bag) as raw_reader:
+            conns = [c for c in raw_reader.connections if topics(c.topic)]
+            total = sum(int(c.msgcount or 0) for c in conns)
+            yield from _counted(((c.topic, c.msgtype, raw, ours)
+                                 for c, _, raw in raw_reader.messages(connections=conns)),
+                                total, bag, progress)
+        return
+    files = sorted(bag.glob("*.mcap"))
+    if not files:
+        raise FileNotFoundError(f"{bag} holds neither metadata.yaml nor .mcap files")
+    yield from _counted(_iter_mcap(files, topics, ours), 0, bag, progress)
+
+
+def iter_messages(bag: str | Path, topics: Callable[[str], bool],
+                  progress: Progress = None) -> Iterator[tuple[str, str, Any]]:
+    """Yield (topic, msgtype, deserialised message) for the topics accepted by ``topics``."""
+    for topic, msgtype, raw, store in iter_raw(bag, topics, progress):
+        yield topic, msgtype, store.deserialize_cdr(raw, msgtype)
+
+
+def _iter_mcap(files: list[Path], topics: Callable[[str], bool], store) -> Iterator[tuple[str, str, Any]]:
+    """Fallback without metadata.yaml: the MCAP files directly (log-time order within a file)."""
+    from mcap.exceptions import McapError
+    from mcap.reader import NonSeekingReader
+
+    for path in files:
+        with open(path, "rb") as f:
+            # Streaming reader: works on a file cut short by a crash (no summary, no index).
+            it = NonSeekingReader(f).iter_messages(log_time_order=False)
+            while True:
+                try:
+                    schema, channel, message = next(it)
+                except StopIteration:
+                    break
+                except (McapError, EOFError, ValueError):
+                    break          # truncated tail: keep what was complete
+                if schema is None or not topics(channel.topic):
+                    continue
+                yield channel.topic, schema.name, message.data, store
+
+
+# CDR primitive types: struct code and size (= alignment)
+_PRIMITIVES = {"bool": ("?", 1), "byte": ("B", 1), "char": ("B", 1), "uint8": ("B", 1), "int8": ("b", 1),
+               "uint16": ("H", 2), "int16": ("h", 2), "uint32": ("I", 4), "int32": ("i", 4),
+               "uint64": ("Q", 8), "int64": ("q", 8), "float32": ("f", 4), "float64": ("d", 8)}
+
+
+class FlatDecoder:
+    """Fast decoder of chosen leaf fields of a CDR (little-endian) message.
+
+    Full deserialisation builds every nested object and covariance array (~0.1-0.5 ms per
+    Odometry); the analysis needs a few numbers of ~10^5 messages. The decoder walks the type's
+    field definitions once and turns them into a list of reads and skips, valid for types made of
+    primitives, strings, nested messages and fixed arrays of primitives up to the last wanted
+    field. ``decode(raw)`` returns the wanted fields in the order asked, or None when the bytes
+    are not little-endian CDR (the caller then deserialises fully). Build with ``compile``,
+    which returns None for a type it cannot walk.
+    """
+
+    def __init__(self, ops: list[tuple]) -> None:
+        self.ops = ops
+        self.size = sum(1 for op in ops if op[0] == "val" and op[3] is not None)
+
+    @classmethod
+    def compile(cls, store, msgtype: str, wanted: Sequence[str]) -> Optional["FlatDecoder"]:
+        want = {w: i for i, w in enumerate(wanted)}
+        ops: list[tuple] = []
+        found: set[str] = set()
+
+        def walk(typename: str, prefix: str) -> bool:
+            if typename not in store.fielddefs:
+                return False
+            for fname, (node, desc) in store.fielddefs[typename][1]:
+                if len(found) == len(want):
+                    return True
+                path = f"{prefix}{fname}"
+                kind = getattr(node, "name", str(node))
+                if kind == "BASE":
+                    base = desc[0]
+                    if base == "string":
+                        ops.append(("str",))
+                        if path in want:
+                            return False            # strings are only skipped
+                    elif base in _PRIMITIVES:
+                        code, size = _PRIMITIVES[base]
+                        ops.append(("val", struct.Struct("<" + code), size, want.get(path)))
+                        if path in want:
+                            found.add(path)
+                    else:
+                        return False
+                elif kind == "NAME":
+                    if not walk(desc, path + "."):
+                        return False
+                elif kind == "ARRAY":
+                    (sub_node, sub_desc), count = desc
+                    if getattr(sub_node, "name", "") != "BASE" or sub_desc[0] not in _PRIMITIVES:
+                        return False
+                    ops.append(("skip", _PRIMITIVES[sub_desc[0]][1], int(count)))
+                else:
+                    return False                    # sequences: variable layout, not needed
+            return True
+
+        try:
+            ok = walk(msgtype, "") and len(found) == len(want)
+        except (KeyError, TypeError, ValueError):
+            ok = False
+        return cls(ops) if ok else None
+
+    def decode(self, raw: bytes) -> Optional[list]:
+        if len(raw) < 4 or raw[1] != 1:             # encapsulation: CDR_LE is 0x00 0x01
+            return None
+        out: list = [None] * self.size
+        pos = 0                                     # offset in the payload, after the 4-byte header
+        base = 4
+        for op in self.ops:
+            if op[0] == "val":
+                _, st, size, idx = op
+                pos = (pos + size - 1) & ~(size - 1)
+                if idx is not None:
+                    out[idx] = st.unpack_from(raw, base + pos)[0]
+                pos += size
+            elif op[0] == "str":
+                pos = (pos + 3) & ~3
+                (n,) = _U32.unpack_from(raw, base + pos)
+                pos += 4 + n
+            else:
+                _, size, count = op
+                pos = (pos + size - 1) & ~(size - 1)
+                pos += size * count
+        if base + pos > len(raw):
+            return None
+        return out
+
+
+_U32 = struct.Struct("<I")
+
+
+def _counted(it: Iterator, total: int, bag: Path, progress: Progress) -> Iterator:
+    last = time.monotonic()
+    n = 0
+    for item in it:
+        n += 1
+        if progress is not None and time.monotonic() - last > PROGRESS_EVERY:
+            last = time.monotonic()
+            of = f"/{total} ({100.0 * n / total:.0f} %)" if total else ""
+            progress(f"  reading {bag}: {n}{of} messages")
+        yield item
+    if progress is not None:
+        progress(f"  read {bag}: {n} messages")
+
+
+# ---------------------------------------------------------------------------------------------
+# Per-robot data
+# ---------------------------------------------------------------------------------------------
+def stamp_s(stamp) -> float:
+    return int(stamp.sec) + int(stamp.nanosec) * 1e-9
+
+
+def yaw_of(q) -> float:
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+class _Columns:
+    """Rows appended as tuples, turned into sorted-by-time numpy columns at the end."""
+
+    def __init__(self, names: tuple[str, ...]) -> None:
+        self.names = names
+        self.rows: list[tuple] = []
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        if not self.rows:
+            return {n: np.zeros(0) for n in self.names}
+        cols = [np.asarray(c) for c in zip(*self.rows)]
+        order = np.argsort(cols[0], kind="stable")
+        return {n: c[order] for n, c in zip(self.names, cols)}
+
+
+TRUTH_FIELDS = ("t", "x", "y", "theta", "u", "v", "omega")
+SAMPLE_FIELDS = ("t", "wheel_l", "wheel_r", "beta_l", "beta_r", "alpha", "patch", "accepted")
+STATUS_FIELDS = ("t", "lap", "x_desired", "y_desired", "theta_desired", "error_xy", "error_theta",
+                 "beta_l", "beta_r", "alpha", "wheel_l_command", "wheel_r_command", "model_round")
+CONSENSUS_FIELDS = ("t", "round", "irls_iteration", "rounds_completed", "messages_sent",
+                    "messages_received", "bytes_sent", "bytes_received", "retransmissions",
+                    "round_wall_time")
+
+
+@dataclass
+class ModelPatch:
+    """One patch of a recorded SlipModel: theta (3, p) in block order beta_l, beta_r, alpha."""
+
+    patch: int
+    valid: bool
+    theta: np.ndarray
+    num_samples: int
+    input_min: np.ndarray
+    input_max: np.ndarray
+
+
+@dataclass
+class ModelMessage:
+    """A recorded global slip model (slip_msgs/SlipModel) of one robot's consensus node."""
+
+    t: float
+    robot: int
+    round: int
+    update: int
+    irls_iteration: int
+    feature_set: str
+    degree: int
+    input_offset: tuple[float, float]
+    input_scale: tuple[float, float]
+    contributors: tuple[int, ...]
+    skipped: tuple[int, ...]
+    patches: dict[int, ModelPatch]
+
+    def feature_map(self):
+        """The message's features as slip_estimator.features.FeatureMap (ValueError if malformed)."""
+        from slip_estimator.features import FeatureMap
+
+        return FeatureMap(self.feature_set, int(self.degree), self.input_offset, self.input_scale)
+
+
+@dataclass
+class RobotData:
+    robot: int
+    truth: dict[str, np.ndarray]
+    samples: dict[str, np.ndarray]
+    status: dict[str, np.ndarray]
+    consensus: dict[str, np.ndarray]
+    models: list[ModelMessage] = field(default_factory=list)
+
+
+def _model_message(robot: int, msg) -> ModelMessage:
+    patches = {}
+    for m in msg.patches:
+        coeff = np.asarray(m.coefficients, dtype=float)
+        p = int(m.num_features)
+        theta = coeff.reshape(3, p) if p > 0 and coeff.size == 3 * p else coeff
+        patches[int(m.patch)] = ModelPatch(int(m.patch), bool(m.valid), theta, int(m.num_samples),
+                                           np.asarray(m.input_min, dtype=float),
+                                           np.asarray(m.input_max, dtype=float))
+    return ModelMessage(stamp_s(msg.header.stamp), int(msg.robot), int(msg.round), int(msg.update),
+                        int(msg.irls_iteration), str(msg.feature_set), int(msg.degree),
+                        tuple(float(v) for v in msg.input_offset),
+                        tuple(float(v) for v in msg.input_scale),
+                        tuple(int(c) for c in msg.contributors), tuple(int(s) for s in msg.skipped),
+                        patches)
+
+
+# Leaf fields read from the high-rate topics (FlatDecoder, or attribute access after full decoding)
+_STAMP = ("header.stamp.sec", "header.stamp.nanosec")
+_FIELDS = {
+    "ground_truth": _STAMP + ("pose.pose.position.x", "pose.pose.position.y", "pose.pose.orientation.x",
+                              "pose.pose.orientation.y", "pose.pose.orientation.z", "pose.pose.orientation.w",
+                              "twist.twist.linear.x", "twist.twist.linear.y", "twist.twist.angular.z"),
+    "slip_samples": _STAMP + ("wheel_l", "wheel_r", "beta_l", "beta_r", "alpha", "patch", "accepted"),
+    "tracking_status": _STAMP + ("lap", "x_desired", "y_desired", "theta_desired", "error_xy", "error_theta",
+                                 "beta_l_compensation", "beta_r_compensation", "alpha_compensation",
+                                 "wheel_l_command", "wheel_r_command", "model_round"),
+}
+
+
+def _truth_row(v: list) -> tuple:
+    qx, qy, qz, qw = v[4:8]
+    yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+    return (int(v[0]) + int(v[1]) * 1e-9, v[2], v[3], yaw, v[8], v[9], v[10])
+
+
+def _sample_row(v: list) -> tuple:
+    return (int(v[0]) + int(v[1]) * 1e-9, *v[2:7], int(v[7]), bool(v[8]))
+
+
+def _status_row(v: list) -> tuple:
+    return (int(v[0]) + int(v[1]) * 1e-9, int(v[2]), *v[3:13], int(v[13]))
+
+
+_ROWS = {"ground_truth": ("truth", _truth_row), "slip_samples": ("samples", _sample_row),
+         "tracking_status": ("status", _status_row)}
+
+
+def read_bag(bag: str | Path, robots: Optional[list[int]] = None,
+             progress: Progress = None) -> tuple[dict[int, RobotData], dict[str, int]]:
+    """Read the per-robot analysis topics of a bag. Returns ({robot: RobotData}, {topic: count})."""
+    from operator import attrgetter
+
+    wanted_robots = None if robots is None else set(int(r) for r in robots)
+
+    def wanted(topic: str) -> bool:
+        m = _ROBOT_TOPIC_RE.match(topic)
+        return bool(m) and m.group(2) in ROBOT_TOPICS and (wanted_robots is None or int(m.group(1)) in wanted_robots)
+
+    cols: dict[int, dict[str, _Columns]] = {}
+    models: dict[int, list[ModelMessage]] = {}
+    counts: dict[str, int] = {}
+    decoders: dict[tuple[int, str], Optional[FlatDecoder]] = {}
+    getters = {name: attrgetter(*fields) for name, fields in _FIELDS.items()}
+
+    def of(robot: int) -> dict[str, _Columns]:
+        if robot not in cols:
+            cols[robot] = {"truth": _Columns(TRUTH_FIELDS), "samples": _Columns(SAMPLE_FIELDS),
+                           "status": _Columns(STATUS_FIELDS), "consensus": _Columns(CONSENSUS_FIELDS)}
+            models[robot] = []
+        return cols[robot]
+
+    for topic, msgtype, raw, store in iter_raw(bag, wanted, progress):
+        counts[topic] = counts.get(topic, 0) + 1
+        m = _ROBOT_TOPIC_RE.match(topic)
+        robot, name = int(m.group(1)), m.group(2)
+        c = of(robot)
+        if name in _ROWS:
+            key = (id(store), msgtype)
+            if key not in decoders:
+                decoders[key] = FlatDecoder.compile(store, msgtype, _FIELDS[name])
+            dec = decoders[key]
+            values = dec.decode(raw) if dec is not None else None
+            if values is None:
+                values = list(getters[name](store.deserialize_cdr(raw, msgtype)))
+            table, row = _ROWS[name]
+            c[table].rows.append(row(values))
+            continue
+        msg = store.deserialize_cdr(raw, msgtype)
+        if name == "consensus_status":
+            c["consensus"].rows.append((stamp_s(msg.header.stamp), int(msg.round), int(msg.irls_iteration),
+                                        int(msg.rounds_completed), int(msg.messages_sent),
+                                        int(msg.messages_received), int(msg.bytes_sent),
+                                        int(msg.bytes_received), int(msg.retransmissions),
+                                        float(msg.round_wall_time)))
+        elif name == "slip_model":
+            models[robot].append(_model_message(robot, msg))
+    out = {}
+    for robot in sorted(cols):
+        c = cols[robot]
+        out[robot] = RobotData(robot, c["truth"].arrays(), c["samples"].arrays(), c["status"].arrays(),
+                               c["consensus"].arrays(), sorted(models[robot], key=lambda m: (m.t, m.round)))
+    return out, counts
+
+
+# ---------------------------------------------------------------------------------------------
+# Run directory
+# ---------------------------------------------------------------------------------------------
+def read_params(run_dir: str | Path) -> dict[str, dict[str, Any]]:
+    """params/*.yaml as {file stem (e.g. "robot_0_controller"): ros__parameters}."""
+    out = {}
+    folder = Path(run_dir) / "params"
+    for f in sorted(folder.glob("*.yaml")):
+        data = yaml.safe_load(f.read_text()) or {}
+        for _, node in data.items():
+            if isinstance(node, dict) and "ros__parameters" in node:
+                out[f.stem] = dict(node["ros__parameters"])
+    return out
+
+
+@dataclass
+class RunData:
+    run_dir: Path
+    config: dict[str, Any]
+    plan: FleetPlan
+    phases: np.ndarray
+    params: dict[str, dict[str, Any]]
+    robots: dict[int, RobotData]
+    topic_counts: dict[str, int]
+    summary: dict[str, Any]
+
+    @property
+    def strategy(self) -> str:
+        return str(self.config.get("strategy", "?"))
+
+    @property
+    def laps(self) -> int:
+        return int(math.ceil(float(self.config["laps"]) - 1e-9))
+
+    def robot_params(self, robot: int, kind: str) -> dict[str, Any]:
+        return self.params.get(f"robot_{robot}_{kind}", {})
+
+    def estimator_param(self, name: str, default: Any, robot: int = 0) -> Any:
+        est = self.robot_params(robot, "estimator")
+        if name in est:
+            return est[name]
+        return self.config.get("estimator", {}).get(name, default)
+
+
+def load_run(run_dir: str | Path, progress: Progress = None, read: bool = True) -> RunData:
+    """A run directory's config, plan, parameters and (``read``) bag data."""
+    run_dir = Path(run_dir)
+    cfg_path = run_dir / "fleet.yaml"
+    if not cfg_path.is_file():
+        raise FileNotFoundError(f"{run_dir} is not a fleet run directory (no fleet.yaml)")
+    config = yaml.safe_load(cfg_path.read_text()) or {}
+    try:
+        validate_config(config)
+    except ValueError as exc:
+        raise ValueError(f"{cfg_path}: {exc}") from None
+    plan = make_plan(config)
+    params = read_params(run_dir)
+    phases = np.array(plan.phases, dtype=float)
+    for r in plan.robots:                       # the phases the controllers really used
+        ph = params.get(f"robot_{r}_controller", {}).get("phase")
+        if ph is not None:
+            phases[r] = float(ph)
+    robots, counts = ({}, {})
+    if read:
+        robots, counts = read_bag(bag_path(run_dir), plan.robots, progress)
+    summary = {}
+    if (run_dir / "run.json").is_file():
+        import json
+
+        summary = json.loads((run_dir / "run.json").read_text())
+    return RunData(run_dir, config, plan, phases, params, robots, counts, summary)
