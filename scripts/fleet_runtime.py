@@ -118,7 +118,13 @@ class FleetRun:
 
     # ---- stop -------------------------------------------------------------------------------
     def stop(self) -> None:
-        alive = [p for p in self.processes if p.popen.poll() is None]
+        # The recorder first, while every publisher is still up, so it drains what is in flight
+        # (e.g. the world's last "finished" event); it closes its bag within a few seconds.
+        self._stop([p for p in self.processes if p.kind == "recorder"])
+        self._stop(self.processes)
+
+    def _stop(self, processes: list[NodeProcess]) -> None:
+        alive = [p for p in processes if p.popen.poll() is None]
         for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
             for p in alive:
                 try:
@@ -131,7 +137,7 @@ class FleetRun:
             alive = [p for p in alive if p.popen.poll() is None]
             if not alive:
                 break
-        for p in self.processes:
+        for p in processes:
             p.popen.wait()
 
     # ---- run --------------------------------------------------------------------------------

@@ -27,6 +27,7 @@ setup(
         "console_scripts": [
             "world = slip_sim.world_node:main",
             "simulator = slip_sim.simulator_node:main",
+            "recorder = slip_sim.recorder_node:main",
         ],
     },
 )
