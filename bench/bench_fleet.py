@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import subprocess
 import sys
 import tempfile
@@ -22,11 +21,9 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def main() -> int:
-    if os.environ.get("SLIP_FLEET_ENV") != str(ROOT):
-        subprocess.run([str(ROOT / "scripts" / "setup.sh")], check=True)
-        os.environ["SLIP_FLEET_ENV"] = str(ROOT)
-        os.execvp("bash", ["bash", "-c", 'source "$0/scripts/env.sh" && exec python "$0/bench/bench_fleet.py" "$@"',
-                           str(ROOT), *sys.argv[1:]])
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from project_env import enter_environment
+    enter_environment(__file__)
     ap = argparse.ArgumentParser()
     ap.add_argument("--laps", type=float, default=0.3)
     ap.add_argument("--robots", type=int, nargs="+", default=[1, 3, 5])

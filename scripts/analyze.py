@@ -23,20 +23,11 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-
-def _enter_environment() -> None:
-    """Set up (when missing or stale) and re-exec inside scripts/env.sh, once."""
-    if os.environ.get("SLIP_FLEET_ENV") == str(ROOT):
-        return
-    if subprocess.run([str(ROOT / "scripts" / "setup.sh")]).returncode != 0:
-        sys.exit(1)
-    os.environ["SLIP_FLEET_ENV"] = str(ROOT)
-    os.execvp("bash", ["bash", "-c", 'source "$0/scripts/env.sh" && exec python "$0/scripts/analyze.py" "$@"',
-                       str(ROOT), *sys.argv[1:]])
-
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from project_env import enter_environment  # noqa: E402  (stdlib only)
 
 if __name__ == "__main__":
-    _enter_environment()
+    enter_environment(__file__)
 
 # ---- from here on we run inside the project environment -------------------------------------------
 import argparse  # noqa: E402
