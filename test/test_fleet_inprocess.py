@@ -1,5 +1,5 @@
 """The whole fleet in one process (scripts/fleet_inprocess.py): graph, lockstep, a model update
-that equals the centralised fit on the pooled samples, and determinism for a seed."""
+that equals the centralised fit on the pooled samples, and determinism for a seed (bit-identical tracking status fields)."""
 from __future__ import annotations
 
 import json
@@ -14,7 +14,6 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts"))
 
 from fleet_inprocess import InProcessFleet  # noqa: E402
-from rclpy.serialization import serialize_message  # noqa: E402
 from slip_controller.fleet_config import load_config, make_plan  # noqa: E402
 from slip_estimator.fleet_irls import centralised_fleet_irls  # noqa: E402
 from slip_msgs.msg import SlipModel, TrackingStatus  # noqa: E402
@@ -33,6 +32,20 @@ def short_plan(laps: float = 1.3, seed: int = 5, rounds: int = 3):
                              "trajectory.start_gap": [3.0, 4.0],
                              "estimator.irls_rounds": rounds})
     return make_plan(cfg)
+
+
+def _canonical(msg) -> tuple:
+    """Every field, floats as their exact hex: CDR bytes are not comparable (padding is not zeroed)."""
+    out = []
+    for name in msg.get_fields_and_field_types():
+        v = getattr(msg, name)
+        if hasattr(v, "get_fields_and_field_types"):
+            out.append(_canonical(v))
+        elif isinstance(v, float):
+            out.append(v.hex())
+        else:
+            out.append(repr(v))
+    return tuple(out)
 
 
 def _record(fleet, topic_type, name):
@@ -119,7 +132,7 @@ def test_short_run_model_update_equals_centralised_fit(ros_context):
 
 
 @pytest.mark.slow
-def test_same_seed_gives_byte_identical_tracking_status(ros_context):
+def test_same_seed_gives_bit_identical_tracking_status(ros_context):
     def run():
         from rclpy.context import Context
         import rclpy
@@ -130,9 +143,17 @@ def test_same_seed_gives_byte_identical_tracking_status(ros_context):
                 status = _record(fleet, TrackingStatus, "tracking_status")
                 assert fleet.run_until(lambda: fleet.world.finished, 600)
                 fleet.spin_for(0.5)
-                return {r: b"".join(serialize_message(m) for m in v) for r, v in status.items()}
+                # keyed by stamp: this test's own subscriptions may match a few steps late
+                return {r: {(m.header.stamp.sec, m.header.stamp.nanosec): _canonical(m) for m in v}
+                        for r, v in status.items()}
         finally:
             ctx.try_shutdown()
     a, b = run(), run()
-    assert all(len(v) > 1000 for v in a.values())
-    assert a == b
+    for r in a:
+        common = set(a[r]) & set(b[r])
+        assert len(common) > 300 and len(common) > 0.9 * max(len(a[r]), len(b[r])), (len(a[r]), len(b[r]))
+        differing = [k for k in sorted(common) if a[r][k] != b[r][k]]
+        if differing:
+            k = differing[0]
+            raise AssertionError(f"robot {r}: {len(differing)} of {len(common)} status messages differ; "
+                                 f"first at {k}: {a[r][k]} != {b[r][k]}")

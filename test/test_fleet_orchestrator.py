@@ -49,7 +49,14 @@ def test_short_irls_run_end_to_end(tmp_path):
             time.sleep(0.5)
         running = _children_of(out)
         assert len(running) == 1 + 2 * 4, running
-        topics = _topics(dict(os.environ))
+        wanted = ["/clock", "/lockstep/ack", "/world/terrain_markers", "/world/reference_path"] + \
+                 [f"/robot_{r}/{n}" for r in (0, 1) for n in
+                  ("encoders", "gps", "imu", "ground_truth", "wheel_cmd", "tracking_status",
+                   "slip_model", "local_information", "ring_inbox", "slip_samples")]
+        for _ in range(10):     # nodes create their topics a few seconds after their process starts
+            topics = _topics(dict(os.environ))
+            if set(wanted) <= topics:
+                break
         for t in ["/clock", "/lockstep/ack", "/world/terrain_markers", "/world/reference_path"] + \
                  [f"/robot_{r}/{n}" for r in (0, 1) for n in
                   ("encoders", "gps", "imu", "ground_truth", "wheel_cmd", "tracking_status",
