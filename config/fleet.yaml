@@ -8,6 +8,9 @@ strategy: irls            # none | exponential | irls
 control_period: 0.02      # s, lockstep step (controller rate 50 Hz, physics sub-stepped inside)
 physics_dt: 0.01          # s
 realtime: false           # true: pace the clock to the wall clock instead of lockstep
+world:
+  step_timeout: null      # wall s a silent node may take before the world goes on without it
+                          # (null: estimator.update_timeout + 15)
 trajectory:
   lap_time: 50.0          # s, t_tot
   ramp_time: 5.0          # s, start-up ramp from rest

@@ -76,6 +76,7 @@ class ControllerNode(Node):
                     f"{self.get_fully_qualified_name()}: parameter 'exponential_constants': {exc}") from exc
             self.predictor = ExponentialPredictor(self.terrain, table)
         self.model_round = 0
+        self.patch_models: dict = {}   # patch -> PatchModel of the predictor in use
         self.rejected: dict[str, int] = {}
         self.last_command = (0.0, 0.0)
         self.gps: OrderedDict[int, Odometry] = OrderedDict()
@@ -114,6 +115,9 @@ class ControllerNode(Node):
 
     def _pair(self, buf: OrderedDict, t_ns: int, msg) -> None:
         self.readiness.stop()
+        if t_ns < 0:   # the reference is defined from t = 0 on
+            self._reject("stamp", f"negative sensor stamp {t_ns * 1e-9:.3f} s")
+            return
         buf[t_ns] = msg
         while len(buf) > MAX_PENDING:
             buf.popitem(last=False)
@@ -180,7 +184,10 @@ class ControllerNode(Node):
     def _on_model(self, msg: SlipModel) -> None:
         try:
             models = msg_to_patch_models(msg)
-            predictor = LearnedPredictor(self.terrain, models)
+            # A patch the new model lacks or marks not valid (too few samples, ill-conditioned)
+            # keeps the model this controller already holds for it.
+            merged = {**self.patch_models, **models}
+            predictor = LearnedPredictor(self.terrain, merged)
         except ValueError as exc:
             self._reject("slip_model", f"round {msg.round}: {exc}")
             return
@@ -188,9 +195,12 @@ class ControllerNode(Node):
             self._reject("stale_model", f"round {msg.round} older than {self.model_round}")
             return
         self.predictor = predictor
+        self.patch_models = merged
         self.model_round = int(msg.round)
+        kept = sorted(set(merged) - set(models))
         self.get_logger().info(f"adopted slip model of round {msg.round} (iteration {msg.irls_iteration}, "
-                               f"{len(models)} patches, contributors {list(msg.contributors)})")
+                               f"{len(models)} patches" + (f", kept previous for {kept}" if kept else "")
+                               + f", contributors {list(msg.contributors)})")
         self.model_ack_pub.publish(StepAck(kind=StepAck.MODEL, stamp=msg.header.stamp, robot=self.robot,
                                            node="controller", model_round=int(msg.round)))
 

@@ -109,7 +109,9 @@ def world_parameters(plan: FleetPlan, *, extra_ready: list[str] | None = None,
         "step_ackers": step_ackers or ["simulator", "estimator"],
         "ready_nodes": ready_nodes or list(NODE_KINDS),
         "extra_ready": extra_ready or [""],
-        "step_timeout": float(est.get("update_timeout", 20.0)) + 15.0,
+        # a silent node is declared dead after this; by default longer than an update may take
+        "step_timeout": float((cfg.get("world") or {}).get("step_timeout")
+                              or float(est.get("update_timeout", 20.0)) + 15.0),
         "reference_path": [float(v) for v in np.asarray(path)[:, :2].ravel()],
         **_terrain_params(plan.terrain),
     }

@@ -45,6 +45,10 @@ from slip_estimator.msg_conversions import (local_information_to_msg, msg_to_pat
 from slip_estimator.slip_map import REJECT_REASONS, SlipMap
 
 MAX_PENDING = 64
+# A sensor stamp further ahead of this node's clock is malformed: it would start an update early
+# and move the update schedule. Lockstep stamps lead the clock by a step; in realtime a starved
+# node's clock queue (100 ticks) can lag its newest sensors by about 2 s.
+MAX_STAMP_LEAD_NS = 5_000_000_000
 
 
 def _yaw(q) -> float:
@@ -142,6 +146,9 @@ class EstimatorNode(Node):
     def _on_sensor(self, buf: OrderedDict, msg) -> None:
         self.readiness.stop()
         t_ns = to_ns(msg.header.stamp)
+        if t_ns < 0 or t_ns > self.get_clock().now().nanoseconds + MAX_STAMP_LEAD_NS:
+            self._reject_input("stamp", f"sensor stamp {t_ns * 1e-9:.3f} s is negative or ahead of the clock")
+            return
         buf[t_ns] = msg
         while len(buf) > MAX_PENDING:
             buf.popitem(last=False)

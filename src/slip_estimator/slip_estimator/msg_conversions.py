@@ -59,7 +59,12 @@ def local_information_to_msg(info: LocalInformation, features: FeatureMap,
     return msg
 
 
+MAX_DEGREE = 6   # the estimator's 'degree' range; p grows as degree^2, so bound it before use
+
+
 def msg_to_features(msg) -> FeatureMap:
+    if not 1 <= int(msg.degree) <= MAX_DEGREE:
+        raise ValueError(f"degree {msg.degree} outside 1..{MAX_DEGREE}")
     return FeatureMap(msg.feature_set, int(msg.degree), tuple(msg.input_offset), tuple(msg.input_scale))
 
 

@@ -1,0 +1,212 @@
+#!/usr/bin/env python3
+"""Soak: a long run with memory and buffer sizes sampled every lap (issue 7). Prints, asserts nothing.
+
+    ./bench/soak.py                          # in-process: 2 robots, 20 laps of the 20 s circle
+    ./bench/soak.py --laps 5 --tracemalloc   # + Python allocations per package (slower)
+    ./bench/soak.py --fleet --laps 20        # scripts/fleet.py, resident memory of every node process
+
+In-process (scripts/fleet_inprocess.py, one executor): every lap it prints the process's resident
+memory (VmRSS), optionally tracemalloc's live Python allocations grouped by package, and the
+sizes of every buffer that could grow: samples held by each SlipMap (bounded by
+max_samples_per_patch), the estimator's and controller's unmatched-sensor buffers, the ring
+protocol's round and pending-send tables, the consensus node's finished keys, the controller's
+path, the monitor's pending poses. "Backlog" is the lockstep steps the world has published minus
+the tracking_status messages a probe has received: a topic falling behind would make it grow.
+
+--fleet runs the real orchestrator on the same loop (one OS process per node) and prints VmRSS
+of every node process at the end of each lap ("lap N done" lines of fleet.py).
+
+Flat memory means: after the buffers fill (the first laps), the figures stop growing.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+CIRCLE = [[round(1.5 * math.cos(2 * math.pi * k / 8), 4), round(1.5 * math.sin(2 * math.pi * k / 8), 4)]
+          for k in range(8)]
+
+
+def vm_rss_kb(pid: int | str = "self") -> int:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1])
+    return 0
+
+
+def config_overrides(args) -> dict:
+    return {"robots": args.robots, "laps": args.laps, "seed": args.seed, "strategy": "irls",
+            "trajectory.via_points": CIRCLE, "trajectory.lap_time": args.lap_time,
+            "trajectory.start_gap": [4.0, 6.0], "estimator.irls_rounds": args.irls_rounds}
+
+
+# ---- in-process ---------------------------------------------------------------------------------
+def buffer_sizes(fleet) -> dict[str, int]:
+    """Largest value over robots of every growable structure."""
+    out: dict[str, int] = {}
+
+    def put(name: str, value: int) -> None:
+        out[name] = max(out.get(name, 0), int(value))
+    for (robot, kind), node in fleet.nodes.items():
+        if kind == "estimator":
+            put("slip_map samples", node.slip_map.buffer_sizes.sum())
+            put("estimator sensor buffers", len(node.enc) + len(node.gps) + len(node.imu))
+        elif kind == "controller":
+            put("controller sensor buffers", len(node.gps) + len(node.imu))
+            put("controller path poses", len(node.path.poses))
+            put("controller patch models", len(node.patch_models))
+        elif kind == "consensus":
+            put("ring rounds", len(node.ring._rounds))
+            put("ring pending sends", len(node.ring._pending))
+            put("ring results queued", len(node.ring._results))
+            put("consensus done keys", len(node.done_keys))
+    if fleet.monitor is not None:
+        put("monitor pending poses", sum(len(v) for v in fleet.monitor._poses.values()))
+    return out
+
+
+def python_allocations() -> dict[str, float]:
+    """Live Python allocations (MB) grouped by package (tracemalloc)."""
+    import tracemalloc
+    groups: dict[str, float] = {}
+    for stat in tracemalloc.take_snapshot().statistics("filename"):
+        name = stat.traceback[0].filename
+        m = re.search(r"(slip_\w+|rclpy|numpy|scipy)", name)
+        key = m.group(1) if m else "other"
+        groups[key] = groups.get(key, 0.0) + stat.size / 1e6
+    return groups
+
+
+def run_inprocess(args) -> int:
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from fleet_inprocess import InProcessFleet
+    from slip_controller.fleet_config import load_config, make_plan
+    from slip_msgs.msg import ConsensusStatus, TrackingStatus
+
+    if args.tracemalloc:
+        import tracemalloc
+        tracemalloc.start()
+    plan = make_plan(load_config(None, config_overrides(args)))
+    overrides = {"estimator": {"max_samples_per_patch": args.max_samples}}
+    print(f"soak (in-process): {args.robots} robots, {args.laps} laps of {args.lap_time} s "
+          f"({plan.duration:.0f} s sim), max_samples_per_patch {args.max_samples}, "
+          f"{args.irls_rounds} IRLS rounds per update", flush=True)
+    with InProcessFleet(plan, robot_overrides=overrides) as fleet:
+        received = {r: 0 for r in plan.robots}
+        status: dict[int, ConsensusStatus] = {}
+        for r in plan.robots:
+            fleet.world.create_subscription(TrackingStatus, f"/robot_{r}/tracking_status",
+                                            lambda m, r=r: received.__setitem__(r, received[r] + 1), 1000)
+            fleet.world.create_subscription(ConsensusStatus, f"/robot_{r}/consensus_status",
+                                            lambda m, r=r: status.__setitem__(r, m), 100)
+        if not fleet.run_until(lambda: fleet.world.started, 300):
+            print("the fleet never became READY")
+            return 1
+        rows = []
+        wall0 = time.monotonic()
+        lap_wall = wall0
+        lap = 0
+        lap_ns = int(args.lap_time * 1e9)
+        while not fleet.world.finished:
+            fleet.executor.spin_once(timeout_sec=0.05)
+            if fleet.world.now_ns < (lap + 1) * lap_ns and not fleet.world.finished:
+                continue
+            lap += 1
+            now = time.monotonic()
+            row = {"lap": lap, "sim_s": fleet.sim_time, "wall_s": now - lap_wall,
+                   "rss_mb": vm_rss_kb() / 1024.0,
+                   "backlog": max(fleet.world.steps + 1 - received[r] for r in plan.robots),
+                   **buffer_sizes(fleet)}
+            if status:
+                row["ring rounds completed"] = min(int(s.rounds_completed) for s in status.values())
+                row["retransmissions"] = sum(int(s.retransmissions) for s in status.values())
+            if args.tracemalloc:
+                row["python_mb"] = python_allocations()
+            lap_wall = now
+            rows.append(row)
+            extra = {k: v for k, v in row.items() if k not in ("lap", "sim_s", "wall_s", "rss_mb", "python_mb")}
+            print(f"lap {lap:3d}: t = {row['sim_s']:6.1f} s, wall {row['wall_s']:6.1f} s, RSS {row['rss_mb']:7.1f} MB"
+                  + (f", python {sum(row['python_mb'].values()):6.1f} MB "
+                     + str({k: round(v, 1) for k, v in sorted(row['python_mb'].items())}) if args.tracemalloc else "")
+                  + f", {extra}", flush=True)
+    summarise(rows, "rss_mb")
+    return 0
+
+
+def summarise(rows: list[dict], key: str) -> None:
+    if len(rows) < 3:
+        return
+    later = rows[2:]            # the buffers fill during the first laps
+    first, last = later[0][key], later[-1][key]
+    slope = (last - first) / max(len(later) - 1, 1)
+    print(f"\n{key} from lap {later[0]['lap']} to lap {later[-1]['lap']}: {first:.1f} -> {last:.1f} MB "
+          f"({slope:+.2f} MB per lap); peak {max(r[key] for r in rows):.1f} MB")
+
+
+# ---- multi-process ------------------------------------------------------------------------------
+def node_processes(out: Path) -> dict[str, int]:
+    res = subprocess.run(["pgrep", "-af", str(out / "params")], capture_output=True, text=True)
+    procs = {}
+    for line in res.stdout.splitlines():
+        pid, cmd = line.split(" ", 1)
+        m = re.search(r"params/(\S+)\.yaml", cmd)
+        if m and "pgrep" not in cmd:
+            procs[m.group(1)] = int(pid)
+    return procs
+
+
+def run_fleet(args) -> int:
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "run"
+        cmd = [str(ROOT / "scripts" / "fleet.py"), "--out", str(out), "--no-record", "--quiet"]
+        for key, value in config_overrides(args).items():
+            cmd += ["--set", f"{key}={value}"]
+        print(f"soak (multi-process): {' '.join(cmd[1:])}", flush=True)
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        table: list[dict] = []
+        for line in proc.stdout:
+            m = re.match(r"\s*lap (\d+) done", line)
+            if not m:
+                if "died" in line or "error" in line.lower():
+                    print(line.rstrip())
+                continue
+            rss = {name: vm_rss_kb(pid) / 1024.0 for name, pid in node_processes(out).items()}
+            table.append({"lap": int(m.group(1)), "rss_mb": sum(rss.values()), **rss})
+            worst = max(rss, key=rss.get) if rss else "-"
+            print(f"lap {m.group(1):>3}: total RSS {sum(rss.values()):7.1f} MB over {len(rss)} processes; "
+                  f"largest {worst} {rss.get(worst, 0):.1f} MB; "
+                  + ", ".join(f"{k} {v:.0f}" for k, v in sorted(rss.items())), flush=True)
+        proc.wait()
+        summarise(table, "rss_mb")
+        return proc.returncode
+
+
+def main() -> int:
+    if os.environ.get("SLIP_FLEET_ENV") != str(ROOT):
+        subprocess.run([str(ROOT / "scripts" / "setup.sh")], check=True)
+        os.environ["SLIP_FLEET_ENV"] = str(ROOT)
+        os.execvp("bash", ["bash", "-c", 'source "$0/scripts/env.sh" && exec python "$0/bench/soak.py" "$@"',
+                           str(ROOT), *sys.argv[1:]])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--laps", type=float, default=20)
+    ap.add_argument("--robots", type=int, default=2)
+    ap.add_argument("--lap-time", type=float, default=20.0, help="s per lap of the circle")
+    ap.add_argument("--seed", type=int, default=5)
+    ap.add_argument("--irls-rounds", type=int, default=2)
+    ap.add_argument("--max-samples", type=int, default=500, help="max_samples_per_patch (in-process only)")
+    ap.add_argument("--tracemalloc", action="store_true", help="also Python allocations per package (slower)")
+    ap.add_argument("--fleet", action="store_true", help="run scripts/fleet.py (one process per node)")
+    args = ap.parse_args()
+    return run_fleet(args) if args.fleet else run_inprocess(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
