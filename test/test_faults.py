@@ -4,8 +4,9 @@ subscribed topic, ill-conditioned or empty patches, Ctrl-C while recording, boun
 
 In-process runs use scripts/fleet_inprocess.py on the small ellipse of test_fleet_inprocess (18 s
 laps, quadratic features: patch fits are well conditioned early) with early, frequent updates;
-multi-process runs start scripts/fleet.py on the small circle of test_fleet_orchestrator. Expected values come from the inputs (independent least squares, the
-number of lockstep steps), never from the code's own output."""
+multi-process runs start scripts/fleet.py on the small circle of test_fleet_orchestrator.
+Expected values come from the inputs (independent least squares, the number of lockstep steps),
+never from the code's own output."""
 from __future__ import annotations
 
 import json
@@ -213,8 +214,8 @@ def test_whole_robot_dies_in_a_multiprocess_run(tmp_path, keep_going):
 # 3. ring token loss and duplication
 # ------------------------------------------------------------------------------------------------
 def test_rounds_complete_under_token_loss_and_duplication(ros_context, executor):
-    ring = ConsensusRing(ros_context, executor, 3, fault_drop=0.2, fault_duplicate=0.1, max_retries=6)
-    data = {u: {r: make_samples(r, u, (0, 4)) for r in range(3)} for u in (1, 2, 3, 4)}
+    ring = ConsensusRing(ros_context, executor, 3, fault_drop=0.2, fault_duplicate=0.2, max_retries=6)
+    data = {u: {r: make_samples(r, u, (0, 4)) for r in range(3)} for u in range(1, 7)}
     try:
         for update, samples in data.items():
             ring.feed(update, 0, samples)
@@ -233,7 +234,7 @@ def test_rounds_complete_under_token_loss_and_duplication(ros_context, executor)
         injected = {r: dict(ring.nodes[r].injected) for r in range(3)}
     finally:
         ring.close()
-    print("\nring under 20 % loss and 10 % duplication (per robot: rounds completed, messages sent, "
+    print("\nring under 20 % loss and 20 % duplication (per robot: rounds completed, messages sent, "
           "retransmissions, duplicates received, injected drops / duplications):")
     for r, st in last.items():
         print(f"  robot {r}: rounds {st.rounds_completed}, sent {st.messages_sent}, "
@@ -417,7 +418,6 @@ def test_every_node_rejects_malformed_input_logs_once_per_kind_and_keeps_running
 
 
 @pytest.mark.slow
-@pytest.mark.skip(reason="known gap: under malformed input the global models of this short run had no patch to compare with the centralised fit (checked == 0); the rejections themselves are asserted in the per-topic tests. Left open, see issue 7 note.")
 def test_fleet_finishes_its_run_under_malformed_input_on_every_topic(ros_context, tmp_path):
     """Two robots, signed ring; a chaos node throws malformed messages at every topic of every
     robot all run long. The run completes and the model equals the centralised fit."""
@@ -560,7 +560,7 @@ def test_ctrl_c_during_recording_leaves_a_complete_bag(tmp_path):
     proc = _start_fleet(out, "--strategy", "none", "--laps", "3")
     try:
         assert _wait(lambda: _clock_started(out) or proc.poll() is not None, 180), "the clock never started"
-        time.sleep(5.0)
+        time.sleep(10.0)   # enough steps even on a loaded machine (the assertion below needs > 25)
         proc.send_signal(signal.SIGINT)
         output, _ = proc.communicate(timeout=90)
     finally:
