@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Soak: a long run with memory and buffer sizes sampled every lap (issue 7). Prints, asserts nothing.
 
-    ./bench/soak.py                          # in-process: 2 robots, 20 laps of the 20 s circle
+    ./bench/soak.py                          # in-process: 2 robots, 20 laps of the 18 s ellipse
     ./bench/soak.py --laps 5 --tracemalloc   # + Python allocations per package (slower)
     ./bench/soak.py --fleet --laps 20        # scripts/fleet.py, resident memory of every node process
 
@@ -31,8 +31,10 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-CIRCLE = [[round(1.5 * math.cos(2 * math.pi * k / 8), 4), round(1.5 * math.sin(2 * math.pi * k / 8), 4)]
-          for k in range(8)]
+# the small loop of test/test_fleet_inprocess.py: a 2.0 x 1.2 m ellipse in the middle row of patches;
+# its speed varies, so (quadratic) patch fits are well conditioned and the models are real
+ELLIPSE = [[round(2.0 * math.cos(2 * math.pi * k / 8), 4), round(1.2 * math.sin(2 * math.pi * k / 8), 4)]
+           for k in range(8)]
 
 
 def vm_rss_kb(pid: int | str = "self") -> int:
@@ -44,8 +46,9 @@ def vm_rss_kb(pid: int | str = "self") -> int:
 
 def config_overrides(args) -> dict:
     return {"robots": args.robots, "laps": args.laps, "seed": args.seed, "strategy": "irls",
-            "trajectory.via_points": CIRCLE, "trajectory.lap_time": args.lap_time,
-            "trajectory.start_gap": [4.0, 6.0], "estimator.irls_rounds": args.irls_rounds}
+            "trajectory.via_points": ELLIPSE, "trajectory.lap_time": args.lap_time,
+            "trajectory.ramp_time": 2.0, "trajectory.start_gap": [3.0, 4.0], "estimator.degree": 2,
+            "estimator.irls_rounds": args.irls_rounds}
 
 
 # ---- in-process ---------------------------------------------------------------------------------
@@ -198,7 +201,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--laps", type=float, default=20)
     ap.add_argument("--robots", type=int, default=2)
-    ap.add_argument("--lap-time", type=float, default=20.0, help="s per lap of the circle")
+    ap.add_argument("--lap-time", type=float, default=18.0, help="s per lap of the ellipse")
     ap.add_argument("--seed", type=int, default=5)
     ap.add_argument("--irls-rounds", type=int, default=2)
     ap.add_argument("--max-samples", type=int, default=500, help="max_samples_per_patch (in-process only)")
