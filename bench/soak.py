@@ -118,10 +118,12 @@ def run_inprocess(args) -> int:
         lap_wall = wall0
         lap = 0
         lap_ns = int(args.lap_time * 1e9)
-        while not fleet.world.finished:
+        while not fleet.world.finished or lap < math.ceil(args.laps - 1e-9):
             fleet.executor.spin_once(timeout_sec=0.05)
             if fleet.world.now_ns < (lap + 1) * lap_ns and not fleet.world.finished:
                 continue
+            if lap >= math.ceil(args.laps - 1e-9):
+                break            # the ramp makes the run a little longer than laps x lap_time
             lap += 1
             now = time.monotonic()
             row = {"lap": lap, "sim_s": fleet.sim_time, "wall_s": now - lap_wall,
@@ -178,7 +180,7 @@ def run_fleet(args) -> int:
         for line in proc.stdout:
             m = re.match(r"\s*lap (\d+) done", line)
             if not m:
-                if "died" in line or "error" in line.lower():
+                if "died" in line or line.startswith("fleet:"):
                     print(line.rstrip())
                 continue
             rss = {name: vm_rss_kb(pid) / 1024.0 for name, pid in node_processes(out).items()}

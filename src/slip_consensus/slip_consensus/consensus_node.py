@@ -187,7 +187,8 @@ class ConsensusNode(Node):
     def _on_tracking(self, msg: TrackingStatus) -> None:
         if not self._status_seen:
             self._status_seen = True
-            if int(msg.model_round) > self.model_round:
+            # (below 2^31: a bogus huge value would overflow the uint32 round ids)
+            if self.model_round < int(msg.model_round) < 2 ** 31:
                 self.model_round = int(msg.model_round)
                 self.get_logger().info(f"controller holds model round {msg.model_round}: continuing from there")
 
