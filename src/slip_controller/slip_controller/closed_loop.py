@@ -235,7 +235,7 @@ def steady_state_body_velocity(wheel_l: Any, wheel_r: Any, mu: Any, params: Any 
     Solved by pseudo-transient continuation: damped backward-Euler steps whose step length
     grows geometrically, i.e. Newton on a(q) = 0 once close; starts from the slip-free twist.
     """
-    from slip_sim.vehicle import TrackContact, VehicleParams
+    from slip_sim.vehicle import TrackContact, VehicleParams, body_acceleration
 
     p = params if params is not None else VehicleParams()
     wl = np.atleast_1d(np.asarray(wheel_l, dtype=float)).ravel()
@@ -251,18 +251,8 @@ def steady_state_body_velocity(wheel_l: Any, wheel_r: Any, mu: Any, params: Any 
     mu3 = mu_arr.reshape(-1, 1, 1)
 
     def accel(qq, idx):
-        Fx, Fy, Mz, J = contact.forces(qq[:, 0], qq[:, 1], qq[:, 2], sl[idx], sr[idx], mu3[idx],
-                                       jacobian=True)
-        u, v, om = qq[:, 0], qq[:, 1], qq[:, 2]
-        a = np.stack([Fx / p.mass + om * v, Fy / p.mass - om * u, Mz / p.inertia_z], axis=1)
-        J = J.copy()
-        J[:, 0:2, :] /= p.mass
-        J[:, 2, :] /= p.inertia_z
-        J[:, 0, 1] += om
-        J[:, 0, 2] += v
-        J[:, 1, 0] -= om
-        J[:, 1, 2] -= u
-        return a, J
+        return body_acceleration(p, qq, *contact.forces(qq[:, 0], qq[:, 1], qq[:, 2], sl[idx], sr[idx],
+                                                        mu3[idx], jacobian=True))
 
     active = np.arange(wl.size)
     h = 0.1

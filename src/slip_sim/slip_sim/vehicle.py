@@ -273,6 +273,25 @@ class TrackContact:
         return T[i_fx, :, ONE], T[i_fy, :, ONE], T[i_fy, :, X] - T[i_fx, :, Y], J
 
 
+def body_acceleration(params: VehicleParams, q: np.ndarray, Fx: np.ndarray, Fy: np.ndarray,
+                      Mz: np.ndarray, J: np.ndarray | None = None):
+    """Rigid-body accelerations (du, dv, dOmega)/dt (N, 3) of q = (u, v, Omega) under the contact
+    forces (model.md 2: m (du/dt - Omega v) = F_x, m (dv/dt + Omega u) = F_y, I_z dOmega/dt = M_z);
+    with the force Jacobian J (N, 3, 3) w.r.t. q, also the Jacobian of the accelerations."""
+    u, v, om = q[:, 0], q[:, 1], q[:, 2]
+    a = np.stack([Fx / params.mass + om * v, Fy / params.mass - om * u, Mz / params.inertia_z], axis=1)
+    if J is None:
+        return a
+    J = J.copy()
+    J[:, 0:2, :] /= params.mass
+    J[:, 2, :] /= params.inertia_z
+    J[:, 0, 1] += om
+    J[:, 0, 2] += v
+    J[:, 1, 0] -= om
+    J[:, 1, 2] -= u
+    return a, J
+
+
 class VehicleBatch:
     """N independent vehicles integrated together as arrays (same params, same terrain).
 
@@ -358,18 +377,7 @@ class VehicleBatch:
         p = self.params
         u, v, om = q[:, 0], q[:, 1], q[:, 2]
         out = self.contact.forces(u, v, om, speed_l, speed_r, mu, jacobian=jacobian)
-        Fx, Fy, Mz = out[:3]
-        a = np.stack([Fx / p.mass + om * v, Fy / p.mass - om * u, Mz / p.inertia_z], axis=1)
-        if not jacobian:
-            return a
-        J = out[3].copy()
-        J[:, 0:2, :] /= p.mass
-        J[:, 2, :] /= p.inertia_z
-        J[:, 0, 1] += om
-        J[:, 0, 2] += v
-        J[:, 1, 0] -= om
-        J[:, 1, 2] -= u
-        return a, J
+        return body_acceleration(p, q, *out)
 
     def _solve_implicit(self, q0: np.ndarray, speed_l, speed_r, mu, h: float) -> np.ndarray:
         """Backward Euler ``q = q0 + h a(q)`` by damped Newton (backtracking on the residual).
