@@ -9,7 +9,7 @@ On a fresh clone it runs ./scripts/setup.sh first and enters the project environ
 Each node's log goes to OUT/logs/, its parameters to OUT/params/; at the end the per-lap mean
 tracking error table (seed Fig. 5) is printed and written to OUT/tracking_errors.{csv,json}.
 Exit status: 0 on success, 1 if a node died (its name and last log lines are printed),
-130 on Ctrl-C (everything is stopped cleanly first).
+130 on Ctrl-C, 143 on SIGTERM (everything is stopped cleanly first).
 """
 from __future__ import annotations
 

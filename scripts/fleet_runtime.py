@@ -114,7 +114,8 @@ class FleetRun:
         for robot in self.plan.robots:
             params = robot_parameters(self.plan, robot)
             for kind in NODE_KINDS:
-                self._spawn(kind, robot, params[kind])
+                # recorded: READY waits until the recorder has matched the node's publishers
+                self._spawn(kind, robot, {**params[kind], "wait_for_recorder": recording})
 
     # ---- stop -------------------------------------------------------------------------------
     def stop(self) -> None:
@@ -153,7 +154,17 @@ class FleetRun:
         cfg = self.plan.config
         print(f"fleet: {len(self.plan.robots)} robots, strategy {cfg['strategy']}, {cfg['laps']} laps "
               f"({self.plan.duration:.1f} s sim), seed {cfg['seed']} -> {self.out}", flush=True)
-        rclpy.init()
+        from rclpy.signals import SignalHandlerOptions
+        # Ctrl-C / SIGTERM set a flag the loop checks. A KeyboardInterrupt raised inside rclpy's
+        # C++ take_message surfaced as "RuntimeError: Unable to convert call argument" (exit 1,
+        # traceback) instead of a clean stop, so rclpy's own handlers are off in this process.
+        rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+        stop_signal: list[int] = []
+
+        def on_signal(signum, frame) -> None:
+            stop_signal.append(signum)
+
+        previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
         monitor = FleetMonitor(self.plan)
         executor = SingleThreadedExecutor()
         executor.add_node(monitor)
@@ -167,7 +178,7 @@ class FleetRun:
         print(f"fleet: ROS_DOMAIN_ID={domain} (inspect with e.g. ROS_DOMAIN_ID={domain} ros2 topic list)", flush=True)
         # Two fleets on one DDS domain would drive each other's robots: refuse to start then.
         settle = time.monotonic() + 1.5
-        while time.monotonic() < settle:
+        while time.monotonic() < settle and not stop_signal:
             executor.spin_once(timeout_sec=0.1)
         if monitor.count_publishers("/clock") > 0:
             print(f"fleet: another fleet (or a bag player) already publishes /clock on ROS_DOMAIN_ID={domain}; "
@@ -179,6 +190,8 @@ class FleetRun:
         try:
             self.start()
             while not monitor.finished:
+                if stop_signal:
+                    raise KeyboardInterrupt
                 executor.spin_once(timeout_sec=0.1)
                 if first_clock_wall is None and monitor.sim_time > 0:
                     first_clock_wall = time.monotonic()
@@ -219,6 +232,8 @@ class FleetRun:
             executor.remove_node(monitor)
             monitor.destroy_node()
             rclpy.try_shutdown()
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
         end_wall = time.monotonic()
         wall = end_wall - wall0
         for event in monitor.events:
@@ -226,7 +241,7 @@ class FleetRun:
                 print(f"fleet: world reported robot {event.get('robot')} {event.get('node')} "
                       f"{event['event']} at t = {event.get('stamp_ns', 0) * 1e-9:.2f} s", flush=True)
         if interrupted:
-            return 130
+            return 128 + (stop_signal[0] if stop_signal else signal.SIGINT)   # 130 Ctrl-C, 143 SIGTERM
         monitor.flush()
         monitor.errors.write(self.out, cfg["strategy"])
         rows = monitor.errors.rows()

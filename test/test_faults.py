@@ -583,10 +583,9 @@ def test_ctrl_c_during_recording_leaves_a_complete_bag(tmp_path):
           ", ".join(f"{t} {len(v)}" for t, v in sorted(stamps.items())))
     assert steps > 25, "the clock hardly ran"
     for topic, v in stamps.items():
-        # every step once, with no gap, up to the stop. Known gap: the recorder can match a
-        # publisher one step late at start-up (seen once: wheel_cmd of step 0 missing), so the
-        # sequence may start at the first step instead of step 0.
-        assert min(v) <= DT_NS, (topic, min(v))
+        # every step once, from step 0 (READY waits until the recorder has matched both ends
+        # of every topic: slip_sim.readiness), with no gap, up to the stop
+        assert min(v) == 0, (topic, min(v))
         assert v == list(range(min(v), max(v) + 1, DT_NS)), (topic, len(v), max(v))
         assert max(v) >= last_clock - 2 * DT_NS, (topic, max(v), last_clock)
 

@@ -152,12 +152,21 @@ class WorldNode(Node):
         self._last_seen_wall[who] = time.monotonic()
         if msg.kind == StepAck.READY:
             self.ready.add(who)
-            if not self.started and self.ready_expected <= self.ready:
+            if not self.started and self.ready_expected <= self.ready and self._recorder_matched():
                 self._start()
         elif msg.kind == StepAck.STEP and self.started and not self.realtime:
             if to_ns(msg.stamp) == self.now_ns:
                 self.acked.add(who)
                 self._maybe_advance()
+
+    def _recorder_matched(self) -> bool:
+        """When a recorder is expected, it must have matched /clock and /world/events on this
+        side too (a reliable writer delivers only to readers it has matched itself)."""
+        if (-1, "recorder") not in self.ready_expected:
+            return True
+        return all(pub.get_subscription_count() >= 1 and any(
+            i.node_name == "recorder" for i in self.get_subscriptions_info_by_topic(pub.topic_name))
+            for pub in (self.clock_pub, self.events_pub))
 
     def _start(self) -> None:
         if self.started:
