@@ -168,29 +168,113 @@ def node_processes(out: Path) -> dict[str, int]:
     return procs
 
 
+class Probe:
+    """A subscriber in this process (its own thread): the latest /clock and, per robot, the
+    tracking_status messages received and the stamp of the newest. A topic falling behind shows
+    as a growing lag (clock step - newest status step)."""
+
+    def __init__(self, robots: int) -> None:
+        import threading
+
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+        from rosgraph_msgs.msg import Clock as ClockMsg
+        from slip_msgs.msg import TrackingStatus
+        from slip_sim.ros_util import CLOCK_QOS, RELIABLE_QOS
+
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = Node("soak_probe", context=self.context)
+        self.clock_ns = 0
+        self.received = {r: 0 for r in range(robots)}
+        self.newest_ns = {r: 0 for r in range(robots)}
+        self.node.create_subscription(ClockMsg, "/clock", self._on_clock, CLOCK_QOS)
+        for r in range(robots):
+            self.node.create_subscription(TrackingStatus, f"/robot_{r}/tracking_status",
+                                          lambda m, r=r: self._on_status(r, m), RELIABLE_QOS)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        while self.context.ok():
+            try:
+                self.executor.spin_once(timeout_sec=0.1)
+            except Exception:       # shutting down
+                return
+
+    def _on_clock(self, msg) -> None:
+        self.clock_ns = max(self.clock_ns, msg.clock.sec * 1_000_000_000 + msg.clock.nanosec)
+
+    def _on_status(self, robot: int, msg) -> None:
+        self.received[robot] += 1
+        st = msg.header.stamp
+        self.newest_ns[robot] = max(self.newest_ns[robot], st.sec * 1_000_000_000 + st.nanosec)
+
+    def lag_steps(self, dt_ns: int) -> int:
+        return max((self.clock_ns - t) // dt_ns for t in self.newest_ns.values())
+
+    def close(self) -> None:
+        self.context.try_shutdown()
+        self.thread.join(timeout=2.0)
+
+
 def run_fleet(args) -> int:
+    import random
+    if "ROS_DOMAIN_ID" not in os.environ:
+        # never the default domain: another fleet there would drive these robots
+        os.environ["ROS_DOMAIN_ID"] = str(random.randint(100, 199))
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    dt_ns = 20_000_000
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run"
-        cmd = [str(ROOT / "scripts" / "fleet.py"), "--out", str(out), "--no-record", "--quiet"]
-        for key, value in config_overrides(args).items():
+        cmd = [str(ROOT / "scripts" / "fleet.py"), "--out", str(out), "--quiet"]
+        if not args.record:
+            cmd.append("--no-record")
+        overrides = {**config_overrides(args), "estimator.max_samples_per_patch": args.max_samples,
+                     "control_period": dt_ns * 1e-9}
+        for key, value in overrides.items():
             cmd += ["--set", f"{key}={value}"]
-        print(f"soak (multi-process): {' '.join(cmd[1:])}", flush=True)
+        print(f"soak (multi-process, ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']}): {' '.join(cmd[1:])}", flush=True)
+        probe = Probe(args.robots)
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         table: list[dict] = []
-        for line in proc.stdout:
-            m = re.match(r"\s*lap (\d+) done", line)
-            if not m:
-                if "died" in line or line.startswith("fleet:"):
-                    print(line.rstrip())
-                continue
-            rss = {name: vm_rss_kb(pid) / 1024.0 for name, pid in node_processes(out).items()}
-            table.append({"lap": int(m.group(1)), "rss_mb": sum(rss.values()), **rss})
-            worst = max(rss, key=rss.get) if rss else "-"
-            print(f"lap {m.group(1):>3}: total RSS {sum(rss.values()):7.1f} MB over {len(rss)} processes; "
-                  f"largest {worst} {rss.get(worst, 0):.1f} MB; "
-                  + ", ".join(f"{k} {v:.0f}" for k, v in sorted(rss.items())), flush=True)
-        proc.wait()
+        lap_wall = time.monotonic()
+        try:
+            for line in proc.stdout:
+                m = re.match(r"\s*lap (\d+) done", line)
+                if not m:
+                    if "died" in line or line.startswith("fleet:"):
+                        print(line.rstrip())
+                    continue
+                rss = {name: vm_rss_kb(pid) / 1024.0 for name, pid in node_processes(out).items()}
+                now = time.monotonic()
+                steps = probe.clock_ns // dt_ns + 1
+                row = {"lap": int(m.group(1)), "rss_mb": sum(rss.values()), "wall_s": now - lap_wall,
+                       "lag_steps": probe.lag_steps(dt_ns),
+                       "missing_status": max(steps - n for n in probe.received.values()), **rss}
+                lap_wall = now
+                table.append(row)
+                print(f"lap {row['lap']:>3}: wall {row['wall_s']:6.1f} s, total RSS {row['rss_mb']:7.1f} MB over "
+                      f"{len(rss)} processes, tracking_status lag {row['lag_steps']} steps "
+                      f"(not received: {row['missing_status']}); MB per node: "
+                      + ", ".join(f"{k} {v:.1f}" for k, v in sorted(rss.items())), flush=True)
+            proc.wait()
+        finally:
+            if proc.poll() is None:
+                proc.send_signal(2)
+                proc.wait()
+            probe.close()
         summarise(table, "rss_mb")
+        if len(table) >= 3:
+            names = sorted(k for k in table[0] if k not in ("lap", "rss_mb", "wall_s", "lag_steps", "missing_status"))
+            later = table[2:]
+            slopes = {k: (later[-1].get(k, 0) - later[0].get(k, 0)) / max(len(later) - 1, 1) for k in names}
+            print("per node, MB per lap from lap 3 on: "
+                  + ", ".join(f"{k} {v:+.3f}" for k, v in sorted(slopes.items(), key=lambda kv: -kv[1])))
+            print(f"tracking_status lag (steps) per lap: {[r['lag_steps'] for r in table]}")
         return proc.returncode
 
 
@@ -206,7 +290,8 @@ def main() -> int:
     ap.add_argument("--lap-time", type=float, default=18.0, help="s per lap of the ellipse")
     ap.add_argument("--seed", type=int, default=5)
     ap.add_argument("--irls-rounds", type=int, default=2)
-    ap.add_argument("--max-samples", type=int, default=500, help="max_samples_per_patch (in-process only)")
+    ap.add_argument("--max-samples", type=int, default=500, help="estimator max_samples_per_patch")
+    ap.add_argument("--record", action="store_true", help="--fleet: record a bag too (the recorder is measured)")
     ap.add_argument("--tracemalloc", action="store_true", help="also Python allocations per package (slower)")
     ap.add_argument("--fleet", action="store_true", help="run scripts/fleet.py (one process per node)")
     args = ap.parse_args()

@@ -42,6 +42,7 @@ estimator:
   first_update_laps: 1.0  # first fit at the end of lap 1 (seed)
   update_laps: 0.5        # then every half lap (seed)
   update_timeout: 20.0    # wall s
+  max_samples_per_patch: 5000   # per robot and patch (bounded memory; the most recent are kept)
 consensus:
   weights: exact          # exact (two-pass token sum) | max_degree (eq. 17) | metropolis
   ack_timeout: 0.5        # wall s before a ring message is re-sent

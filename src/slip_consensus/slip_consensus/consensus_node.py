@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import os
 import time
+from collections import deque
 from pathlib import Path
 from typing import Optional
 
@@ -49,6 +50,7 @@ from slip_consensus.token_codec import ERROR_KINDS
 from slip_consensus.token_protocol import ProtocolConfig, RingNode
 
 KEY_ENV = "SLIP_FLEET_KEY"
+DONE_KEYS_KEPT = 64
 
 
 def load_key(key_file: str) -> Optional[bytes]:
@@ -107,7 +109,9 @@ class ConsensusNode(Node):
         self.fault_rng = np.random.default_rng(int(p["fault_seed"]))
         self.features = None
         self.current_key: Optional[int] = None
-        self.done_keys: set[int] = set()
+        # round keys whose global model is out; only the current key is ever looked up, so the
+        # last few are enough (bounded: a long run must not grow it)
+        self.done_keys: deque[int] = deque(maxlen=DONE_KEYS_KEPT)
         self.model_round = 0
         self.bytes_sent = 0
         self.bytes_received = 0
@@ -228,7 +232,7 @@ class ConsensusNode(Node):
                 if self.ring.is_leader:
                     self.resync_at = self._now() + self.p["resync_delay"]
                 continue
-            self.done_keys.add(key)
+            self.done_keys.append(key)
             self._publish_model(result, key)
 
     def _publish_model(self, result, key: int) -> None:

@@ -149,6 +149,7 @@ def robot_parameters(plan: FleetPlan, robot: int) -> dict[str, dict[str, Any]]:
                       "first_update_time": plan.trajectory.time_for_laps(float(est.get("first_update_laps", 1.0))),
                       "update_period": float(est.get("update_laps", 0.5)) * lap,
                       "update_timeout": float(est.get("update_timeout", 20.0)),
+                      "max_samples_per_patch": int(est.get("max_samples_per_patch", 5000)),
                       "wait_for_controller": strategy == "irls", "lockstep": not realtime},
         "consensus": {**common, "ring": [int(r) for r in plan.robots],
                       "weights": str(con.get("weights", "exact")),
