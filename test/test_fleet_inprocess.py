@@ -1,5 +1,5 @@
 """The whole fleet in one process (scripts/fleet_inprocess.py): graph, lockstep, a model update
-that equals the centralised fit on the pooled samples, and determinism for a seed (bit-identical tracking status fields)."""
+that equals the centralised fit on the pooled samples, and determinism for a seed (byte-identical serialised tracking status streams)."""
 from __future__ import annotations
 
 import json
@@ -35,7 +35,7 @@ def short_plan(laps: float = 1.3, seed: int = 5, rounds: int = 3):
 
 
 def _canonical(msg) -> tuple:
-    """Every field, floats as their exact hex: CDR bytes are not comparable (padding is not zeroed)."""
+    """Every field, floats as their exact hex (for readable failure messages)."""
     out = []
     for name in msg.get_fields_and_field_types():
         v = getattr(msg, name)
@@ -132,7 +132,10 @@ def test_short_run_model_update_equals_centralised_fit(ros_context):
 
 
 @pytest.mark.slow
-def test_same_seed_gives_bit_identical_tracking_status(ros_context):
+def test_same_seed_gives_byte_identical_tracking_status_streams(ros_context):
+    """The serialised messages themselves (raw CDR as they come off the wire), not just the fields."""
+    from rclpy.serialization import deserialize_message
+
     def run():
         from rclpy.context import Context
         import rclpy
@@ -140,12 +143,18 @@ def test_same_seed_gives_bit_identical_tracking_status(ros_context):
         rclpy.init(context=ctx)
         try:
             with InProcessFleet(short_plan(laps=0.4, seed=11), ctx) as fleet:
-                status = _record(fleet, TrackingStatus, "tracking_status")
+                raw = {r: [] for r in fleet.plan.robots}
+                for r in fleet.plan.robots:
+                    fleet.world.create_subscription(TrackingStatus, f"/robot_{r}/tracking_status",
+                                                    lambda data, r=r: raw[r].append(data), 1000, raw=True)
                 assert fleet.run_until(lambda: fleet.world.finished, 600)
                 fleet.spin_for(0.5)
-                # keyed by stamp: this test's own subscriptions may match a few steps late
-                return {r: {(m.header.stamp.sec, m.header.stamp.nanosec): _canonical(m) for m in v}
-                        for r, v in status.items()}
+                out = {}
+                for r, v in raw.items():
+                    stamps = [deserialize_message(d, TrackingStatus).header.stamp for d in v]
+                    # keyed by stamp: this test's own subscriptions may match a few steps late
+                    out[r] = {(st.sec, st.nanosec): bytes(d) for st, d in zip(stamps, v)}
+                return out
         finally:
             ctx.try_shutdown()
     a, b = run(), run()
@@ -155,5 +164,7 @@ def test_same_seed_gives_bit_identical_tracking_status(ros_context):
         differing = [k for k in sorted(common) if a[r][k] != b[r][k]]
         if differing:
             k = differing[0]
+            fa, fb = (_canonical(deserialize_message(x[r][k], TrackingStatus)) for x in (a, b))
+            diff_at = [i for i, (u, w) in enumerate(zip(a[r][k], b[r][k])) if u != w]
             raise AssertionError(f"robot {r}: {len(differing)} of {len(common)} status messages differ; "
-                                 f"first at {k}: {a[r][k]} != {b[r][k]}")
+                                 f"first at {k}, bytes {diff_at[:8]}: {fa} != {fb}")

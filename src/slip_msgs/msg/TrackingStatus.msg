@@ -1,9 +1,11 @@
 # Controller tracking status, one per control period.
+# Layout: with frame_id "map" every field falls on its CDR alignment and the one string is last,
+# so the serialised message has no padding bytes (those are not zeroed by the middleware): two
+# runs with one seed give byte-identical streams.
 std_msgs/Header header          # stamp: sim time; frame_id: "map"
 uint32 robot                    # robot index
 uint32 lap                      # current lap of the reference, starting at 1 (count)
 float64 lap_fraction            # progress in the current lap, 0..1
-string strategy                 # compensation strategy: "none", "exponential", "irls"
 float64 x_desired               # reference position (m, map frame)
 float64 y_desired               # (m)
 float64 theta_desired           # reference heading (rad)
@@ -20,3 +22,4 @@ float64 alpha_rate_compensation # predicted d(alpha)/dt used in eq. 9 (rad/s)
 float64 wheel_l_command         # commanded left sprocket speed (rad/s)
 float64 wheel_r_command         # commanded right sprocket speed (rad/s)
 uint32 model_round              # consensus round of the slip model in use, 0 = none (count)
+string strategy                 # compensation strategy: "none", "exponential", "irls"
