@@ -329,8 +329,9 @@ def test_every_node_rejects_malformed_input_logs_once_per_kind_and_keeps_running
     ov = lambda **v: parameter_overrides({"robot": 0, **v})  # noqa: E731
     sim = SimulatorNode(context=ros_context, namespace="/robot_0", parameter_overrides=ov())
     ctl = ControllerNode(context=ros_context, namespace="/robot_0", parameter_overrides=ov(strategy="irls"))
-    # no update during the test (its first one would publish local information)
-    est = EstimatorNode(context=ros_context, namespace="/robot_0", parameter_overrides=ov(first_update_time=1e5))
+    # no update during the test (its first one would publish local information); the nodes run on
+    # the wall clock, so "never" is far ahead of it
+    est = EstimatorNode(context=ros_context, namespace="/robot_0", parameter_overrides=ov(first_update_time=4e9))
     con = ConsensusNode(context=ros_context, namespace="/robot_0", parameter_overrides=ov(ring=[0, 1]))
     chaos = Node("chaos", context=ros_context)
     for n in (sim, ctl, est, con, chaos):
@@ -344,7 +345,7 @@ def test_every_node_rejects_malformed_input_logs_once_per_kind_and_keeps_running
 
     def send(name: str, msg, cond) -> None:
         pub[name].publish(msg)
-        assert spin_until(executor, cond, 10.0), f"{name} message never handled"
+        assert spin_until(executor, cond, 10.0), f"{name} message never handled: {est.rejected_inputs} {dict(est.slip_map.rejected)} {ctl.rejected}"
 
     def triple(t_ns: int, cond, **kw) -> None:
         enc, gps, imu = _sensors(t_ns, **kw)
@@ -355,7 +356,7 @@ def test_every_node_rejects_malformed_input_logs_once_per_kind_and_keeps_running
     nan_q = Quaternion(x=0.0, y=0.0, z=math.nan, w=1.0)
     bad_models, bad_infos, bad_tokens = _bad_models(), _bad_local_information(), _bad_tokens()
     for k in range(2):                                    # twice: the second round is not logged
-        base = (100 + 10 * k) * 1_000_000_000
+        base = time.time_ns()          # these nodes run on the wall clock (no /clock)
         smap = est.slip_map.rejected
         n = smap["non_finite"]
         triple(base, lambda: smap["non_finite"] == n + 1, wheels=(math.nan, 5.0))
@@ -366,6 +367,10 @@ def test_every_node_rejects_malformed_input_logs_once_per_kind_and_keeps_running
         s = est.rejected_inputs.get("stamp", 0)
         triple(-3 * 1_000_000_000, lambda: est.rejected_inputs.get("stamp", 0) == s + 3)     # negative
         triple((2 ** 31 - 1) * 1_000_000_000, lambda: est.rejected_inputs.get("stamp", 0) == s + 6)  # 2038
+        # a replay of a step long gone (10 s before the clock): neither files nor controls it
+        c, e = ctl.rejected.get("stale_stamp", 0), est.rejected_inputs.get("stale_stamp", 0)
+        triple(time.time_ns() - 10 * 1_000_000_000, lambda: ctl.rejected.get("stale_stamp", 0) == c + 1
+               and est.rejected_inputs.get("stale_stamp", 0) == e + 1)
         for i, vel in enumerate(([math.nan, 1.0], [1.0, 2.0, 3.0], [math.inf, 0.0], [])):
             c = sim.rejected_commands
             cmd = JointState(name=list(WHEEL_JOINTS), velocity=[float(v) for v in vel])
@@ -382,8 +387,9 @@ def test_every_node_rejects_malformed_input_logs_once_per_kind_and_keeps_running
 
     # counted: exactly what was sent
     assert est.slip_map.rejected["non_finite"] == 6
-    assert est.rejected_inputs == {"encoders": 2, "stamp": 12}, est.rejected_inputs
-    assert ctl.rejected["non_finite_sensor"] == 4 and ctl.rejected["stamp"] == 4, ctl.rejected
+    assert est.rejected_inputs == {"encoders": 2, "stamp": 12, "stale_stamp": 2}, est.rejected_inputs
+    assert ctl.rejected["non_finite_sensor"] == 4 and ctl.rejected["stamp"] == 8, ctl.rejected
+    assert ctl.rejected["stale_stamp"] == 2, ctl.rejected
     assert ctl.rejected["slip_model"] == 2 * len(bad_models) and ctl.model_round == 0
     assert sim.rejected_commands == 8
     assert con.rejected_local == 2 * len(bad_infos) and con.current_key is None
@@ -399,17 +405,28 @@ def test_every_node_rejects_malformed_input_logs_once_per_kind_and_keeps_running
     for line in once:
         assert err.count(line) == 1, (line, err.count(line))
     assert err.count("rejected stamp") == 2      # controller and estimator, once each
+    assert err.count("rejected stale_stamp") == 2
 
     # still running: a good command, a good sensor pair, good local information are used
-    send("wheel_cmd", JointState(name=list(WHEEL_JOINTS), velocity=[1.5, 2.5]), lambda: sim.command == (1.5, 2.5))
+    # (newer than the commands the controller sent: an older one would be ignored as stale)
+    good_cmd = JointState(name=list(WHEEL_JOINTS), velocity=[1.5, 2.5])
+    good_cmd.header.stamp = _stamp(time.time_ns())
+    send("wheel_cmd", good_cmd, lambda: sim.command == (1.5, 2.5))
+    stale = sim.stale_commands
+    old_cmd = JointState(name=list(WHEEL_JOINTS), velocity=[9.0, 9.0])
+    old_cmd.header.stamp = _stamp(time.time_ns() - 10 * 1_000_000_000)
+    send("wheel_cmd", old_cmd, lambda: sim.stale_commands == stale + 1)
+    assert sim.command == (1.5, 2.5)
     steps = ctl.steps
-    triple(200 * 1_000_000_000, lambda: ctl.steps == steps + 1)
+    # a forged pair stamped ahead does not lock out the real ones that follow it
+    triple(time.time_ns() + 2 * 1_000_000_000, lambda: ctl.steps == steps + 1)
+    triple(time.time_ns(), lambda: ctl.steps == steps + 2)
     good_info = local_information_to_msg(LocalInformation(0, 1, {}), FEATURES, 0)
     send("local_information", good_info, lambda: con.current_key == 1000)
 
     # unmatched sensor messages stay bounded
     for i in range(3 * MAX_PENDING):
-        enc, gps, _ = _sensors((300 + i) * 1_000_000_000)
+        enc, gps, _ = _sensors(time.time_ns() + i * 1_000_000)
         pub["gps"].publish(gps)
         pub["encoders"].publish(enc)
         executor.spin_once(timeout_sec=0.01)

@@ -35,6 +35,7 @@ from slip_controller.ros_params import trajectory_from, trajectory_params
 
 STRATEGIES = ("none", "exponential", "irls")
 MAX_PENDING = 64          # unmatched sensor stamps kept while waiting for the partner message
+MAX_STAMP_LEAD_NS = 5_000_000_000   # sensor stamps may lead this node's clock by this much (delivery order)
 PATH_EVERY = 50           # steps between actual_path updates
 PATH_MAX_POSES = 3000
 
@@ -52,6 +53,8 @@ class ControllerNode(Node):
             Param("strategy", "irls", "Slip compensation: none, exponential or irls", one_of(*STRATEGIES)),
             Param("phase", 0.0, "Start phase of this robot on the loop, spline time (s)", lambda v: None if math.isfinite(v) else "must be finite"),
             Param("k_p", 10.0, "Position gain k_p of seed eq. 9 (1/s)", positive),
+            Param("max_sensor_age", 1.0, "Sensor messages stamped more than this before the clock are stale "
+                  "(replays, very late deliveries) and rejected (s, sim time)", positive),
             Param("k_theta", 1.0, "Heading gain k_theta of seed eq. 9 (1/s)", positive),
             Param("track_spacing", vp.track_spacing, "Track spacing B (m)", positive),
             Param("sprocket_radius", vp.sprocket_radius, "Sprocket radius r (m)", positive),
@@ -64,6 +67,7 @@ class ControllerNode(Node):
         self.phase = float(p["phase"])
         self.B, self.r = float(p["track_spacing"]), float(p["sprocket_radius"])
         self.gains = ControllerGains(p["k_p"], p["k_theta"])
+        self.max_age_ns = int(round(p["max_sensor_age"] * 1e9))
         self.trajectory = trajectory_from(p)
         self.terrain = terrain_from(p)
         self.predictor = NoCompensation()
@@ -115,14 +119,24 @@ class ControllerNode(Node):
 
     def _pair(self, buf: OrderedDict, t_ns: int, msg) -> None:
         self.readiness.stop()
-        if t_ns < 0:   # the reference is defined from t = 0 on
-            self._reject("stamp", f"negative sensor stamp {t_ns * 1e-9:.3f} s")
+        if t_ns < 0 or t_ns > self.get_clock().now().nanoseconds + MAX_STAMP_LEAD_NS:
+            # the reference is defined from t = 0 on; a stamp far ahead of the clock is forged or
+            # broken (and would be held by the simulator as the newest command)
+            self._reject("stamp", f"sensor stamp {t_ns * 1e-9:.3f} s is negative or ahead of the clock")
             return
         buf[t_ns] = msg
         while len(buf) > MAX_PENDING:
             buf.popitem(last=False)
         if t_ns in self.gps and t_ns in self.imu:
             gps, imu = self.gps.pop(t_ns), self.imu.pop(t_ns)
+            now_ns = self.get_clock().now().nanoseconds
+            if t_ns < now_ns - self.max_age_ns:
+                # a replayed (or very late) pair for a step long gone: it must not drive the
+                # robot nor add a tracking sample. Judged against the clock, not against the newest
+                # stamp seen, so one forged future stamp cannot lock out the real ones.
+                self._reject("stale_stamp", f"sensor pair stamped {t_ns * 1e-9:.3f} s, more than "
+                                            f"{self.max_age_ns * 1e-9:g} s before the clock ({now_ns * 1e-9:.3f} s)")
+                return
             for old in [k for k in self.gps if k < t_ns]:
                 del self.gps[old]
             for old in [k for k in self.imu if k < t_ns]:

@@ -80,6 +80,8 @@ class EstimatorNode(Node):
                   lambda v: None if v >= 10 else "must be >= 10"),
             Param("buffer_policy", "recent", "Which samples a full patch keeps: recent or reservoir",
                   one_of("recent", "reservoir")),
+            Param("max_sensor_age", 1.0, "Sensor messages stamped more than this before the clock are stale "
+                  "(replays, very late deliveries) and rejected (s, sim time)", positive),
             Param("warmup_time", 5.0, "Samples before this sim time since start are start-up transients (s)", non_negative),
             Param("max_wheel_accel", 20.0, "Samples whose wheel speeds change faster are transients (rad/s^2)", positive),
             Param("max_condition", DEFAULT_MAX_CONDITION, "Condition-number bound of a patch's scaled F blocks", positive),
@@ -119,6 +121,7 @@ class EstimatorNode(Node):
         self.update_started_wall = 0.0
         self.update_timeouts = 0
         self.rejected_inputs: dict[str, int] = {}
+        self.max_age_ns = int(round(p["max_sensor_age"] * 1e9))
         self.enc: OrderedDict[int, JointState] = OrderedDict()
         self.gps: OrderedDict[int, Odometry] = OrderedDict()
         self.imu: OrderedDict[int, Imu] = OrderedDict()
@@ -154,6 +157,13 @@ class EstimatorNode(Node):
             buf.popitem(last=False)
         if t_ns in self.enc and t_ns in self.gps and t_ns in self.imu:
             enc, gps, imu = self.enc.pop(t_ns), self.gps.pop(t_ns), self.imu.pop(t_ns)
+            now_ns = self.get_clock().now().nanoseconds
+            if t_ns < now_ns - self.max_age_ns:
+                # a replayed (or very late) triple for a step long gone: no sample, no ack. Judged
+                # against the clock so that one forged future stamp cannot lock out the real ones.
+                self._reject_input("stale_stamp", f"sensor triple stamped {t_ns * 1e-9:.3f} s, more than "
+                                                  f"{self.max_age_ns * 1e-9:g} s before the clock ({now_ns * 1e-9:.3f} s)")
+                return
             for b in (self.enc, self.gps, self.imu):
                 for old in [k for k in b if k < t_ns]:
                     del b[old]
@@ -190,8 +200,9 @@ class EstimatorNode(Node):
 
     def _after_step(self, t_ns: int) -> None:
         if not self.updating and t_ns >= self.next_update_ns:
-            while self.next_update_ns <= t_ns:
-                self.next_update_ns += self.period_ns
+            # the next update instant after t (arithmetic, not a loop: a stamp far ahead, e.g. on
+            # the wall clock, would take millions of iterations)
+            self.next_update_ns += ((t_ns - self.next_update_ns) // self.period_ns + 1) * self.period_ns
             self._start_update(t_ns)
             if self.p["lockstep"]:
                 self.held_step_ns = t_ns

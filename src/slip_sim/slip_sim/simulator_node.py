@@ -87,6 +87,8 @@ class SimulatorNode(Node):
         self.published_ns = -1       # last tick whose sensors went out
         self.command = (0.0, 0.0)
         self.rejected_commands = 0
+        self.command_ns = -1          # stamp of the command held
+        self.stale_commands = 0
         self.encoders_pub = self.create_publisher(JointState, "encoders", SENSOR_QOS)
         self.gps_pub = self.create_publisher(Odometry, "gps", SENSOR_QOS)
         self.imu_pub = self.create_publisher(Imu, "imu", SENSOR_QOS)
@@ -176,12 +178,22 @@ class SimulatorNode(Node):
         wl, wr = float(msg.velocity[0]), float(msg.velocity[1])
         if names == [WHEEL_JOINTS[1], WHEEL_JOINTS[0]]:
             wl, wr = wr, wl
-        self.command = (wl, wr)
-        if self.realtime:
-            return
         t_ns = to_ns(msg.header.stamp)
+        if self.realtime:
+            self.command, self.command_ns = (wl, wr), t_ns   # the latest received drives the robot
+            return
         if t_ns != self.state_ns or self.published_ns != t_ns:
-            return  # a command for another step (late or duplicate): keep it as the latest only
+            # a command for another step (late, duplicate, replayed or forged) never moves the
+            # robot; a newer one is held as the latest (used only to catch up after a clock jump)
+            if t_ns > self.command_ns:
+                self.command, self.command_ns = (wl, wr), t_ns
+            else:
+                self.stale_commands += 1
+                if self.stale_commands == 1:
+                    self.get_logger().warning(f"ignoring a wheel command stamped {t_ns * 1e-9:.3f} s, not newer than "
+                                              f"the one held ({self.command_ns * 1e-9:.3f} s); further ones counted")
+            return
+        self.command, self.command_ns = (wl, wr), t_ns
         self.vehicle.step(wl, wr, self.dt)
         self.state_ns = t_ns + s_to_ns(self.dt)
         ack = StepAck(kind=StepAck.STEP, stamp=from_ns(t_ns), robot=self.robot, node="simulator")
