@@ -98,8 +98,15 @@ def test_topic_info_verbose(talker, capsys):
 
 
 def test_topic_echo_once_prints_message_yaml(talker, capsys):
-    rc, out, _ = run(capsys, "topic", "echo", "/robot_0/ground_truth", "--once")
-    assert rc == 0 and out.endswith("\n---\n")
+    def echo(*argv: str) -> str:
+        # a generous discovery wait: each call is a new participant, and a loaded CI machine once
+        # took more than the default 3 s to show it the topic ("Could not determine the type")
+        rc, out, err = run(capsys, "topic", "echo", *argv, "--once", "--spin-time", "15")
+        assert rc == 0, (argv, rc, out, err)
+        return out
+
+    out = echo("/robot_0/ground_truth")
+    assert out.endswith("\n---\n")
     doc = yaml.safe_load(out[:-len("---\n")])
     assert list(doc) == ["header", "child_frame_id", "pose", "twist"]       # .msg field order
     assert doc["header"] == {"stamp": {"sec": 0, "nanosec": 0}, "frame_id": "map"}
@@ -107,13 +114,13 @@ def test_topic_echo_once_prints_message_yaml(talker, capsys):
     assert doc["pose"]["pose"]["position"] == {"x": 1.25, "y": 0.0, "z": 0.0}
     assert doc["pose"]["covariance"] == [0.0] * 36
     assert "  pose:\n    position:\n      x: 1.25\n" in out                   # block style, 2-space indent
-    rc, out, _ = run(capsys, "topic", "echo", "/robot_0/ground_truth", "--once", "--field", "pose.pose.position")
+    out = echo("/robot_0/ground_truth", "--field", "pose.pose.position")
     assert out == "x: 1.25\ny: 0.0\nz: 0.0\n---\n"
-    rc, out, _ = run(capsys, "topic", "echo", "/lockstep/ack", "--once")
+    out = echo("/lockstep/ack")
     assert out == "kind: 1\nstamp:\n  sec: 0\n  nanosec: 0\nrobot: 3\nnode: simulator\nmodel_round: 7\n---\n"
-    rc, out, _ = run(capsys, "topic", "echo", "/robot_0/encoders", "--once", "--field", "velocity")
+    out = echo("/robot_0/encoders", "--field", "velocity")
     assert out == "array('d', [0.5, -0.5])\n---\n"        # a non-message field is print()ed, as ros2cli does
-    rc, out, _ = run(capsys, "topic", "echo", "/world/reference_path", "--once")    # latched: QoS adapts
+    out = echo("/world/reference_path")    # latched: QoS adapts
     assert yaml.safe_load(out[:-4])["header"]["frame_id"] == "map"
 
 
