@@ -490,6 +490,8 @@ def test_fleet_finishes_its_run_under_malformed_input_on_every_topic(ros_context
                 pubs[(r, "ring_inbox")].publish(String(data=bad_tokens[k % len(bad_tokens)][0]))
         chaos.create_timer(0.3, throw)
         assert fleet.run_until(lambda: fleet.world.finished, 900), f"stuck at t = {fleet.sim_time:.2f} s"
+        # the junk sent before the clock started did not keep any node from reporting READY
+        assert fleet.world.missing_at_start == [], fleet.world.missing_at_start
         fleet.spin_for(0.5)
         nodes = fleet.nodes
         counts = {r: {"simulator.rejected_commands": nodes[(r, "simulator")].rejected_commands,

@@ -198,7 +198,6 @@ class ConsensusNode(Node):
 
     # ---- local information ------------------------------------------------------------------------
     def _on_local(self, msg: LocalInformationMsg) -> None:
-        self.readiness.stop()
         try:
             info, features, iteration = msg_to_local_information(msg)
             if info.robot != self.robot:

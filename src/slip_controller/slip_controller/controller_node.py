@@ -118,7 +118,6 @@ class ControllerNode(Node):
         self._pair(self.imu, to_ns(msg.header.stamp), msg)
 
     def _pair(self, buf: OrderedDict, t_ns: int, msg) -> None:
-        self.readiness.stop()
         if t_ns < 0 or t_ns > self.get_clock().now().nanoseconds + MAX_STAMP_LEAD_NS:
             # the reference is defined from t = 0 on; a stamp far ahead of the clock is forged or
             # broken (and would be held by the simulator as the newest command)

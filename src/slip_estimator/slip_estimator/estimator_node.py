@@ -147,7 +147,6 @@ class EstimatorNode(Node):
 
     # ---- samples ------------------------------------------------------------------------------
     def _on_sensor(self, buf: OrderedDict, msg) -> None:
-        self.readiness.stop()
         t_ns = to_ns(msg.header.stamp)
         if t_ns < 0 or t_ns > self.get_clock().now().nanoseconds + MAX_STAMP_LEAD_NS:
             self._reject_input("stamp", f"sensor stamp {t_ns * 1e-9:.3f} s is negative or ahead of the clock")

@@ -8,7 +8,10 @@ counts (rmw_*_count_matched_*), not the graph cache: the graph can list a publis
 data reader has matched it, which used to cost the recorder the first step of a topic.
 Discovery matches the two ends of a topic independently, so the condition must also hold for
 `settle` seconds (consecutive ticks) before READY goes out; READY is then repeated on a wall
-timer until the first /clock tick arrives (stop()).
+timer until the first /clock tick arrives: Readiness watches /clock itself and stops there.
+It must not stop on the first data message: a stray or malicious publisher (the chaos test) can
+send sensors before the clock starts, and a node that stopped then never reported READY (the
+world started 120 s later, on its start_timeout, without it).
 
 When the fleet is recorded (parameter `wait_for_recorder`, declared here for every node that
 uses it), the recorder's reader-side match is not enough: a reliable volatile writer delivers
@@ -25,7 +28,10 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
+from rosgraph_msgs.msg import Clock as ClockMsg
+
 from slip_msgs.msg import StepAck
+from slip_sim.ros_util import CLOCK_QOS
 
 RECORDER_NODE = "recorder"
 # rclpy's own publishers, never part of the fleet's data
@@ -47,6 +53,7 @@ class Readiness:
         self.settle_ticks = max(1, math.ceil(settle / period - 1e-9)) if settle > 0 else 1
         self.matched_ticks = 0
         self.timer = node.create_timer(period, self._tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.clock_sub = node.create_subscription(ClockMsg, "/clock", lambda _msg: self.stop(), CLOCK_QOS)
         self.ready = False
 
     def _recorded_publishers(self) -> list[tuple[object, int]]:
@@ -82,7 +89,11 @@ class Readiness:
             self.ack_pub.publish(StepAck(kind=StepAck.READY, robot=self.robot, node=self.kind))
 
     def stop(self) -> None:
+        """The clock runs: no more READY (idempotent)."""
         if self.timer is not None:
             self.timer.cancel()
             self.node.destroy_timer(self.timer)
             self.timer = None
+        if self.clock_sub is not None:
+            self.node.destroy_subscription(self.clock_sub)
+            self.clock_sub = None

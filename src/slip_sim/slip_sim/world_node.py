@@ -102,6 +102,7 @@ class WorldNode(Node):
         self.acked: set[tuple[int, str]] = set()
         self.now_ns = 0
         self.started = False
+        self.missing_at_start: list[tuple[int, str]] = []
         self.finished = False
         self.steps = 0
         self.timeouts = 0
@@ -174,6 +175,7 @@ class WorldNode(Node):
         self._last_seen_wall = {k: time.monotonic() for k in self.ready_expected | set(self.step_ackers)}
         self.started = True
         missing = sorted(self.ready_expected - self.ready)
+        self.missing_at_start = missing       # nodes that never reported READY (start_timeout)
         self.get_logger().info("all nodes ready; starting the clock" if not missing else
                                f"starting without READY from {missing}")
         self._event(event="started", missing=[list(m) for m in missing])
