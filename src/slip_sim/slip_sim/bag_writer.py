@@ -52,8 +52,9 @@ from rosbags.typesys.store import Typestore
 BAG_VERSION = 9
 ROS_DISTRO = "jazzy"
 STAMP_POLICIES = {
-    "header": "log_time = header stamp for std_msgs/Header-first types when set, else the receive-time "
-              "sim clock (/clock at receipt); publish_time = receive-time sim clock",
+    "header": "log_time = header stamp for std_msgs/Header-first types when set (zero counts as set in "
+              "the first second of sim time), else the receive-time sim clock (/clock at receipt); "
+              "publish_time = receive-time sim clock",
     "receive": "log_time = publish_time = receive-time sim clock (/clock at receipt)",
 }
 HEADER_AHEAD_NS = 1_000_000_000     # a header stamp further ahead of the receive clock is not sim time
@@ -270,7 +271,10 @@ class BagWriter:
         stamp = receive_ns
         if self.stamps == "header" and entry.header_first:
             header = cdr_header_stamp(data)
-            if header and header <= receive_ns + HEADER_AHEAD_NS:
+            # a zero stamp is "unset", except in the first second, where it is the first step's
+            # (its message can be taken after the next /clock tick)
+            is_set = header is not None and (header > 0 or receive_ns <= HEADER_AHEAD_NS)
+            if is_set and header <= receive_ns + HEADER_AHEAD_NS:
                 stamp = header
         self.write(topic, stamp, data, publish_time_ns=receive_ns, split_clock_ns=receive_ns)
 
