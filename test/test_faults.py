@@ -48,7 +48,7 @@ from slip_sim.ros_util import ESTIMATE_QOS, RELIABLE_QOS, SENSOR_QOS, WHEEL_JOIN
 from slip_sim.simulator_node import SimulatorNode  # noqa: E402
 from slip_sim.terrain import TerrainMap  # noqa: E402
 
-from conftest import spin_until  # noqa: E402
+from conftest import capture_update_snapshots, record_messages, spin_until  # noqa: E402
 from test_trust import (FAST, FEATURES, ConsensusRing, coefficients, make_samples,  # noqa: E402
                         pooled_fit, status_kinds)
 
@@ -71,13 +71,6 @@ def plan_for(robots: int, laps: float, first_update_laps: float = 0.6, update_la
     return make_plan(cfg)
 
 
-def record(fleet, msg_type, name, robots=None):
-    out = {r: [] for r in (fleet.plan.robots if robots is None else robots)}
-    for r in out:
-        fleet.world.create_subscription(msg_type, f"/robot_{r}/{name}", lambda m, r=r: out[r].append(m), 1000)
-    return out
-
-
 def finals(models: list, rounds: int) -> dict[int, SlipModel]:
     """update -> the final (last IRLS round) model of that update."""
     return {m.update: m for m in models if m.irls_iteration == rounds - 1}
@@ -94,7 +87,7 @@ def test_consensus_node_dies_the_ring_closes_around_it_and_it_rejoins(ros_contex
     timeout_bound = con["round_period"] + (con["max_retries"] + 1) * con["ack_timeout"]
     with InProcessFleet(plan, ros_context, robot_overrides={"consensus": con, "estimator": {"update_timeout": 5.0}},
                         world_overrides={"step_timeout": 60.0}) as fleet:
-        models = record(fleet, SlipModel, "slip_model")
+        models = record_messages(fleet, SlipModel, "slip_model")
         assert fleet.run_until(lambda: all(1 in finals(models[r], rounds) for r in plan.robots), 900), \
             f"no first update by t = {fleet.sim_time:.2f} s"
         ctl1 = fleet.nodes[(1, "controller")]
@@ -444,18 +437,9 @@ def test_fleet_finishes_its_run_under_malformed_input_on_every_topic(ros_context
     plan = plan_for(2, laps=0.75, rounds=rounds)          # updates at 11.8 and 13.6 s sim
     with InProcessFleet(plan, ros_context, robot_overrides={"consensus": {**FAST, "key_file": str(key_file)}},
                         world_overrides={"step_timeout": 60.0}) as fleet:
-        models = record(fleet, SlipModel, "slip_model")
-        status = record(fleet, ConsensusStatus, "consensus_status")
-        snapshots = {}
-        for r in plan.robots:
-            est = fleet.nodes[(r, "estimator")]
-            orig = est._start_update
-
-            def spy(t_ns, est=est, orig=orig, r=r):
-                orig(t_ns)
-                snapshots.setdefault(est.update, {})[r] = {k: (X.copy(), Y.copy()) for k, (X, Y, _) in
-                                                           est.snapshot.items()}
-            est._start_update = spy
+        models = record_messages(fleet, SlipModel, "slip_model")
+        status = record_messages(fleet, ConsensusStatus, "consensus_status")
+        snapshots = capture_update_snapshots(fleet)
         chaos = Node("chaos", context=ros_context)
         fleet.executor.add_node(chaos)
         pubs = {}

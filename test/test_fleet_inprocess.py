@@ -13,6 +13,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts"))
 
+from conftest import capture_update_snapshots, record_messages  # noqa: E402
 from fleet_inprocess import InProcessFleet  # noqa: E402
 from slip_controller.fleet_config import load_config, make_plan  # noqa: E402
 from slip_estimator.fleet_irls import centralised_fleet_irls  # noqa: E402
@@ -48,14 +49,6 @@ def _canonical(msg) -> tuple:
     return tuple(out)
 
 
-def _record(fleet, topic_type, name):
-    out = {r: [] for r in fleet.plan.robots}
-    for r in fleet.plan.robots:
-        fleet.world.create_subscription(topic_type, f"/robot_{r}/{name}",
-                                        lambda m, r=r: out[r].append(m), 1000)
-    return out
-
-
 def test_graph_has_the_documented_topics_and_types(ros_context):
     plan = short_plan()
     with InProcessFleet(plan, ros_context) as fleet:
@@ -84,25 +77,18 @@ def test_graph_has_the_documented_topics_and_types(ros_context):
 def test_short_run_model_update_equals_centralised_fit(ros_context):
     plan = short_plan(laps=1.15)
     with InProcessFleet(plan, ros_context) as fleet:
-        models = _record(fleet, SlipModel, "slip_model")
-        status = _record(fleet, TrackingStatus, "tracking_status")
-        snapshots = {}
-
-        # capture each estimator's snapshot of the pooled samples when its update starts
-        for r in plan.robots:
-            est = fleet.nodes[(r, "estimator")]
-            orig = est._start_update
-
-            def spy(t_ns, est=est, orig=orig, r=r):
-                orig(t_ns)
-                snapshots[r] = {k: (X.copy(), Y.copy()) for k, (X, Y, _) in est.snapshot.items()}
-            est._start_update = spy
+        models = record_messages(fleet, SlipModel, "slip_model")
+        status = record_messages(fleet, TrackingStatus, "tracking_status")
+        # each estimator's snapshot of the pooled samples when its update starts
+        updates = capture_update_snapshots(fleet)
         assert fleet.run_until(lambda: fleet.world.started, 60), "fleet never became READY"
         t_before = fleet.sim_time
         assert fleet.run_until(lambda: fleet.sim_time > t_before + 0.5, 120), "lockstep clock does not advance"
         assert fleet.run_until(lambda: fleet.world.finished, 900), f"stuck at t = {fleet.sim_time}"
 
     rounds = plan.config["estimator"]["irls_rounds"]
+    assert list(updates) == [1], list(updates)          # one update in this run
+    snapshots = updates[1]
     assert set(snapshots) == {0, 1}
     finals = {r: [m for m in models[r] if m.irls_iteration == rounds - 1] for r in plan.robots}
     assert all(len(f) == 1 for f in finals.values()), {r: len(f) for r, f in finals.items()}

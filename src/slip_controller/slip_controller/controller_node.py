@@ -22,7 +22,8 @@ from sensor_msgs.msg import Imu, JointState
 from slip_estimator.msg_conversions import msg_to_patch_models
 from slip_msgs.msg import SlipModel, StepAck, TrackingStatus
 from slip_sim.readiness import Readiness
-from slip_sim.ros_util import (ESTIMATE_QOS, LATCHED_QOS, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS,
+from slip_sim.ros_util import (ESTIMATE_QOS, LATCHED_QOS, LOCKSTEP_ACK_TOPIC, MAX_SENSOR_AGE_PARAM,
+                               MAX_STAMP_LEAD_NS, RELIABLE_QOS,
                                SENSOR_QOS, WHEEL_JOINTS, Param, ParameterValidationError,
                                all_finite, declare_parameters, finite_array, one_of, positive,
                                run_node, terrain_from, terrain_params, to_ns)
@@ -35,7 +36,6 @@ from slip_controller.ros_params import trajectory_from, trajectory_params
 
 STRATEGIES = ("none", "exponential", "irls")
 MAX_PENDING = 64          # unmatched sensor stamps kept while waiting for the partner message
-MAX_STAMP_LEAD_NS = 5_000_000_000   # sensor stamps may lead this node's clock by this much (delivery order)
 PATH_EVERY = 50           # steps between actual_path updates
 PATH_MAX_POSES = 3000
 
@@ -53,8 +53,7 @@ class ControllerNode(Node):
             Param("strategy", "irls", "Slip compensation: none, exponential or irls", one_of(*STRATEGIES)),
             Param("phase", 0.0, "Start phase of this robot on the loop, spline time (s)", lambda v: None if math.isfinite(v) else "must be finite"),
             Param("k_p", 10.0, "Position gain k_p of seed eq. 9 (1/s)", positive),
-            Param("max_sensor_age", 1.0, "Sensor messages stamped more than this before the clock are stale "
-                  "(replays, very late deliveries) and rejected (s, sim time)", positive),
+            MAX_SENSOR_AGE_PARAM,
             Param("k_theta", 1.0, "Heading gain k_theta of seed eq. 9 (1/s)", positive),
             Param("track_spacing", vp.track_spacing, "Track spacing B (m)", positive),
             Param("sprocket_radius", vp.sprocket_radius, "Sprocket radius r (m)", positive),

@@ -42,7 +42,6 @@ class FleetMonitor(Node):
         self.readiness = Readiness(self, self.ack_pub, 0, "monitor", subscriptions=[(s, 1) for s in subs])
 
     def _on_clock(self, msg: ClockMsg) -> None:
-        self.readiness.stop()
         self.sim_time = to_ns(msg.clock) * 1e-9
 
     def _on_event(self, msg: String) -> None:

@@ -29,7 +29,8 @@ from sensor_msgs.msg import Imu, JointState
 from slip_msgs.msg import LocalInformation as LocalInformationMsg
 from slip_msgs.msg import SlipModel, SlipSample, StepAck
 from slip_sim.readiness import Readiness
-from slip_sim.ros_util import (ESTIMATE_QOS, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS, SENSOR_QOS,
+from slip_sim.ros_util import (ESTIMATE_QOS, LOCKSTEP_ACK_TOPIC, MAX_SENSOR_AGE_PARAM, MAX_STAMP_LEAD_NS,
+                               RELIABLE_QOS, SENSOR_QOS,
                                WHEEL_JOINTS, Param, ParameterValidationError, declare_parameters,
                                finite_array, from_ns, non_negative, one_of, positive, run_node,
                                terrain_from, terrain_params, to_ns)
@@ -45,10 +46,6 @@ from slip_estimator.msg_conversions import (local_information_to_msg, msg_to_pat
 from slip_estimator.slip_map import REJECT_REASONS, SlipMap
 
 MAX_PENDING = 64
-# A sensor stamp further ahead of this node's clock is malformed: it would start an update early
-# and move the update schedule. Lockstep stamps lead the clock by a step; in realtime a starved
-# node's clock queue (100 ticks) can lag its newest sensors by about 2 s.
-MAX_STAMP_LEAD_NS = 5_000_000_000
 
 
 def _yaw(q) -> float:
@@ -80,8 +77,7 @@ class EstimatorNode(Node):
                   lambda v: None if v >= 10 else "must be >= 10"),
             Param("buffer_policy", "recent", "Which samples a full patch keeps: recent or reservoir",
                   one_of("recent", "reservoir")),
-            Param("max_sensor_age", 1.0, "Sensor messages stamped more than this before the clock are stale "
-                  "(replays, very late deliveries) and rejected (s, sim time)", positive),
+            MAX_SENSOR_AGE_PARAM,
             Param("warmup_time", 5.0, "Samples before this sim time since start are start-up transients (s)", non_negative),
             Param("max_wheel_accel", 20.0, "Samples whose wheel speeds change faster are transients (rad/s^2)", positive),
             Param("max_condition", DEFAULT_MAX_CONDITION, "Condition-number bound of a patch's scaled F blocks", positive),

@@ -38,6 +38,13 @@ RECORDER_NODE = "recorder"
 _INFRASTRUCTURE_TOPICS = {"/parameter_events", "/rosout"}
 
 
+def recorder_matched(node: Node, pub, needed: int = 1) -> bool:
+    """pub has `needed` matched subscriptions and, in node's own discovery data, one of its topic's
+    subscriptions is the recorder's (the writer end of the match, which the recorder cannot see)."""
+    return pub.get_subscription_count() >= needed and any(
+        info.node_name == RECORDER_NODE for info in node.get_subscriptions_info_by_topic(pub.topic_name))
+
+
 class Readiness:
     def __init__(self, node: Node, ack_pub, robot: int, kind: str,
                  publishers: Sequence[tuple[object, int]] = (),
@@ -62,25 +69,12 @@ class Readiness:
         return [(pub, asked.get(id(pub), 0) + 1) for pub in self.node.publishers
                 if pub.topic_name not in _INFRASTRUCTURE_TOPICS]
 
-    def _recorder_on(self, topic: str) -> bool:
-        return any(info.node_name == RECORDER_NODE for info in self.node.get_subscriptions_info_by_topic(topic))
-
     def matched(self) -> bool:
         if not all(sub.get_publisher_count() >= n for sub, n in self.subscriptions):
             return False
         if not self.wait_for_recorder:
             return all(pub.get_subscription_count() >= n for pub, n in self.publishers)
-        return all(pub.get_subscription_count() >= n and self._recorder_on(pub.topic_name)
-                   for pub, n in self._recorded_publishers())
-
-    def unmatched(self) -> list[str]:
-        """Topics whose matched count is still short (for start-up diagnostics)."""
-        pubs = self._recorded_publishers() if self.wait_for_recorder else self.publishers
-        return ([f"{pub.topic_name} (subscribers {pub.get_subscription_count()}/{n})"
-                 for pub, n in pubs if pub.get_subscription_count() < n
-                 or (self.wait_for_recorder and not self._recorder_on(pub.topic_name))]
-                + [f"{sub.topic_name} (publishers {sub.get_publisher_count()}/{n})"
-                   for sub, n in self.subscriptions if sub.get_publisher_count() < n])
+        return all(recorder_matched(self.node, pub, n) for pub, n in self._recorded_publishers())
 
     def _tick(self) -> None:
         self.matched_ticks = self.matched_ticks + 1 if self.matched() else 0

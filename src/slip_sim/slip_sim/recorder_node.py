@@ -183,7 +183,6 @@ class RecorderNode(Node):
         self.sim_ns = 0
         self.received = 0
         self.write_errors = 0
-        self.got_clock = False
         self._wall0 = time.monotonic()
         self._last_msg_wall = time.monotonic()
         self.dropped_after_close = 0
@@ -191,10 +190,10 @@ class RecorderNode(Node):
         self._subs = {}
         for t in self.topics:
             qos = subscription_qos(t.qos, int(p["reliable_depth"]), int(p["best_effort_depth"]))
-            handler = self._on_clock if t.name == "/clock" else (lambda data, name=t.name: self._on_message(name, data))
             # /clock first: the executor serves ready subscriptions in creation order, so every
             # wake-up brings the clock up to date before the messages it stamps
-            sub = self.create_subscription(t.msg_class, t.name, handler, qos, raw=True)
+            sub = self.create_subscription(t.msg_class, t.name,
+                                           lambda data, name=t.name: self._on_message(name, data), qos, raw=True)
             self._subs[t.name] = sub
             subs.append((sub, 1 if (t.needs_publisher and p["require_publishers"]) else 0))
         self.ack_pub = self.create_publisher(StepAck, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS)
@@ -207,12 +206,6 @@ class RecorderNode(Node):
         self.get_logger().info(f"recording {len(self.topics)} topics of {p['robots']} robots into {output}")
 
     # ---- messages --------------------------------------------------------------------------
-    def _on_clock(self, data: bytes) -> None:
-        if not self.got_clock:
-            self.got_clock = True
-            self.readiness.stop()
-        self._on_message("/clock", data)
-
     def _on_message(self, topic: str, data: bytes) -> None:
         """One message from the executor, then what else is queued on that subscription.
 

@@ -79,6 +79,16 @@ def one_of(*choices: str) -> Callable[[Any], str | None]:
     return check
 
 
+# ---- sensor stamps (controller and estimator judge them alike) ---------------------------------
+# A sensor stamp further ahead of a node's clock is malformed (for the estimator it would start an
+# update early and move the schedule; the simulator would hold the controller's command for it).
+# Lockstep stamps lead the clock by a step; in realtime a starved node's clock queue (100 ticks)
+# can lag its newest sensors by about 2 s.
+MAX_STAMP_LEAD_NS = 5_000_000_000
+MAX_SENSOR_AGE_PARAM = Param("max_sensor_age", 1.0, "Sensor messages stamped more than this before the clock are "
+                             "stale (replays, very late deliveries) and rejected (s, sim time)", positive)
+
+
 def finite_array(length: int | None = None, min_length: int = 0) -> Callable[[Any], str | None]:
     def check(v: Any) -> str | None:
         arr = np.asarray(list(v), dtype=float)

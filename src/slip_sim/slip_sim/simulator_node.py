@@ -104,7 +104,6 @@ class SimulatorNode(Node):
     # ---- clock: publish sensors at t_k ----------------------------------------------------------
     def _on_clock(self, msg: ClockMsg) -> None:
         t_ns = to_ns(msg.clock)
-        self.readiness.stop()
         if self.realtime:
             if t_ns > self.state_ns:
                 self.vehicle.step(*self.command, (t_ns - self.state_ns) * 1e-9)

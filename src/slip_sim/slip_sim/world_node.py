@@ -27,6 +27,7 @@ from std_msgs.msg import ColorRGBA, String
 from visualization_msgs.msg import Marker, MarkerArray
 
 from slip_msgs.msg import StepAck
+from slip_sim.readiness import recorder_matched
 from slip_sim.ros_util import (CLOCK_QOS, LATCHED_QOS, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS, Param,
                                declare_parameters, finite_array, from_ns, non_negative, positive,
                                run_node, s_to_ns, terrain_from, terrain_params, to_ns)
@@ -165,9 +166,7 @@ class WorldNode(Node):
         side too (a reliable writer delivers only to readers it has matched itself)."""
         if (-1, "recorder") not in self.ready_expected:
             return True
-        return all(pub.get_subscription_count() >= 1 and any(
-            i.node_name == "recorder" for i in self.get_subscriptions_info_by_topic(pub.topic_name))
-            for pub in (self.clock_pub, self.events_pub))
+        return all(recorder_matched(self, pub) for pub in (self.clock_pub, self.events_pub))
 
     def _start(self) -> None:
         if self.started:
