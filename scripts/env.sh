@@ -22,6 +22,12 @@ else
   case ":${CMAKE_PREFIX_PATH:-}:" in *":$VIRTUAL_ENV:"*) ;; *) export CMAKE_PREFIX_PATH="$VIRTUAL_ENV${CMAKE_PREFIX_PATH:+:$CMAKE_PREFIX_PATH}";; esac
 fi
 export RMW_IMPLEMENTATION="${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}"
+# Participants announce themselves every 0.5 s instead of 3 s, so a new one (a `ros2` call, a
+# test's node) finds the graph quickly (config/fastdds.xml says why). A profile of your own wins.
+if [ "$RMW_IMPLEMENTATION" = rmw_fastrtps_cpp ] && [ -z "${FASTRTPS_DEFAULT_PROFILES_FILE:-}" ] \
+   && [ -z "${FASTDDS_DEFAULT_PROFILES_FILE:-}" ]; then
+  export FASTRTPS_DEFAULT_PROFILES_FILE="$SLIP_ROOT/config/fastdds.xml"
+fi
 # One BLAS thread per process: the fleet runs ~20 processes on 2 cores, and threaded OpenBLAS
 # made the small X'WX products ~20x slower there (bench/bench_irls.py).
 export OPENBLAS_NUM_THREADS="${OPENBLAS_NUM_THREADS:-1}"

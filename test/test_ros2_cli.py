@@ -62,6 +62,11 @@ def talker(ros_context, executor):
         thread.join(timeout=5)
 
 
+# every call is a new participant that has to discover the talker; a loaded CI machine can take
+# longer than the tool's default wait (discovery returns as soon as the graph is stable)
+SPIN = ("--spin-time", "15")
+
+
 def run(capsys, *argv: str) -> tuple[int | str, str, str]:
     rc = ros2_lite.main(list(argv))
     out, err = capsys.readouterr()
@@ -69,7 +74,7 @@ def run(capsys, *argv: str) -> tuple[int | str, str, str]:
 
 
 def test_topic_list_types_and_node_list(talker, capsys):
-    rc, out, _ = run(capsys, "topic", "list", "-t")
+    rc, out, _ = run(capsys, "topic", "list", "-t", *SPIN)
     assert rc == 0
     lines = out.splitlines()
     for line in ["/lockstep/ack [slip_msgs/msg/StepAck]", "/robot_0/encoders [sensor_msgs/msg/JointState]",
@@ -78,13 +83,13 @@ def test_topic_list_types_and_node_list(talker, capsys):
         assert line in lines
     assert lines == sorted(lines)
     assert all(re.fullmatch(r"/\S+ \[[\w/, ]+\]", line) for line in lines), lines
-    rc, out, _ = run(capsys, "node", "list")
+    rc, out, _ = run(capsys, "node", "list", *SPIN)
     assert rc == 0 and "/robot_0/cli_talker" in out.splitlines()
     assert "_ros2cli" not in out                         # the tool's own node is hidden
 
 
 def test_topic_info_verbose(talker, capsys):
-    rc, out, _ = run(capsys, "topic", "info", "/robot_0/ground_truth", "-v")
+    rc, out, _ = run(capsys, "topic", "info", "/robot_0/ground_truth", "-v", *SPIN)
     assert rc == 0
     hash_ = str(talker.get_publishers_info_by_topic("/robot_0/ground_truth")[0].topic_type_hash)
     assert out.startswith("Type: nav_msgs/msg/Odometry\n\nPublisher count: 1\n\n"
@@ -99,9 +104,7 @@ def test_topic_info_verbose(talker, capsys):
 
 def test_topic_echo_once_prints_message_yaml(talker, capsys):
     def echo(*argv: str) -> str:
-        # a generous discovery wait: each call is a new participant, and a loaded CI machine once
-        # took more than the default 3 s to show it the topic ("Could not determine the type")
-        rc, out, err = run(capsys, "topic", "echo", *argv, "--once", "--spin-time", "15")
+        rc, out, err = run(capsys, "topic", "echo", *argv, "--once", *SPIN)
         assert rc == 0, (argv, rc, out, err)
         return out
 
@@ -125,7 +128,7 @@ def test_topic_echo_once_prints_message_yaml(talker, capsys):
 
 
 def test_topic_hz_prints_average_rate(talker, capsys):
-    rc, out, _ = run(capsys, "topic", "hz", "/robot_0/ground_truth", "--timeout", "2.6")
+    rc, out, _ = run(capsys, "topic", "hz", "/robot_0/ground_truth", "--timeout", "2.6", *SPIN)
     assert rc == 0
     blocks = re.findall(r"average rate: (\d+\.\d{3})\n\tmin: \d+\.\d{3}s max: \d+\.\d{3}s "
                         r"std dev: \d+\.\d{5}s window: (\d+)\n", out)

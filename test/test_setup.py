@@ -60,3 +60,27 @@ def test_setup_fails_with_one_line_reason_without_cmake(tmp_path):
     assert result.returncode != 0
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and "cmake" in lines[0], result.stderr
+
+
+def _env_after_sourcing(extra: dict[str, str]) -> str:
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")}
+    result = subprocess.run(["bash", "-c", 'source scripts/env.sh && echo "$FASTRTPS_DEFAULT_PROFILES_FILE"'],
+                            cwd=ROOT, capture_output=True, text=True, env={**env, **extra}, timeout=60)
+    assert result.returncode == 0, result.stderr
+    return result.stdout.strip()
+
+
+def test_env_sets_the_fast_dds_discovery_profile_unless_the_user_has_one():
+    import xml.etree.ElementTree as ET
+
+    profile = _env_after_sourcing({})
+    assert profile == str(ROOT / "config" / "fastdds.xml")
+    ns = {"p": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
+    participant = ET.parse(profile).getroot().find("p:participant", ns)
+    assert participant.get("is_default_profile") == "true"
+    period = participant.find("p:rtps/p:builtin/p:discovery_config/p:leaseAnnouncement", ns)
+    assert (period.find("p:sec", ns).text, period.find("p:nanosec", ns).text) == ("0", "500000000")
+    assert _env_after_sourcing({"FASTRTPS_DEFAULT_PROFILES_FILE": "/mine.xml"}) == "/mine.xml"
+    assert _env_after_sourcing({"FASTDDS_DEFAULT_PROFILES_FILE": "/mine.xml"}) == ""
+    assert _env_after_sourcing({"RMW_IMPLEMENTATION": "rmw_cyclonedds_cpp"}) == ""

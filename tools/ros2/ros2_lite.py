@@ -13,7 +13,7 @@ Covers, with ros2cli's (Jazzy) output formats:
 
 It is built on rclpy's graph API and raw/typed subscriptions. There is no daemon: every call
 discovers the graph itself, waiting until it has been stable for a moment (at most --spin-time
-seconds, default 3). `--timeout` of `topic hz` is an addition of this tool (ros2cli runs hz until
+seconds, default 5). `--timeout` of `topic hz` is an addition of this tool (ros2cli runs hz until
 Ctrl-C). Exit status as ros2cli: 0, 1 with a one-line reason on stderr, 2 on Ctrl-C.
 On a system install (/opt/ros/jazzy) the real ros2cli is used instead; setup.sh installs this
 tool as .venv/bin/ros2 only in the wheel environment.
@@ -35,8 +35,13 @@ import yaml
 
 DEFAULT_TRUNCATE_LENGTH = 128
 DEFAULT_WINDOW_SIZE = 10000
-SPIN_TIME = 3.0        # s, the longest discovery wait
-STABLE_TIME = 0.5      # s the graph must stay unchanged to count as discovered
+# A new participant finds the others on their periodic announcements: every 0.5 s with the
+# project's Fast DDS profile (config/fastdds.xml, set by scripts/env.sh), every 3 s without it.
+# The graph must stay unchanged for longer than one period to count as discovered, and the
+# longest wait must exceed the 3 s default period: with the old 3 s wait `node list` printed an
+# empty graph in CI.
+SPIN_TIME = 5.0        # s, the longest discovery wait
+STABLE_TIME = 1.0      # s the graph must stay unchanged to count as discovered
 
 
 class CliError(RuntimeError):
