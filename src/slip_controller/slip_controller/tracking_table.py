@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import json
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -50,7 +51,8 @@ class LapErrors:
     def fleet(self) -> tuple[np.ndarray, np.ndarray]:
         """(laps,) mean over robots of the per-robot lap means, as the seed's Fig. 5."""
         xy, th = self.per_robot()
-        with np.errstate(invalid="ignore"):
+        with warnings.catch_warnings():   # a lap nobody has reached yet is NaN, not a warning
+            warnings.simplefilter("ignore", RuntimeWarning)
             return np.nanmean(xy, axis=0), np.nanmean(th, axis=0)
 
     def rows(self) -> list[dict]:
