@@ -33,6 +33,8 @@ noise:                    # Table I (position and yaw are not in Table I: RTK/IM
 controller:
   k_p: 10.0
   k_theta: 1.0
+  exponential_constants: loop   # strategy exponential: loop (identified at this loop's speed and
+                                # turning radii) | seed (model.md 8: 0.2 m/s, R 0.1-0.6 m) | a YAML path
 estimator:
   feature_set: full       # full (bivariate cubic with cross terms) | seed (Algorithm 1's set)
   degree: 3

@@ -57,7 +57,8 @@ class ControllerNode(Node):
             Param("k_theta", 1.0, "Heading gain k_theta of seed eq. 9 (1/s)", positive),
             Param("track_spacing", vp.track_spacing, "Track spacing B (m)", positive),
             Param("sprocket_radius", vp.sprocket_radius, "Sprocket radius r (m)", positive),
-            Param("exponential_constants", "", "YAML of exponential-model constants per friction; '' = shipped table"),
+            Param("exponential_constants", "loop", "Exponential-model constants per friction: a shipped table "
+                  "(loop: identified at the loop's speed and turning radii; seed: model.md 8's protocol) or a YAML path"),
             *trajectory_params(),
             *terrain_params(),
         ])
@@ -73,7 +74,7 @@ class ControllerNode(Node):
         if self.strategy == "exponential":
             from slip_controller.exponential import load_constants
             try:
-                table = load_constants(p["exponential_constants"] or None)
+                table = load_constants(p["exponential_constants"])
             except (OSError, ValueError) as exc:
                 raise ParameterValidationError(
                     f"{self.get_fully_qualified_name()}: parameter 'exponential_constants': {exc}") from exc

@@ -8,8 +8,15 @@ vanishes on straights)
 - left turn (R >= 0): ``beta_L = a_il exp(b_il R)`` (inner), ``beta_R = a_ol exp(b_ol R)`` (outer)
 - right turn (R < 0): ``beta_R = a_ir exp(b_ir R)`` (inner), ``beta_L = a_or exp(b_or R)`` (outer)
 
-One set of constants per friction value; the table shipped in ``data/exponential_constants.yaml``
-is identified on our simulator by :mod:`slip_controller.identify_exponential`.
+One set of constants per friction value, identified on our simulator by
+:mod:`slip_controller.identify_exponential`. Two tables are shipped (``CONSTANT_TABLES``):
+
+- ``loop`` (the default): identified at the operating point of the fleet's loop (its median speed,
+  turning radii between the 10th and 90th percentile of the loop's), because these constants are
+  only good near the speeds and radii they were identified at;
+- ``seed``: model.md section 8's protocol (0.2 m/s, R = 0.1..0.6 m), as the seed identified them.
+  On our loop (0.34-0.89 m/s, R mostly 0.9-13 m) that table extrapolates badly: in the pure closed
+  loop it removes ~5 % of the uncompensated error, the ``loop`` table ~70 % (numbers in the README).
 """
 from __future__ import annotations
 
@@ -24,7 +31,7 @@ import yaml
 from scipy.optimize import least_squares
 
 __all__ = ["ExponentialConstants", "exponential_slip", "fit_exponential", "load_constants",
-           "save_constants", "constants_for_friction", "default_constants_path",
+           "save_constants", "constants_for_friction", "default_constants_path", "CONSTANT_TABLES",
            "turning_radius", "STRAIGHT_RADIUS", "OMEGA_STRAIGHT"]
 
 OMEGA_STRAIGHT = 1e-5  # rad/s; below this |omega| the motion counts as straight
@@ -32,12 +39,19 @@ STRAIGHT_RADIUS = 1e8  # m; the radius used on straights
 _PAIRS = ("inner_left", "outer_left", "inner_right", "outer_right")
 
 
-def default_constants_path() -> Path:
-    """The shipped table ``slip_controller/data/exponential_constants.yaml``."""
+CONSTANT_TABLES = {"loop": "exponential_constants_loop.yaml", "seed": "exponential_constants.yaml"}
+DEFAULT_TABLE = "loop"
+
+
+def default_constants_path(table: str = DEFAULT_TABLE) -> Path:
+    """A shipped table: ``loop`` (default) or ``seed`` (see the module docstring)."""
+    if table not in CONSTANT_TABLES:
+        raise ValueError(f"unknown shipped constants table {table!r}; one of {sorted(CONSTANT_TABLES)}")
+    name = "data/" + CONSTANT_TABLES[table]
     try:
-        return Path(str(resources.files("slip_controller").joinpath("data/exponential_constants.yaml")))
+        return Path(str(resources.files("slip_controller").joinpath(name)))
     except (ModuleNotFoundError, TypeError):  # pragma: no cover
-        return Path(__file__).resolve().parent / "data" / "exponential_constants.yaml"
+        return Path(__file__).resolve().parent / name
 
 
 def _pair(value: Any, name: str) -> tuple[float, float]:
@@ -177,8 +191,13 @@ def fit_exponential(radii: Sequence[float], values: Sequence[float]) -> tuple[fl
 
 
 def load_constants(path: str | Path | None = None) -> dict[float, ExponentialConstants]:
-    """Read a constants table ``{friction: ExponentialConstants}`` (default: the shipped one)."""
-    path = default_constants_path() if path is None else Path(path)
+    """Read a constants table ``{friction: ExponentialConstants}``: a YAML path, the name of a
+    shipped table (``loop``, ``seed``), or None / '' for the default shipped table."""
+    if path is None or str(path) == "":
+        path = default_constants_path()
+    elif str(path) in CONSTANT_TABLES:
+        path = default_constants_path(str(path))
+    path = Path(path)
     try:
         data = yaml.safe_load(Path(path).read_text())
     except yaml.YAMLError as exc:

@@ -12,8 +12,20 @@ Then (fits of ``a exp(b R)``):
 - inner_left: beta_L(R), outer_left: beta_R(R) on left turns (R > 0)
 - inner_right: beta_R(R), outer_right: beta_L(R) on right turns (R < 0)
 
-CLI: ``python -m slip_controller.identify_exponential [--mu 0.1 ...] [--out file.yaml]``
-(default: the distinct frictions of the default terrain map, written to the shipped table).
+Two protocols (``--protocol``), differing only in speed and radii:
+
+- ``seed``: model.md 8 as above (0.2 m/s, R = 0.1..0.6 m) -> ``data/exponential_constants.yaml``;
+- ``loop`` (the default table of the controller): the operating point of the fleet's loop
+  (:func:`loop_operating_point`: the median forward speed, and 11 radii geometrically spaced
+  between the 10th and 90th percentile of the loop's |R| while it moves and turns, capped at
+  ``MAX_LOOP_RADIUS``) -> ``data/exponential_constants_loop.yaml``. An exponential in R has no
+  speed in it, so constants identified at 0.2 m/s and R <= 0.6 m are extrapolated far on a loop
+  driven at 0.34-0.89 m/s with R mostly 0.9-13 m.
+
+CLI: ``python -m slip_controller.identify_exponential [--protocol loop|seed] [--mu 0.1 ...]
+[--config fleet.yaml] [--out file.yaml]`` (default: the distinct frictions of the default terrain
+map, the seed protocol, written to its shipped table; ``--protocol loop`` uses the loop of
+``--config``, default config/fleet.yaml).
 """
 from __future__ import annotations
 
@@ -32,13 +44,37 @@ from slip_sim.slip import slip_from_measurements
 from slip_sim.terrain import TerrainMap
 from slip_sim.vehicle import DEFAULT_DT, VehicleBatch, VehicleParams, wheel_speeds_for
 
-__all__ = ["steady_state_sweep", "fit_constants", "identify", "main", "DEFAULT_RADII"]
+__all__ = ["steady_state_sweep", "fit_constants", "identify", "main", "DEFAULT_RADII", "loop_operating_point"]
 
 DEFAULT_SPEED = 0.2  # m/s
 DEFAULT_RADII = tuple(round(0.1 + 0.05 * k, 2) for k in range(11))  # 0.1 .. 0.6 m
 DEFAULT_SEGMENT = 6.0  # s per radius
 DEFAULT_AVERAGE = 2.0  # s averaged at the end of each segment
 CONTROL_PERIOD = 0.01  # s between recorded samples
+MAX_LOOP_RADIUS = 5.0  # m; beyond it every slip term is ~0 and only dilutes the fit
+LOOP_RADII = 11
+
+
+def loop_operating_point(trajectory: Any, n_radii: int = LOOP_RADII,
+                         max_radius: float = MAX_LOOP_RADIUS) -> tuple[float, tuple[float, ...]]:
+    """(speed, radii) of the ``loop`` protocol for a slip_controller Trajectory (phase 0, one lap
+    after the start-up ramp, sampled every 0.01 s): median v_d while moving (> 0.05 m/s), and
+    ``n_radii`` radii geometrically spaced between the 10th and 90th percentile of |v_d / omega_d|
+    while moving and turning (|omega_d| > 0.01 rad/s), the upper one capped at ``max_radius``."""
+    t = float(trajectory.ramp_time) + np.arange(0.0, float(trajectory.lap_time), 0.01)
+    ref = trajectory.sample(t, 0.0)
+    v, w = np.asarray(ref.v, dtype=float), np.asarray(ref.omega, dtype=float)
+    moving = v > 0.05
+    turning = moving & (np.abs(w) > 0.01)
+    if moving.sum() < 10 or turning.sum() < 10:
+        raise ValueError("the trajectory hardly moves or turns: no operating point to identify at")
+    speed = float(np.median(v[moving]))
+    lo, hi = np.percentile(np.abs(v[turning] / w[turning]), [10.0, 90.0])
+    hi = min(float(hi), float(max_radius))
+    if not lo < hi:
+        raise ValueError(f"degenerate radius range {lo:.3g}..{hi:.3g} m")
+    radii = tuple(round(float(r), 4) for r in np.geomspace(lo, hi, int(n_radii)))
+    return round(speed, 4), radii
 
 
 def steady_state_sweep(mu: float, speed: float = DEFAULT_SPEED, radii: Sequence[float] = DEFAULT_RADII,
@@ -130,29 +166,42 @@ def main(argv: Sequence[str] | None = None) -> int:
                                  description="Identify the exponential slip constants (model.md 8).")
     ap.add_argument("--mu", type=float, nargs="+", default=None,
                     help="friction values (default: distinct values of the default terrain map)")
-    ap.add_argument("--out", type=Path, default=None, help="YAML output (default: the shipped table)")
-    ap.add_argument("--speed", type=float, default=DEFAULT_SPEED, help="forward speed (m/s)")
+    ap.add_argument("--protocol", choices=("seed", "loop"), default="seed",
+                    help="seed: model.md 8 (0.2 m/s, R 0.1-0.6 m); loop: the operating point of the "
+                         "loop of --config (median speed, its turning radii)")
+    ap.add_argument("--config", type=Path, default=None, help="fleet config of --protocol loop "
+                    "(default: config/fleet.yaml)")
+    ap.add_argument("--out", type=Path, default=None, help="YAML output (default: the protocol's shipped table)")
+    ap.add_argument("--speed", type=float, default=None, help="forward speed (m/s); overrides the protocol's")
     ap.add_argument("--segment-time", type=float, default=DEFAULT_SEGMENT, help="seconds per radius")
     ap.add_argument("--average-last", type=float, default=DEFAULT_AVERAGE, help="seconds averaged")
     ap.add_argument("--dt", type=float, default=DEFAULT_DT, help="physics step (s)")
     args = ap.parse_args(argv)
     frictions = args.mu if args.mu else TerrainMap.load_default().distinct_frictions()
-    out = args.out or default_constants_path()
+    out = args.out or default_constants_path(args.protocol)
     try:
-        table, details = identify(frictions, progress=True, speed=args.speed,
+        if args.protocol == "loop":
+            from slip_controller.fleet_config import load_config, make_plan
+            speed, radii = loop_operating_point(make_plan(load_config(args.config)).trajectory)
+        else:
+            speed, radii = DEFAULT_SPEED, DEFAULT_RADII
+        speed = speed if args.speed is None else args.speed
+        print(f"protocol {args.protocol}: speed {speed:g} m/s, radii {', '.join(f'{r:g}' for r in radii)} m",
+              flush=True)
+        table, details = identify(frictions, progress=True, speed=speed, radii=radii,
                                   segment_time=args.segment_time, average_last=args.average_last,
                                   dt=args.dt)
-    except ValueError as exc:
+    except (OSError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     meta = {
-        "identification": {"speed": args.speed, "radii": list(DEFAULT_RADII),
+        "identification": {"protocol": args.protocol, "speed": speed, "radii": list(radii),
                            "segment_time": args.segment_time, "average_last": args.average_last,
                            "dt": args.dt, "simulator": "slip_sim.vehicle (Wong firm ground, defaults)"},
         "details": details,
     }
     header = ("Exponential slip constants per friction value (model.md section 8), identified on\n"
-              "slip_sim by: python -m slip_controller.identify_exponential\n"
+              f"slip_sim by: python -m slip_controller.identify_exponential --protocol {args.protocol}\n"
               "alpha = C1 exp(C2 R) (R >= 0), -C1 exp(-C2 R) (R < 0); pairs are (a, b) of a exp(b R).\n"
               "details: fit rms per curve and the steady-state sweep the fit used.")
     save_constants(out, table, meta, header)

@@ -121,3 +121,22 @@ def test_single_robot_equals_fleet_member_and_is_deterministic(runs, seed_map):
     assert not np.array_equal(other.beta_r, one.beta_r)
     with pytest.raises(ValueError):
         simulate_closed_loop(tr, NoCompensation(), -1.0)
+
+
+def test_exponential_tables_loop_identification_beats_the_seed_protocol(runs, seed_map):
+    """The exponential model (model.md 8) with the shipped tables, one lap: the table identified at
+    the loop's operating point compensates most of the slip; the seed protocol's (0.2 m/s,
+    R <= 0.6 m) extrapolates to the loop's speeds and radii and compensates little (README)."""
+    from slip_controller.exponential import load_constants
+    from slip_controller.predictors import ExponentialPredictor
+
+    tr, none, _ = runs
+    seed_tab, loop_tab = simulate_fleet(
+        tr, [ExponentialPredictor(seed_map, load_constants(name)) for name in ("seed", "loop")],
+        tr.time_for_laps(1), terrain=seed_map, seeds=[7, 7])
+    e_none = per_lap_mean_errors(none)[0]
+    e_seed, e_loop = per_lap_mean_errors(seed_tab)[0], per_lap_mean_errors(loop_tab)[0]
+    print(f"lap 1 xy/theta: none {e_none}, seed table {e_seed}, loop table {e_loop}")
+    assert e_loop[0] < 0.5 * e_none[0] and e_loop[1] < e_none[1]
+    assert e_loop[0] < 0.5 * e_seed[0]
+    assert e_seed[0] < e_none[0]          # the seed protocol's table still helps a little

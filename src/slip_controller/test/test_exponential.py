@@ -86,13 +86,14 @@ def _same_sign_and_magnitude(c: ExponentialConstants):
             assert 0.2 < abs(o) / abs(r) < 5.0, (key, o, r)  # same order of magnitude
 
 
-def test_shipped_table_covers_the_default_map_and_looks_like_locosim():
-    table = load_constants()
-    assert sorted(table) == TerrainMap.seed_default().distinct_frictions()
-    _same_sign_and_magnitude(table[0.1])
-    # lower friction, larger side slip at the same radius
-    a = [abs(float(exponential_slip(0.2, 1.0, table[mu])[2])) for mu in sorted(table)]
-    assert a == sorted(a, reverse=True)
+def test_shipped_tables_cover_the_default_map_and_the_seed_one_looks_like_locosim():
+    for name in ("seed", "loop"):
+        table = load_constants(name)
+        assert sorted(table) == TerrainMap.seed_default().distinct_frictions()
+        # lower friction, larger side slip at the same radius
+        a = [abs(float(exponential_slip(0.5, 0.5, table[mu])[2])) for mu in sorted(table)]
+        assert a == sorted(a, reverse=True), name
+    _same_sign_and_magnitude(load_constants("seed")[0.1])   # same protocol as Locosim's
 
 
 def test_identification_on_the_simulator_at_mu_0_1(tmp_path):
@@ -109,3 +110,27 @@ def test_identification_on_the_simulator_at_mu_0_1(tmp_path):
     out = tmp_path / "ident.yaml"
     assert main(["--mu", "0.1", "--out", str(out), "--segment-time", "2.0", "--average-last", "0.5"]) == 0
     _same_sign_and_magnitude(load_constants(out)[0.1])
+
+
+def test_loop_protocol_operating_point_and_shipped_table(tmp_path):
+    from slip_controller.exponential import CONSTANT_TABLES, default_constants_path
+    from slip_controller.fleet_config import load_config, make_plan
+    from slip_controller.identify_exponential import loop_operating_point
+
+    tr = make_plan(load_config()).trajectory
+    speed, radii = loop_operating_point(tr)
+    t = tr.ramp_time + np.arange(0.0, tr.lap_time, 0.01)
+    v = tr.sample(t, 0.0).v
+    assert np.percentile(v, 25) < speed < np.percentile(v, 75)
+    assert len(radii) == 11 and list(radii) == sorted(radii) and 0.5 < radii[0] < 1.5 and radii[-1] == 5.0
+    # the shipped loop table is what its protocol gives (here at one friction, full segments)
+    out = tmp_path / "loop.yaml"
+    assert main(["--protocol", "loop", "--mu", "0.1", "--out", str(out)]) == 0
+    assert load_constants(out)[0.1] == load_constants("loop")[0.1]
+    assert load_constants() == load_constants("loop") == load_constants(default_constants_path("loop"))
+    assert load_constants("seed") == load_constants(default_constants_path("seed"))
+    assert set(CONSTANT_TABLES) == {"loop", "seed"}
+    with pytest.raises(ValueError, match="unknown shipped"):
+        default_constants_path("fast")
+    with pytest.raises(OSError):
+        load_constants(tmp_path / "missing.yaml")

@@ -1,8 +1,9 @@
 # Exponential slip constants per friction value (model.md section 8), identified on
-# slip_sim by: python -m slip_controller.identify_exponential
+# slip_sim by: python -m slip_controller.identify_exponential --protocol seed
 # alpha = C1 exp(C2 R) (R >= 0), -C1 exp(-C2 R) (R < 0); pairs are (a, b) of a exp(b R).
 # details: fit rms per curve and the steady-state sweep the fit used.
 identification:
+  protocol: seed
   speed: 0.2
   radii: [0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5, 0.55, 0.6]
   segment_time: 6.0
