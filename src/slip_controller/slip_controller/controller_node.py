@@ -30,6 +30,7 @@ from slip_sim.ros_util import (ESTIMATE_QOS, LATCHED_QOS, LOCKSTEP_ACK_TOPIC, MA
 from slip_sim.vehicle import VehicleParams
 
 from slip_controller.control_law import compute_wheel_command
+from slip_controller.exponential import DEFAULT_TABLE, load_constants
 from slip_controller.lyapunov import ControllerGains, wrap_angle
 from slip_controller.predictors import ExponentialPredictor, LearnedPredictor, NoCompensation
 from slip_controller.ros_params import trajectory_from, trajectory_params
@@ -57,7 +58,7 @@ class ControllerNode(Node):
             Param("k_theta", 1.0, "Heading gain k_theta of seed eq. 9 (1/s)", positive),
             Param("track_spacing", vp.track_spacing, "Track spacing B (m)", positive),
             Param("sprocket_radius", vp.sprocket_radius, "Sprocket radius r (m)", positive),
-            Param("exponential_constants", "loop", "Exponential-model constants per friction: a shipped table "
+            Param("exponential_constants", DEFAULT_TABLE, "Exponential-model constants per friction: a shipped table "
                   "(loop: identified at the loop's speed and turning radii; seed: model.md 8's protocol) or a YAML path"),
             *trajectory_params(),
             *terrain_params(),
@@ -72,7 +73,6 @@ class ControllerNode(Node):
         self.terrain = terrain_from(p)
         self.predictor = NoCompensation()
         if self.strategy == "exponential":
-            from slip_controller.exponential import load_constants
             try:
                 table = load_constants(p["exponential_constants"])
             except (OSError, ValueError) as exc:

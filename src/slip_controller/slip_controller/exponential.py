@@ -32,6 +32,7 @@ from scipy.optimize import least_squares
 
 __all__ = ["ExponentialConstants", "exponential_slip", "fit_exponential", "load_constants",
            "save_constants", "constants_for_friction", "default_constants_path", "CONSTANT_TABLES",
+           "DEFAULT_TABLE",
            "turning_radius", "STRAIGHT_RADIUS", "OMEGA_STRAIGHT"]
 
 OMEGA_STRAIGHT = 1e-5  # rad/s; below this |omega| the motion counts as straight
@@ -197,7 +198,6 @@ def load_constants(path: str | Path | None = None) -> dict[float, ExponentialCon
         path = default_constants_path()
     elif str(path) in CONSTANT_TABLES:
         path = default_constants_path(str(path))
-    path = Path(path)
     try:
         data = yaml.safe_load(Path(path).read_text())
     except yaml.YAMLError as exc:

@@ -16,6 +16,7 @@ import yaml
 
 from slip_sim.terrain import TerrainMap
 
+from slip_controller.exponential import DEFAULT_TABLE
 from slip_controller.trajectory import Trajectory, seeded_phases
 
 NODE_KINDS = ("simulator", "controller", "estimator", "consensus")
@@ -140,7 +141,7 @@ def robot_parameters(plan: FleetPlan, robot: int) -> dict[str, dict[str, Any]]:
                       **{k: float(v) for k, v in noise.items() if k != "enabled"}},
         "controller": {**common, **terrain, **_trajectory_params(plan.trajectory),
                        "strategy": strategy, "phase": phase,
-                       "exponential_constants": str(ctl.get("exponential_constants", "loop")),
+                       "exponential_constants": str(ctl.get("exponential_constants", DEFAULT_TABLE)),
                        "k_p": float(ctl.get("k_p", 10.0)), "k_theta": float(ctl.get("k_theta", 1.0))},
         "estimator": {**common, **terrain,
                       "feature_set": str(est.get("feature_set", "full")), "degree": int(est.get("degree", 3)),
