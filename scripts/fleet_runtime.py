@@ -126,7 +126,8 @@ class FleetRun:
 
     def _stop(self, processes: list[NodeProcess]) -> None:
         alive = [p for p in processes if p.popen.poll() is None]
-        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+        signals = (signal.SIGINT, signal.SIGTERM, signal.SIGKILL)
+        for i, sig in enumerate(signals):
             for p in alive:
                 try:
                     os.killpg(p.popen.pid, sig)
@@ -138,6 +139,9 @@ class FleetRun:
             alive = [p for p in alive if p.popen.poll() is None]
             if not alive:
                 break
+            if i + 1 < len(signals):
+                print(f"fleet: {', '.join(p.name for p in alive)} did not stop within {STOP_GRACE:g} s of "
+                      f"{sig.name}; sending {signals[i + 1].name}", file=sys.stderr, flush=True)
         for p in processes:
             p.popen.wait()
 

@@ -1,14 +1,17 @@
-"""Shared fixtures for the in-process ROS tests: a private rclpy context per test."""
+"""Shared fixtures for the in-process ROS tests: a private rclpy context per test, and waits on
+conditions (never on time) that say what they waited for when they give up."""
 from __future__ import annotations
 
+import subprocess
 import time
 from collections.abc import Callable, Iterator
 
 import pytest
-
-rclpy = pytest.importorskip("rclpy")
-from rclpy.context import Context  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
 
 
 @pytest.fixture
@@ -65,3 +68,70 @@ def capture_update_snapshots(fleet) -> dict[int, dict[int, dict]]:
                                                        est.snapshot.items()}
         est._start_update = spy
     return snapshots
+
+
+def wait_until(condition: Callable[[], bool], timeout: float, what: str, poll: float = 0.1) -> None:
+    """Poll condition() (no ROS spinning: processes, files) until it holds; after timeout wall
+    seconds fail with what was waited for."""
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"gave up after {timeout:g} s waiting for {what}")
+        time.sleep(poll)
+
+
+class ClockWatcher:
+    """Follows /clock on this process's ROS domain (its own rclpy context), so a test of a fleet
+    in other processes can wait for sim time to pass instead of sleeping a wall time."""
+
+    def __init__(self) -> None:
+        from slip_sim.ros_util import CLOCK_QOS
+        self.context = Context()
+        rclpy.init(context=self.context)
+        self.node = Node("test_clock_watcher", context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.sim_ns = 0
+        self.node.create_subscription(ClockMsg, "/clock", self._on_clock, CLOCK_QOS)
+
+    def _on_clock(self, msg: ClockMsg) -> None:
+        self.sim_ns = max(self.sim_ns, msg.clock.sec * 1_000_000_000 + msg.clock.nanosec)
+
+    def wait_sim_time(self, seconds: float, proc: subprocess.Popen, timeout: float = 300.0) -> None:
+        """Until the fleet's clock reaches `seconds` of sim time; fails if proc exits first."""
+        deadline = time.monotonic() + timeout
+        while self.sim_ns < seconds * 1e9:
+            if proc.poll() is not None:
+                raise AssertionError(f"the fleet exited (code {proc.returncode}) at sim time "
+                                     f"{self.sim_ns * 1e-9:.2f} s, before {seconds:g} s")
+            if time.monotonic() > deadline:
+                raise AssertionError(f"gave up after {timeout:g} s waiting for sim time {seconds:g} s "
+                                     f"(clock at {self.sim_ns * 1e-9:.2f} s)")
+            self.executor.spin_once(timeout_sec=0.1)
+
+    def wait_for_topics(self, wanted: set[str], proc: subprocess.Popen, timeout: float = 120.0) -> set[str]:
+        """Until every topic of `wanted` is on the graph; returns the topics seen."""
+        deadline = time.monotonic() + timeout
+        while True:
+            topics = {name for name, _ in self.node.get_topic_names_and_types()}
+            if wanted <= topics:
+                return topics
+            if proc.poll() is not None or time.monotonic() > deadline:
+                raise AssertionError(f"gave up waiting for topics {sorted(wanted - topics)} "
+                                     f"({'the fleet exited' if proc.poll() is not None else f'{timeout:g} s'})")
+            self.executor.spin_once(timeout_sec=0.1)
+
+    def close(self) -> None:
+        self.executor.remove_node(self.node)
+        self.node.destroy_node()
+        self.executor.shutdown()
+        self.context.try_shutdown()
+
+
+@pytest.fixture
+def clock_watcher() -> Iterator[ClockWatcher]:
+    watcher = ClockWatcher()
+    try:
+        yield watcher
+    finally:
+        watcher.close()

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 import yaml
 
-pytest.importorskip("rosbags")
+import rosbags  # noqa: F401
 
 from slip_controller.fleet_config import load_config, make_plan, robot_parameters  # noqa: E402
 from slip_estimator.features import FeatureMap  # noqa: E402

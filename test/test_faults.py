@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-rclpy = pytest.importorskip("rclpy")
+import rclpy  # noqa: F401  (fails loudly when the ROS environment is missing)
 from geometry_msgs.msg import Quaternion  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
 from rclpy.node import Node  # noqa: E402
@@ -123,12 +123,17 @@ def test_consensus_node_dies_the_ring_closes_around_it_and_it_rejoins(ros_contex
         assert fleet.run_until(rejoined, 900), f"robot 1 did not rejoin by t = {fleet.sim_time:.2f} s"
         back = [m for m in models[1] if m.update >= 3 and 1 in m.contributors]
         assert back[0].round > held, "a restarted consensus node must continue the round numbering"
+        live = [dict(fleet.nodes[(r, "consensus")].ring.stats) for r in (0, 2)]
     print(f"\nring closed around the dead consensus node in {closed_after:.2f} s wall "
           f"(round_period + (max_retries + 1) ack_timeout = {timeout_bound:.2f} s); "
           f"update 2: contributors [0, 2], skipped lists {skipped}; robot 1's controller kept round {held}; "
           f"revived at t = {t_back:.2f} s, rejoined in update {back[0].update} (round {back[0].round}); "
           f"ring rounds completed on the revived node: {revived.ring.stats['rounds_completed']}")
-    assert closed_after < timeout_bound + 10.0
+    # How long closing takes is wall time (the protocol's timeouts; printed above, and bounded in
+    # virtual time by test_token_protocol). Here: it closed the way the protocol says, by skipping
+    # the silent peer once its message had been re-sent max_retries times.
+    assert sum(st["skipped_peers"] for st in live) >= 1
+    assert sum(st["retransmissions"] for st in live) >= con["max_retries"]
 
 
 # ------------------------------------------------------------------------------------------------
@@ -167,7 +172,7 @@ def _wait(cond, timeout: float) -> bool:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("keep_going", [False, True], ids=["stop", "keep_going"])
-def test_whole_robot_dies_in_a_multiprocess_run(tmp_path, keep_going):
+def test_whole_robot_dies_in_a_multiprocess_run(tmp_path, keep_going, clock_watcher):
     out = tmp_path / "run"
     extra = ["--strategy", "none", "--laps", "0.5" if keep_going else "3", "--no-record"]
     if keep_going:
@@ -175,8 +180,7 @@ def test_whole_robot_dies_in_a_multiprocess_run(tmp_path, keep_going):
     proc = _start_fleet(out, *extra)
     try:
         assert _wait(lambda: _clock_started(out) or proc.poll() is not None, 180), "the clock never started"
-        assert proc.poll() is None, proc.communicate()[0]
-        time.sleep(1.0)
+        clock_watcher.wait_sim_time(1.0, proc)             # mid-run
         victims = _processes_of(out, "robot_1_")
         assert len(victims) == 4, victims
         for pid, _ in victims:
@@ -259,6 +263,25 @@ def _sensors(t_ns: int, wheels=(5.0, 5.0), pos=(0.0, 0.0), yaw_q=None):
     imu.orientation = yaw_q or Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
     imu.angular_velocity.z = 0.1
     return enc, gps, imu
+
+
+class WallStamps:
+    """Stamps for nodes that run on the wall clock (no /clock): each new one is at least the wall
+    clock and a step after the previous one.
+
+    The controller answers every sensor pair it accepts with a wheel command carrying the pair's
+    stamp. Stamps of the form `base + k * DT_NS` therefore put commands up to a few steps ahead of
+    the wall clock, and a command the test stamped with the wall clock afterwards was older than
+    them whenever the test ran faster than those steps (an idle machine): the simulator held the
+    controller's command and counted the test's as stale. Taking every stamp from here orders the
+    test's messages after everything the nodes answered, whatever the machine's speed."""
+
+    def __init__(self) -> None:
+        self.last_ns = 0
+
+    def next(self) -> int:
+        self.last_ns = max(time.time_ns(), self.last_ns + DT_NS)
+        return self.last_ns
 
 
 def _bad_models() -> list[SlipModel]:
@@ -348,15 +371,15 @@ def test_every_node_rejects_malformed_input_logs_once_per_kind_and_keeps_running
 
     nan_q = Quaternion(x=0.0, y=0.0, z=math.nan, w=1.0)
     bad_models, bad_infos, bad_tokens = _bad_models(), _bad_local_information(), _bad_tokens()
+    stamps = WallStamps()          # these nodes run on the wall clock (no /clock)
     for k in range(2):                                    # twice: the second round is not logged
-        base = time.time_ns()          # these nodes run on the wall clock (no /clock)
         smap = est.slip_map.rejected
         n = smap["non_finite"]
-        triple(base, lambda: smap["non_finite"] == n + 1, wheels=(math.nan, 5.0))
-        triple(base + DT_NS, lambda: smap["non_finite"] == n + 2, pos=(math.inf, 0.0))
-        triple(base + 2 * DT_NS, lambda: smap["non_finite"] == n + 3, yaw_q=nan_q)
+        triple(stamps.next(), lambda: smap["non_finite"] == n + 1, wheels=(math.nan, 5.0))
+        triple(stamps.next(), lambda: smap["non_finite"] == n + 2, pos=(math.inf, 0.0))
+        triple(stamps.next(), lambda: smap["non_finite"] == n + 3, yaw_q=nan_q)
         m = est.rejected_inputs.get("encoders", 0)
-        triple(base + 3 * DT_NS, lambda: est.rejected_inputs.get("encoders", 0) == m + 1, wheels=(5.0,))
+        triple(stamps.next(), lambda: est.rejected_inputs.get("encoders", 0) == m + 1, wheels=(5.0,))
         s = est.rejected_inputs.get("stamp", 0)
         triple(-3 * 1_000_000_000, lambda: est.rejected_inputs.get("stamp", 0) == s + 3)     # negative
         triple((2 ** 31 - 1) * 1_000_000_000, lambda: est.rejected_inputs.get("stamp", 0) == s + 6)  # 2038
@@ -403,7 +426,7 @@ def test_every_node_rejects_malformed_input_logs_once_per_kind_and_keeps_running
     # still running: a good command, a good sensor pair, good local information are used
     # (newer than the commands the controller sent: an older one would be ignored as stale)
     good_cmd = JointState(name=list(WHEEL_JOINTS), velocity=[1.5, 2.5])
-    good_cmd.header.stamp = _stamp(time.time_ns())
+    good_cmd.header.stamp = _stamp(stamps.next())
     send("wheel_cmd", good_cmd, lambda: sim.command == (1.5, 2.5))
     stale = sim.stale_commands
     old_cmd = JointState(name=list(WHEEL_JOINTS), velocity=[9.0, 9.0])
@@ -412,19 +435,19 @@ def test_every_node_rejects_malformed_input_logs_once_per_kind_and_keeps_running
     assert sim.command == (1.5, 2.5)
     steps = ctl.steps
     # a forged pair stamped ahead does not lock out the real ones that follow it
-    triple(time.time_ns() + 2 * 1_000_000_000, lambda: ctl.steps == steps + 1)
-    triple(time.time_ns(), lambda: ctl.steps == steps + 2)
+    triple(stamps.next() + 2 * 1_000_000_000, lambda: ctl.steps == steps + 1)
+    triple(stamps.next(), lambda: ctl.steps == steps + 2)
     good_info = local_information_to_msg(LocalInformation(0, 1, {}), FEATURES, 0)
     send("local_information", good_info, lambda: con.current_key == 1000)
 
     # unmatched sensor messages stay bounded
     for i in range(3 * MAX_PENDING):
-        enc, gps, _ = _sensors(time.time_ns() + i * 1_000_000)
-        pub["gps"].publish(gps)
+        t_ns = stamps.next()
+        enc, gps, _ = _sensors(t_ns)
         pub["encoders"].publish(enc)
-        executor.spin_once(timeout_sec=0.01)
-    spin_until(executor, lambda: False, 0.5)
-    assert len(est.gps) <= MAX_PENDING and len(est.enc) <= MAX_PENDING and len(ctl.gps) <= MAX_PENDING
+        send("gps", gps, lambda t_ns=t_ns: t_ns in est.gps and t_ns in ctl.gps and t_ns in est.enc)
+        assert len(est.gps) <= MAX_PENDING and len(est.enc) <= MAX_PENDING and len(ctl.gps) <= MAX_PENDING
+    assert len(est.gps) == len(est.enc) == len(ctl.gps) == MAX_PENDING
 
 
 @pytest.mark.slow
@@ -476,7 +499,6 @@ def test_fleet_finishes_its_run_under_malformed_input_on_every_topic(ros_context
         assert fleet.run_until(lambda: fleet.world.finished, 900), f"stuck at t = {fleet.sim_time:.2f} s"
         # the junk sent before the clock started did not keep any node from reporting READY
         assert fleet.world.missing_at_start == [], fleet.world.missing_at_start
-        fleet.spin_for(0.5)
         nodes = fleet.nodes
         counts = {r: {"simulator.rejected_commands": nodes[(r, "simulator")].rejected_commands,
                       "controller.rejected": dict(nodes[(r, "controller")].rejected),
@@ -554,16 +576,13 @@ def test_ill_conditioned_or_empty_patch_keeps_the_previous_model(ros_context, ex
 # 6. Ctrl-C while recording: the bag is readable and holds every message up to the stop
 # ------------------------------------------------------------------------------------------------
 @pytest.mark.slow
-def test_ctrl_c_during_recording_leaves_a_complete_bag(tmp_path):
-    if not (ROOT / "install" / "slip_sim" / "lib" / "slip_sim" / "recorder").is_file():
-        pytest.skip("the recorder (slip_sim recorder_node, console script 'recorder') is not installed")
+def test_ctrl_c_during_recording_leaves_a_complete_bag(tmp_path, clock_watcher):
     from rosbags.highlevel import AnyReader
     from slip_sim.bag_writer import fleet_typestore
     out = tmp_path / "run"
     proc = _start_fleet(out, "--strategy", "none", "--laps", "3")
     try:
-        assert _wait(lambda: _clock_started(out) or proc.poll() is not None, 180), "the clock never started"
-        time.sleep(10.0)   # enough steps even on a loaded machine (the assertion below needs > 25)
+        clock_watcher.wait_sim_time(1.0, proc)   # 50 steps (the assertion below needs > 25)
         proc.send_signal(signal.SIGINT)
         output, _ = proc.communicate(timeout=90)
     finally:

@@ -52,8 +52,6 @@ def _canonical(msg) -> tuple:
 def test_graph_has_the_documented_topics_and_types(ros_context):
     plan = short_plan()
     with InProcessFleet(plan, ros_context) as fleet:
-        fleet.spin_for(1.0)
-        topics = dict(fleet.world.get_topic_names_and_types())
         expect = {"/clock": "rosgraph_msgs/msg/Clock", "/lockstep/ack": "slip_msgs/msg/StepAck",
                   "/world/terrain_markers": "visualization_msgs/msg/MarkerArray",
                   "/world/reference_path": "nav_msgs/msg/Path"}
@@ -69,8 +67,14 @@ def test_graph_has_the_documented_topics_and_types(ros_context):
                            f"/robot_{r}/slip_model": "slip_msgs/msg/SlipModel",
                            f"/robot_{r}/ring_inbox": "std_msgs/msg/String",
                            f"/robot_{r}/consensus_status": "slip_msgs/msg/ConsensusStatus"})
+        topics: dict = {}
+
+        def listed() -> bool:
+            topics.update(fleet.world.get_topic_names_and_types())
+            return set(expect) <= set(topics)
+        assert fleet.run_until(listed, 60), sorted(set(expect) - set(topics))
         for name, typ in expect.items():
-            assert name in topics and topics[name] == [typ], (name, topics.get(name))
+            assert topics[name] == [typ], (name, topics.get(name))
 
 
 @pytest.mark.slow
@@ -134,7 +138,13 @@ def test_same_seed_gives_byte_identical_tracking_status_streams(ros_context):
                     fleet.world.create_subscription(TrackingStatus, f"/robot_{r}/tracking_status",
                                                     lambda data, r=r: raw[r].append(data), 1000, raw=True)
                 assert fleet.run_until(lambda: fleet.world.finished, 600)
-                fleet.spin_for(0.5)
+                # the last step's status (stamped at the final clock value) has arrived
+
+                def stamp_ns(data) -> int:
+                    st = deserialize_message(data, TrackingStatus).header.stamp
+                    return st.sec * 1_000_000_000 + st.nanosec
+                last = fleet.world.now_ns
+                assert fleet.run_until(lambda: all(v and stamp_ns(v[-1]) >= last for v in raw.values()), 60)
                 out = {}
                 for r, v in raw.items():
                     stamps = [deserialize_message(d, TrackingStatus).header.stamp for d in v]

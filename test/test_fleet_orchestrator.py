@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
+
+from conftest import wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 # A small loop (2.0 x 1.2 m ellipse, 18 s per lap, 2 s ramp) so a run with a model update (end of
@@ -30,38 +30,22 @@ def _children_of(out: Path) -> list[str]:
     return [line for line in res.stdout.splitlines() if "pgrep" not in line]
 
 
-def _topics(domain_env: dict) -> set[str]:
-    code = ("import rclpy, time\nrclpy.init()\nn = rclpy.create_node('probe')\n"
-            "time.sleep(2.0)\nprint('\\n'.join(t for t, _ in n.get_topic_names_and_types()))\n")
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=domain_env, timeout=60)
-    return set(res.stdout.split())
-
-
 @pytest.mark.slow
-def test_short_irls_run_end_to_end(tmp_path):
+def test_short_irls_run_end_to_end(tmp_path, clock_watcher):
     out = tmp_path / "run"
     proc = subprocess.Popen([str(ROOT / "scripts" / "fleet.py"), "--strategy", "irls", "--laps", "1.3",
                              "--out", str(out), *SHORT], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         # while it runs: one process per node, and the documented topics on the graph
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and len(_children_of(out)) < 9:
-            time.sleep(0.5)
+        wait_until(lambda: len(_children_of(out)) >= 9 or proc.poll() is not None, 120, "9 node processes")
         running = _children_of(out)
         assert len(running) == 1 + 2 * 4, running
-        wanted = ["/clock", "/lockstep/ack", "/world/terrain_markers", "/world/reference_path"] + \
-                 [f"/robot_{r}/{n}" for r in (0, 1) for n in
+        wanted = {"/clock", "/lockstep/ack", "/world/terrain_markers", "/world/reference_path"} | \
+                 {f"/robot_{r}/{n}" for r in (0, 1) for n in
                   ("encoders", "gps", "imu", "ground_truth", "wheel_cmd", "tracking_status",
-                   "slip_model", "local_information", "ring_inbox", "slip_samples")]
-        for _ in range(10):     # nodes create their topics a few seconds after their process starts
-            topics = _topics(dict(os.environ))
-            if set(wanted) <= topics:
-                break
-        for t in ["/clock", "/lockstep/ack", "/world/terrain_markers", "/world/reference_path"] + \
-                 [f"/robot_{r}/{n}" for r in (0, 1) for n in
-                  ("encoders", "gps", "imu", "ground_truth", "wheel_cmd", "tracking_status",
-                   "slip_model", "local_information", "ring_inbox", "slip_samples")]:
-            assert t in topics, f"{t} missing from {sorted(topics)}"
+                   "slip_model", "local_information", "ring_inbox", "slip_samples")}
+        # nodes create their topics a few seconds after their process starts
+        clock_watcher.wait_for_topics(wanted, proc)
         output, _ = proc.communicate(timeout=600)
     finally:
         if proc.poll() is None:
@@ -81,15 +65,13 @@ def test_short_irls_run_end_to_end(tmp_path):
 
 
 @pytest.mark.slow
-def test_ctrl_c_stops_everything_quickly(tmp_path):
+def test_ctrl_c_stops_everything_cleanly(tmp_path, clock_watcher):
     out = tmp_path / "run"
     proc = subprocess.Popen([str(ROOT / "scripts" / "fleet.py"), "--strategy", "none", "--laps", "3",
                              "--out", str(out), *SHORT[:-1]], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and len(_children_of(out)) < 9:
-            time.sleep(0.5)
-        time.sleep(3.0)            # let the clock run
+        clock_watcher.wait_sim_time(1.0, proc)          # the clock runs
+        assert len(_children_of(out)) == 9
         t0 = time.monotonic()
         proc.send_signal(signal.SIGINT)
         output, _ = proc.communicate(timeout=60)
@@ -99,5 +81,7 @@ def test_ctrl_c_stops_everything_quickly(tmp_path):
             proc.kill()
     print(f"Ctrl-C to exit: {stop_time:.2f} s")
     assert proc.returncode == 130, output
-    assert stop_time < 20.0
+    # every node stopped on the SIGINT the orchestrator forwarded: none needed SIGTERM or SIGKILL
+    # (the orchestrator names any that did; how long it took is printed, not asserted)
+    assert "did not stop" not in output, output
     assert _children_of(out) == [], "node processes left behind"

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-rclpy = pytest.importorskip("rclpy")
+import rclpy
 from builtin_interfaces.msg import Time  # noqa: E402
 from mcap.reader import make_reader  # noqa: E402
 from nav_msgs.msg import Odometry, Path as PathMsg  # noqa: E402
@@ -135,8 +135,10 @@ def test_recorder_records_every_reliable_message(ros_context, executor, tmp_path
                               lambda m: readies.append(m) if m.kind == StepAck.READY else None, _qos(True, False))
     recorder = _recorder(ros_context, bag, split_duration=1.0)
     executor.add_node(recorder)
-    spin_until(executor, lambda: False, 0.6)
-    assert not readies, "READY before the fleet's publishers exist"
+    readiness = recorder.readiness
+    # long enough for a READY had the (unmatched) topics counted as matched
+    assert spin_until(executor, lambda: readiness.ticks >= readiness.settle_ticks + 2, 10.0)
+    assert readiness.reports == 0 and not readies, "READY before the fleet's publishers exist"
     fleet = FakeFleet(ros_context, executor, names={n for n, *_ in TOPICS} - {"/world/terrain_markers"})
     fleet.sent["/world/terrain_markers"] = 1
     assert spin_until(executor, lambda: readies, 10.0), "recorder never reported READY"
@@ -149,9 +151,8 @@ def test_recorder_records_every_reliable_message(ros_context, executor, tmp_path
     fleet.publish("/robot_0/slip_model", SlipModel(robot=0, round=1))
     steps = 100                                   # 2 s of sim time -> 2 files of 1 s
     _run_steps(executor, fleet, recorder, steps)
-    n_ready = len(readies)
-    spin_until(executor, lambda: False, 0.5)
-    assert len(readies) == n_ready, "READY must stop at the first /clock"
+    assert readiness.timer is None, "READY must stop at the first /clock"
+    assert spin_until(executor, lambda: len(readies) == readiness.reports, 10.0)
     hashes = {n: str(fleet.node.get_publishers_info_by_topic(n)[0].topic_type_hash) for n in fleet.pubs}
     hashes["/world/terrain_markers"] = str(early.get_publishers_info_by_topic("/world/terrain_markers")[0].topic_type_hash)
     executor.remove_node(recorder)
@@ -244,8 +245,6 @@ def test_bag_of_a_killed_recorder_is_readable_and_recoverable(ros_context, execu
 
 def test_console_recorder_drains_and_closes_on_sigterm(ros_context, executor, tmp_path):
     exe = ROOT / "install" / "slip_sim" / "lib" / "slip_sim" / "recorder"
-    if not exe.is_file():
-        pytest.skip("recorder console script not installed (run ./scripts/setup.sh)")
     bag = tmp_path / "bag"
     proc = subprocess.Popen([str(exe), "--ros-args", "-p", f"output:={bag}", "-p", "robots:=0",
                              "-p", "stats_period:=0.0"],

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-rclpy = pytest.importorskip("rclpy")
+import rclpy  # noqa: F401  (fails loudly when the ROS environment is missing)
 from nav_msgs.msg import Odometry, Path as PathMsg  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data  # noqa: E402
@@ -127,14 +127,54 @@ def test_topic_echo_once_prints_message_yaml(talker, capsys):
     assert yaml.safe_load(out[:-4])["header"]["frame_id"] == "map"
 
 
+class FakeClock:
+    """A clock whose now() the test sets (ros2_lite.TopicHz reads only now().nanoseconds)."""
+
+    def __init__(self) -> None:
+        self.ns = 0
+
+    def now(self):
+        return type("T", (), {"nanoseconds": self.ns})()
+
+
+def test_topic_hz_arithmetic_and_print_schedule(capsys):
+    """ros2cli's ROSTopicHz: mean/min/max/std of the receive intervals over the window, printed
+    at most once per second of receptions; time reset (a zero stamp) clears the window."""
+    clock = FakeClock()
+    hz = ros2_lite.TopicHz(clock, window_size=4)
+    intervals = [20e6, 30e6, 20e6, 30e6, 20e6, 40e6]      # ns, after a first message at 1 s
+    clock.ns = 1_000_000_000
+    hz.callback(None)
+    for dt in intervals:
+        clock.ns += int(dt)
+        hz.callback(None)
+    assert hz.times == [int(dt) for dt in intervals[-4:]]          # the window
+    assert hz.get_hz() is None                     # the first call only marks the print time
+    assert hz.get_hz() is None                     # < 1 s of receptions since
+    for _ in range(40):
+        clock.ns += 25_000_000
+        hz.callback(None)
+    rate, lo, hi, std, n = hz.get_hz()
+    assert (n, lo, hi, std) == (4, 25_000_000, 25_000_000, 0.0) and rate * 1e9 == pytest.approx(40.0)
+    clock.ns = 0
+    hz.callback(None)
+    assert hz.times == [] and "time has reset" in capsys.readouterr().out
+
+
 def test_topic_hz_prints_average_rate(talker, capsys):
     rc, out, _ = run(capsys, "topic", "hz", "/robot_0/ground_truth", "--timeout", "2.6", *SPIN)
     assert rc == 0
-    blocks = re.findall(r"average rate: (\d+\.\d{3})\n\tmin: \d+\.\d{3}s max: \d+\.\d{3}s "
+    blocks = re.findall(r"average rate: (\d+\.\d{3})\n\tmin: (\d+\.\d{3})s max: (\d+\.\d{3})s "
                         r"std dev: \d+\.\d{5}s window: (\d+)\n", out)
     assert blocks, out
-    rate = float(blocks[-1][0])
-    assert 0.3 * RATE_HZ < rate < 1.5 * RATE_HZ            # a loaded 2-core machine slows the timer
+    # the talker's timer rate depends on the machine's load, so the rate is checked against the
+    # intervals the tool itself printed (the arithmetic is checked exactly above)
+    # (printed to 1 ms and 0.001 Hz: the bounds allow for that rounding)
+    for rate, lo, hi, window in blocks:
+        rate, lo, hi = float(rate), float(lo), float(hi)
+        assert int(window) >= 1 and lo <= hi
+        assert 1.0 / (hi + 5e-4) - 1e-3 <= rate
+        assert lo <= 5e-4 or rate <= 1.0 / (lo - 5e-4) + 1e-3
 
 
 def test_bag_info_format(tmp_path, capsys, monkeypatch):

@@ -81,6 +81,10 @@ def test_env_sets_the_fast_dds_discovery_profile_unless_the_user_has_one():
     assert participant.get("is_default_profile") == "true"
     period = participant.find("p:rtps/p:builtin/p:discovery_config/p:leaseAnnouncement", ns)
     assert (period.find("p:sec", ns).text, period.find("p:nanosec", ns).text) == ("0", "500000000")
+    writer = ET.parse(profile).getroot().find("p:data_writer", ns)
+    assert writer.get("is_default_profile") == "true"
+    heartbeat = writer.find("p:times/p:heartbeatPeriod", ns)
+    assert (heartbeat.find("p:sec", ns).text, heartbeat.find("p:nanosec", ns).text) == ("0", "100000000")
     assert _env_after_sourcing({"FASTRTPS_DEFAULT_PROFILES_FILE": "/mine.xml"}) == "/mine.xml"
     assert _env_after_sourcing({"FASTDDS_DEFAULT_PROFILES_FILE": "/mine.xml"}) == ""
     assert _env_after_sourcing({"RMW_IMPLEMENTATION": "rmw_cyclonedds_cpp"}) == ""

@@ -23,7 +23,7 @@ import time
 import numpy as np
 import pytest
 
-rclpy = pytest.importorskip("rclpy")
+import rclpy  # noqa: F401  (fails loudly when the ROS environment is missing)
 from rclpy.node import Node  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 

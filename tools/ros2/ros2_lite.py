@@ -414,12 +414,16 @@ class TopicHz:
 
 def topic_hz(args) -> int | str:
     with GraphNode(args.spin_time, use_sim_time=args.use_sim_time) as g:
-        deadline = time.monotonic() + args.timeout if args.timeout else math.inf
+        # hz waits for the topic to appear (for ever, as ros2cli; with --timeout at most
+        # --spin-time), then measures for --timeout seconds: a slow discovery does not eat the
+        # measurement
+        give_up = time.monotonic() + args.spin_time if args.timeout else math.inf
         types = None
-        while types is None and time.monotonic() < deadline:    # hz waits for the topic to appear
+        while types is None and time.monotonic() < give_up:
             types = _need_topic(g, args.topic_name)
         if types is None:
             return 0
+        deadline = time.monotonic() + args.timeout if args.timeout else math.inf
         msg_class = get_message(types[0])
         hz = TopicHz(g.node.get_clock(), args.window_size)
         g.node.create_subscription(msg_class, args.topic_name, hz.callback,
@@ -593,7 +597,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"window size, in # of messages, for calculating rate (default: {DEFAULT_WINDOW_SIZE})")
     p.add_argument("--use-sim-time", action="store_true", help="Measure in the /clock time of the graph")
     p.add_argument("--timeout", type=float, default=None, metavar="N",
-                   help="Stop after N seconds (this tool only; ros2cli runs until Ctrl-C)")
+                   help="Measure for N seconds once the topic is found, then stop (this tool only; "
+                        "ros2cli runs until Ctrl-C)")
     p.set_defaults(func=topic_hz)
 
     node = cmds.add_parser("node", help="Various node related sub-commands")

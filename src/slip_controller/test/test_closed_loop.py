@@ -30,7 +30,7 @@ def runs(seed_map, table):
 
 
 def test_steady_state_matches_time_simulation():
-    ground_truth = pytest.importorskip("slip_sim.ground_truth")
+    from slip_sim import ground_truth
     wl_vals, wr_vals = np.array([2.0, 4.5]), np.array([3.0, 7.0, 9.0])
     surf = ground_truth.slip_surface(0.1, wl_vals, wr_vals, settle_time=4.0)
     WL, WR = np.meshgrid(wl_vals, wr_vals, indexing="ij")

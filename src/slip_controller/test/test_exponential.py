@@ -2,6 +2,7 @@
 import math
 
 import numpy as np
+import yaml
 import pytest
 
 from slip_controller.exponential import (LOCOSIM_MU_0_1, ExponentialConstants, constants_for_friction,
@@ -78,6 +79,21 @@ def test_constants_validation_and_yaml_round_trip(tmp_path):
         load_constants(tmp_path / "bad.yaml")
 
 
+# The identification is an iterative least-squares fit of a simulated sweep: the same command gives
+# constants that differ in the 9th digit across CPUs and BLAS builds (5e-9 relative seen). A real
+# change of the protocol moves them by far more: 0.1 % more speed, 0.1 % larger radii or 0.1 % more
+# friction each moved some constant by 1e-3 to 2e-3 relative (measured at mu = 0.1). 1e-6 sits
+# 200x above the first and 1000x below the second.
+IDENTIFICATION_RTOL = 1e-6
+
+
+def assert_constants_close(got: ExponentialConstants, want: ExponentialConstants, rtol: float) -> None:
+    g, w = got.to_dict(), want.to_dict()
+    assert g.keys() == w.keys()
+    for key in w:
+        np.testing.assert_allclose(np.atleast_1d(g[key]), np.atleast_1d(w[key]), rtol=rtol, atol=0, err_msg=key)
+
+
 def _same_sign_and_magnitude(c: ExponentialConstants):
     ours = c.to_dict()
     for key, ref in LOCO.items():
@@ -126,7 +142,10 @@ def test_loop_protocol_operating_point_and_shipped_table(tmp_path):
     # the shipped loop table is what its protocol gives (here at one friction, full segments)
     out = tmp_path / "loop.yaml"
     assert main(["--protocol", "loop", "--mu", "0.1", "--out", str(out)]) == 0
-    assert load_constants(out)[0.1] == load_constants("loop")[0.1]
+    assert_constants_close(load_constants(out)[0.1], load_constants("loop")[0.1], IDENTIFICATION_RTOL)
+    # ... and by the same command: the protocol recorded in both files is the same
+    ours, shipped = (yaml.safe_load(f.read_text())["identification"] for f in (out, default_constants_path("loop")))
+    assert ours == shipped
     assert load_constants() == load_constants("loop") == load_constants(default_constants_path("loop"))
     assert load_constants("seed") == load_constants(default_constants_path("seed"))
     assert set(CONSTANT_TABLES) == {"loop", "seed"}

@@ -98,7 +98,7 @@ def test_oracle_uses_the_friction_of_the_patch():
 
 
 def test_exponential_picks_the_patch_constants():
-    exponential = pytest.importorskip("slip_controller.exponential")
+    from slip_controller import exponential
     from slip_controller.predictors import ExponentialPredictor
 
     terrain = TerrainMap.seed_default()

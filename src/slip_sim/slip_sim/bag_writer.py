@@ -403,7 +403,10 @@ def mcap_is_finished(path: Path) -> bool:
             if f.tell() < 2 * len(_MCAP_MAGIC) + 29:
                 return False
             f.seek(-len(_MCAP_MAGIC), os.SEEK_END)
-            return f.read() == _MCAP_MAGIC and make_reader(open(path, "rb")).get_summary() is not None
+            if f.read() != _MCAP_MAGIC:
+                return False
+            f.seek(0)
+            return make_reader(f).get_summary() is not None
     except (OSError, McapError, ValueError, struct.error):
         return False
 

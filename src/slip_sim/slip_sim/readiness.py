@@ -59,6 +59,8 @@ class Readiness:
         self.wait_for_recorder = node.get_parameter("wait_for_recorder").value is True
         self.settle_ticks = max(1, math.ceil(settle / period - 1e-9)) if settle > 0 else 1
         self.matched_ticks = 0
+        self.ticks = 0        # checks made, and READY acks sent (tests wait on these, not on time)
+        self.reports = 0
         self.timer = node.create_timer(period, self._tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.clock_sub = node.create_subscription(ClockMsg, "/clock", lambda _msg: self.stop(), CLOCK_QOS)
         self.ready = False
@@ -77,9 +79,11 @@ class Readiness:
         return all(recorder_matched(self.node, pub, n) for pub, n in self._recorded_publishers())
 
     def _tick(self) -> None:
+        self.ticks += 1
         self.matched_ticks = self.matched_ticks + 1 if self.matched() else 0
         if self.matched_ticks >= self.settle_ticks:
             self.ready = True
+            self.reports += 1
             self.ack_pub.publish(StepAck(kind=StepAck.READY, robot=self.robot, node=self.kind))
 
     def stop(self) -> None:
