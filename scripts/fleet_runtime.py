@@ -109,7 +109,8 @@ class FleetRun:
             extra.append("recorder")
         self._spawn("world", -1, world_parameters(self.plan, extra_ready=extra))
         if recording:
-            self._spawn("recorder", -1, {"use_sim_time": True, "output": str(self.out / "bag"),
+            # (it stamps with the /clock it records itself: no time-source subscription needed)
+            self._spawn("recorder", -1, {"use_sim_time": False, "output": str(self.out / "bag"),
                                          "robots": len(self.plan.robots)})
         for robot in self.plan.robots:
             params = robot_parameters(self.plan, robot)
@@ -212,7 +213,7 @@ class FleetRun:
                     status = 1
                     break
                 now = time.monotonic()
-                lap_now = int(self.plan.trajectory.sample(monitor.sim_time).lap)
+                lap_now = self.plan.trajectory.lap_at(monitor.sim_time)
                 if lap_now > laps_reported + 1 and laps_reported < int(float(cfg["laps"])):
                     # a lap is complete: fold it in, write the table so far, say it
                     laps_reported += 1
@@ -224,7 +225,7 @@ class FleetRun:
                 if self.progress and now - last_print > 3.0 and first_clock_wall is not None:
                     last_print = now
                     t = monitor.sim_time
-                    lap = min(int(self.plan.trajectory.sample(t).lap), int(float(cfg["laps"])))
+                    lap = min(self.plan.trajectory.lap_at(t), int(float(cfg["laps"])))
                     rtf = t / max(now - first_clock_wall, 1e-9)
                     print(f"  t = {t:7.2f} / {self.plan.duration:.2f} s  lap {lap}/{cfg['laps']}  "
                           f"real-time factor {rtf:4.2f}  wall {now - wall0:6.1f} s", flush=True)

@@ -34,6 +34,7 @@ from slip_controller.exponential import DEFAULT_TABLE, load_constants
 from slip_controller.lyapunov import ControllerGains, wrap_angle
 from slip_controller.predictors import ExponentialPredictor, LearnedPredictor, NoCompensation
 from slip_controller.ros_params import trajectory_from, trajectory_params
+from slip_controller.trajectory import ReferenceSampler
 
 STRATEGIES = ("none", "exponential", "irls")
 MAX_PENDING = 64          # unmatched sensor stamps kept while waiting for the partner message
@@ -56,6 +57,8 @@ class ControllerNode(Node):
             Param("k_p", 10.0, "Position gain k_p of seed eq. 9 (1/s)", positive),
             MAX_SENSOR_AGE_PARAM,
             Param("k_theta", 1.0, "Heading gain k_theta of seed eq. 9 (1/s)", positive),
+            Param("control_period", 0.02, "Control period = lockstep step; the reference is evaluated "
+                  "on its grid (s)", positive),
             Param("track_spacing", vp.track_spacing, "Track spacing B (m)", positive),
             Param("sprocket_radius", vp.sprocket_radius, "Sprocket radius r (m)", positive),
             Param("exponential_constants", DEFAULT_TABLE, "Exponential-model constants per friction: a shipped table "
@@ -70,6 +73,8 @@ class ControllerNode(Node):
         self.gains = ControllerGains(p["k_p"], p["k_theta"])
         self.max_age_ns = int(round(p["max_sensor_age"] * 1e9))
         self.trajectory = trajectory_from(p)
+        # the reference on the lockstep grid, a block of steps per spline evaluation
+        self.reference = ReferenceSampler(self.trajectory, self.phase, int(round(p["control_period"] * 1e9)))
         self.terrain = terrain_from(p)
         self.predictor = NoCompensation()
         if self.strategy == "exponential":
@@ -146,7 +151,7 @@ class ControllerNode(Node):
         t = t_ns * 1e-9
         x, y = gps.pose.pose.position.x, gps.pose.pose.position.y
         q = imu.orientation
-        ref = self.trajectory.sample(t, self.phase)
+        ref = self.reference.at_ns(t_ns)
         status = TrackingStatus()
         status.header.stamp, status.header.frame_id = gps.header.stamp, "map"
         status.robot, status.strategy, status.model_round = self.robot, self.strategy, self.model_round

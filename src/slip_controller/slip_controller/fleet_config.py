@@ -131,19 +131,25 @@ def robot_parameters(plan: FleetPlan, robot: int) -> dict[str, dict[str, Any]]:
     lap = plan.trajectory.lap_time
     realtime = bool(cfg.get("realtime", False))
     strategy = cfg["strategy"]
-    common = {"robot": int(robot), "use_sim_time": True}
+    # Only the controller and the estimator read the node clock (sensor stamp checks) and run on
+    # sim time. The simulator takes its time from its own /clock subscription (each tick starts a
+    # step) and the consensus node runs on wall time (protocol timeouts; the sim clock is held
+    # during updates): with use_sim_time each would also get rclpy's time-source subscription,
+    # one more delivery of every tick to wake it for nothing.
+    common = {"robot": int(robot)}
+    sim_clock = {"use_sim_time": True}
     return {
-        "simulator": {**common, **terrain, "seed": int(cfg["seed"]) * 1000 + int(robot),
+        "simulator": {**common, "use_sim_time": False, **terrain, "seed": int(cfg["seed"]) * 1000 + int(robot),
                       "control_period": float(cfg["control_period"]), "physics_dt": float(cfg["physics_dt"]),
                       "realtime": realtime,
                       "initial_pose": [float(start.x), float(start.y), float(start.theta)],
                       "noise_enabled": bool(noise.get("enabled", True)),
                       **{k: float(v) for k, v in noise.items() if k != "enabled"}},
-        "controller": {**common, **terrain, **_trajectory_params(plan.trajectory),
-                       "strategy": strategy, "phase": phase,
+        "controller": {**common, **sim_clock, **terrain, **_trajectory_params(plan.trajectory),
+                       "strategy": strategy, "phase": phase, "control_period": float(cfg["control_period"]),
                        "exponential_constants": str(ctl.get("exponential_constants", DEFAULT_TABLE)),
                        "k_p": float(ctl.get("k_p", 10.0)), "k_theta": float(ctl.get("k_theta", 1.0))},
-        "estimator": {**common, **terrain,
+        "estimator": {**common, **sim_clock, **terrain,
                       "feature_set": str(est.get("feature_set", "full")), "degree": int(est.get("degree", 3)),
                       "consensus_mode": str(est.get("consensus_mode", "distributed_irls")),
                       "local_mode": str(est.get("local_mode", "robust")),
@@ -153,7 +159,7 @@ def robot_parameters(plan: FleetPlan, robot: int) -> dict[str, dict[str, Any]]:
                       "update_timeout": float(est.get("update_timeout", 20.0)),
                       "max_samples_per_patch": int(est.get("max_samples_per_patch", 5000)),
                       "wait_for_controller": strategy == "irls", "lockstep": not realtime},
-        "consensus": {**common, "ring": [int(r) for r in plan.robots],
+        "consensus": {**common, "use_sim_time": False, "ring": [int(r) for r in plan.robots],
                       "weights": str(con.get("weights", "exact")),
                       "ack_timeout": float(con.get("ack_timeout", 0.5)),
                       "max_retries": int(con.get("max_retries", 3)),

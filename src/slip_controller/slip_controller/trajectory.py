@@ -224,6 +224,41 @@ class Trajectory:
         return ReferenceSample(x, y, theta, v, omega, v_dot, omega_dot, lap, s)
 
 
+_SAMPLE_FIELDS = ("x", "y", "theta", "v", "omega", "v_dot", "omega_dot", "lap", "s")
+
+
+class ReferenceSampler:
+    """One robot's reference on the control grid t = k * step, evaluated a block of steps at a
+    time.
+
+    Trajectory.sample of one time costs ~0.3 ms, nearly all of it the fixed per-call overhead
+    of scipy's spline evaluation (12 calls); a block of 50 times costs about the same as one, so
+    a controller that samples every step pays ~50x less through here. Times are integer
+    nanoseconds (node stamps): a block's times are computed exactly as `t_ns * 1e-9`. A time off
+    the grid (or before the block) is sampled on its own.
+    """
+
+    def __init__(self, trajectory: Trajectory, phase: float, step_ns: int, block: int = 50) -> None:
+        if step_ns <= 0 or block < 1:
+            raise ValueError(f"need step_ns > 0 and block >= 1, got {step_ns}, {block}")
+        self.trajectory, self.phase = trajectory, float(phase)
+        self.step_ns, self.block = int(step_ns), int(block)
+        self._k0: int | None = None
+        self._rows: list[tuple] = []
+
+    def at_ns(self, t_ns: int) -> ReferenceSample:
+        k, off = divmod(int(t_ns), self.step_ns)
+        if off or t_ns < 0:
+            return self.trajectory.sample(t_ns * 1e-9, self.phase)
+        if self._k0 is None or not (self._k0 <= k < self._k0 + self.block):
+            times = (k + np.arange(self.block, dtype=np.int64)) * self.step_ns * 1e-9
+            ref = self.trajectory.sample(times, self.phase)
+            cols = [getattr(ref, f).tolist() for f in _SAMPLE_FIELDS]
+            self._rows = list(zip(*cols))
+            self._k0 = k
+        return ReferenceSample(*self._rows[k - self._k0])
+
+
 def seeded_phases(n_robots: int, seed: int | np.random.Generator, min_gap: float = 5.0,
                   max_gap: float = 10.0, lap_time: float = DEFAULT_LAP_TIME) -> np.ndarray:
     """Start phases (spline time, s) for n robots; robot 0 at 0, gaps U(min_gap, max_gap).

@@ -171,3 +171,21 @@ def test_bad_input_raises():
         Trajectory().sample(-1.0)
     with pytest.raises(ValueError):
         Trajectory().sample(np.nan)
+
+
+def test_reference_sampler_equals_the_block_it_evaluates_and_falls_back_off_grid():
+    from slip_controller.trajectory import ReferenceSampler
+    tr = Trajectory(SEED_VIA_POINTS)
+    step = 20_000_000
+    sampler = ReferenceSampler(tr, 7.5, step, block=16)
+    ks = [0, 1, 15, 16, 17, 40, 39, 3000]          # within, across and back before a block
+    for k in ks:
+        got = sampler.at_ns(k * step)
+        want = tr.sample(np.array([k * step * 1e-9]), 7.5)   # the same vectorised evaluation
+        for f in ("x", "y", "theta", "v", "omega", "v_dot", "omega_dot", "s"):
+            assert getattr(got, f) == float(getattr(want, f)[0]), (k, f)
+        assert got.lap == int(want.lap[0]) and isinstance(got.lap, int) and isinstance(got.x, float)
+    off = sampler.at_ns(5 * step + 1)                # off the grid: sampled on its own
+    assert off == tr.sample((5 * step + 1) * 1e-9, 7.5)
+    with pytest.raises(ValueError):
+        ReferenceSampler(tr, 0.0, 0)

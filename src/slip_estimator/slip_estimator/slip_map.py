@@ -32,6 +32,8 @@ keeps its previous model.
 """
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass
 from typing import Any, Optional
 
@@ -223,9 +225,48 @@ class SlipMap:
     # ---------------------------------------------------------------------------- samples
     def add_sample(self, t: float, x: float, y: float, wheel_l: float, wheel_r: float,
                    beta_l: float, beta_r: float, alpha: float) -> bool:
-        """Offer one sample (s, m, m, rad/s, rad/s, m/s, m/s, rad); True if kept."""
-        return bool(self.add_samples([t], [x], [y], [wheel_l], [wheel_r],
-                                     [beta_l], [beta_r], [alpha])[0])
+        """Offer one sample (s, m, m, rad/s, rad/s, m/s, m/s, rad); True if kept.
+
+        The same rules as add_samples, in plain floats: a node offers one sample per step, and
+        the array version costs ~0.2 ms of numpy overhead for one (test_slip_map checks that
+        both keep the same samples, slots and counts)."""
+        vals = tuple(float(v) for v in (t, x, y, wheel_l, wheel_r, beta_l, beta_r, alpha))
+        t, x, y, wl, wr, bl, br, al = vals
+        if not all(math.isfinite(v) for v in vals):
+            self.rejected["non_finite"] += 1
+            return False
+        if self.start_time is None:
+            self.start_time = t
+        prev, self._prev = self._prev, (t, wl, wr)
+        reason = None
+        if prev is not None and t - prev[0] <= 0:
+            reason = "time"
+        elif (t - self.start_time) < self.warmup_time:
+            reason = "warmup"
+        else:
+            lo, hi = self.wheel_range
+            if wl < lo or wl > hi or wr < lo or wr > hi:
+                reason = "wheel_range"
+            elif self.max_wheel_accel is not None and prev is not None and 0 < t - prev[0] <= self.rate_max_dt:
+                if max(abs(wl - prev[1]), abs(wr - prev[2])) / (t - prev[0]) > self.max_wheel_accel:
+                    reason = "transient"
+        if reason is not None:
+            self.rejected[reason] += 1
+            return False
+        self.accepted += 1
+        patch = self.terrain.patch_at(x, y)
+        seen, C = int(self._seen[patch]), self.capacity
+        if self.buffer_policy == "recent":
+            slot = seen % C
+        else:                                          # reservoir, algorithm R
+            slot = seen if seen < C else int(self._rng.integers(0, seen + 1))
+        if slot < C:
+            self._t[patch, slot] = t
+            self._w[patch, slot] = (wl, wr)
+            self._y[patch, slot] = (bl, br, al)
+        self._seen[patch] = seen + 1
+        self._size[patch] = min(seen + 1, C)
+        return True
 
     def add_samples(self, t, x, y, wheel_l, wheel_r, beta_l, beta_r, alpha) -> np.ndarray:
         """Vectorised ``add_sample`` for samples in time order; returns the accepted mask."""

@@ -78,6 +78,33 @@ def test_sequential_and_split_batches_agree_with_one_batch(split):
     assert list(np.flatnonzero(mask)) == accepted and two.rejected == expected
 
 
+@pytest.mark.parametrize("policy", ["recent", "reservoir"])
+def test_one_sample_path_keeps_exactly_what_the_batch_path_keeps(policy):
+    """add_sample (plain floats, the node's per-step call) and add_samples (arrays) are two
+    implementations of the same rules: same accepted mask, counts, buffers and RNG use."""
+    rng = np.random.default_rng(4)
+    n = 3000
+    t = np.cumsum(rng.choice([0.02, 0.02, 0.02, 0.0, -0.01, 0.7], n))
+    x, y = rng.uniform(-6, 6, n), rng.uniform(-6, 6, n)
+    wl, wr = rng.uniform(-1, 12, n), rng.uniform(-1, 12, n)
+    wl[rng.random(n) < 0.5] = 5.0 + 0.01 * rng.standard_normal()     # smooth stretches too
+    Y = rng.normal(0, 0.05, (3, n))
+    Y[0, rng.random(n) < 0.02] = np.nan
+    x[rng.random(n) < 0.01] = np.inf
+    cols = (t, x, y, wl, wr, *Y)
+    one = _map(max_samples_per_patch=40, buffer_policy=policy, rng=np.random.default_rng(9), start_time=None)
+    batch = _map(max_samples_per_patch=40, buffer_policy=policy, rng=np.random.default_rng(9), start_time=None)
+    got = [one.add_sample(*(float(c[i]) for c in cols)) for i in range(n)]
+    if policy == "recent":
+        want = list(batch.add_samples(*cols))
+    else:   # a batch draws the reservoir's random slots patch by patch: compare sample by sample
+        want = [bool(batch.add_samples(*(c[i:i + 1] for c in cols))[0]) for i in range(n)]
+    assert got == want
+    assert one.rejected == batch.rejected and one.accepted == batch.accepted and sum(got) > 200
+    for name in ("_t", "_w", "_y", "_seen", "_size"):
+        np.testing.assert_array_equal(getattr(one, name), getattr(batch, name), err_msg=name)
+
+
 def test_warmup_starts_at_first_sample_when_no_start_time():
     sm = _map(start_time=None, warmup_time=2.0, max_wheel_accel=None)
     t = 100.0 + 0.1 * np.arange(40)

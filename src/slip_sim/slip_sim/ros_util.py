@@ -9,6 +9,7 @@
 """
 from __future__ import annotations
 
+import os
 import sys
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
@@ -178,28 +179,66 @@ def all_finite(*values: float) -> bool:
 
 # ---- main() idiom --------------------------------------------------------------------------------
 
+EXECUTOR_ENV = "SLIP_EXECUTOR"
+EXECUTORS = ("events", "single")
+
+
+def make_executor(context=None):
+    """The executor every node process spins: rclpy's EventsExecutor unless $SLIP_EXECUTOR says
+    'single' (rclpy's SingleThreadedExecutor, for comparison or debugging).
+
+    Why events: SingleThreadedExecutor rebuilds its wait set in Python at every wake-up and walks
+    every entity of the node (parameter and type-description services included); measured here,
+    a ping-pong of std_msgs/Int64 between two processes cost the pinging process 0.25-0.31 ms of
+    CPU per round trip with it and 0.073 ms with the EventsExecutor.
+    """
+    kind = os.environ.get(EXECUTOR_ENV, "events") or "events"
+    if kind not in EXECUTORS:
+        raise ParameterValidationError(f"${EXECUTOR_ENV} = {kind!r} must be one of {', '.join(EXECUTORS)}")
+    if kind == "single":
+        from rclpy.executors import SingleThreadedExecutor
+        return SingleThreadedExecutor(context=context)
+    from rclpy.experimental import EventsExecutor
+    return EventsExecutor(context=context)
+
+
+def spin(executor, context=None) -> None:
+    """Spin until the context shuts down (Ctrl-C, SIGTERM, rclpy.shutdown).
+
+    A loop of spin_once, not executor.spin(): the EventsExecutor of rclpy 7.1.6 (the Jazzy
+    wheels) busy-loops in spin() and spin_until_future_complete() without ever running a
+    callback, while spin_once() works (checked here with a bare timer).
+    """
+    context = context or rclpy.get_default_context()
+    while context.ok():
+        executor.spin_once(timeout_sec=1.0)
+
+
 def run_node(factory: Callable[..., Node], args: list[str] | None = None) -> int:
     """Spin one node: the try/spin/except/finally idiom of ros2/examples.
 
     A ParameterValidationError stops the node with its one-line reason and exit code 2.
     """
-    from rclpy.executors import SingleThreadedExecutor
-
     rclpy.init(args=args)
     node = None
+    executor = None
     try:
         node = factory()
-        executor = SingleThreadedExecutor()
+        executor = make_executor()
         executor.add_node(node)
-        executor.spin()
+        spin(executor)
     except ParameterValidationError as exc:
         print(f"error: {exc}", file=sys.stderr, flush=True)
         return 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        if executor is not None and node is not None:
+            executor.remove_node(node)
         if node is not None:
             node.destroy_node()
+        if executor is not None:
+            executor.shutdown()
         rclpy.try_shutdown()
     return 0
 

@@ -89,6 +89,7 @@ class SimulatorNode(Node):
         self.rejected_commands = 0
         self.command_ns = -1          # stamp of the command held
         self.stale_commands = 0
+        self._build_messages()
         self.encoders_pub = self.create_publisher(JointState, "encoders", SENSOR_QOS)
         self.gps_pub = self.create_publisher(Odometry, "gps", SENSOR_QOS)
         self.imu_pub = self.create_publisher(Imu, "imu", SENSOR_QOS)
@@ -120,45 +121,56 @@ class SimulatorNode(Node):
         if self.published_ns != t_ns:
             self._publish_sensors(t_ns)
 
+    def _build_messages(self) -> None:
+        """The four messages of a step, built once: each step only writes stamps and values
+        (constructing nested messages such as Odometry costs more than publishing them)."""
+        pc, vc = self.cov["position"], self.cov["velocity"]
+        enc = JointState()
+        enc.header.frame_id = self.base_frame
+        enc.name = list(WHEEL_JOINTS)
+        gps = Odometry()
+        gps.header.frame_id = "map"
+        gps.child_frame_id = f"robot_{self.robot}/gps_link"
+        gps.pose.pose.orientation.w = 1.0
+        gps.pose.covariance[0] = gps.pose.covariance[7] = pc
+        gps.pose.covariance[14] = 1e6       # no altitude
+        gps.pose.covariance[21] = gps.pose.covariance[28] = gps.pose.covariance[35] = 1e6  # no orientation
+        gps.twist.covariance[0] = gps.twist.covariance[7] = vc
+        gps.twist.covariance[14] = 1e6
+        gps.twist.covariance[21] = gps.twist.covariance[28] = gps.twist.covariance[35] = 1e6
+        imu = Imu()
+        imu.header.frame_id = self.base_frame
+        imu.orientation_covariance[0] = imu.orientation_covariance[4] = 1e6   # roll, pitch unknown
+        imu.orientation_covariance[8] = self.cov["yaw"]
+        imu.angular_velocity_covariance[0] = imu.angular_velocity_covariance[4] = 1e6
+        imu.angular_velocity_covariance[8] = self.cov["yaw_rate"]
+        imu.linear_acceleration_covariance[0] = -1.0   # not provided (REP-145 convention)
+        truth = Odometry()
+        truth.header.frame_id = "map"
+        truth.child_frame_id = self.base_frame
+        self._msgs = (enc, gps, imu, truth)
+        self._ack = StepAck(kind=StepAck.STEP, robot=self.robot, node="simulator")
+
     def _publish_sensors(self, t_ns: int) -> None:
         st = self.vehicle.state
         m = self.sensors.measure(st, t_ns * 1e-9)
         stamp = from_ns(t_ns)
-        enc = JointState()
-        enc.header.stamp, enc.header.frame_id = stamp, self.base_frame
-        enc.name = list(WHEEL_JOINTS)
+        enc, gps, imu, truth = self._msgs
+        enc.header.stamp = stamp
         enc.velocity = [m.wheel_l, m.wheel_r]
         self.encoders_pub.publish(enc)
 
-        gps = Odometry()
-        gps.header.stamp, gps.header.frame_id = stamp, "map"
-        gps.child_frame_id = f"robot_{self.robot}/gps_link"
+        gps.header.stamp = stamp
         gps.pose.pose.position.x, gps.pose.pose.position.y = m.x, m.y
-        gps.pose.pose.orientation.w = 1.0
-        pc, vc = self.cov["position"], self.cov["velocity"]
-        gps.pose.covariance[0] = gps.pose.covariance[7] = pc
-        gps.pose.covariance[14] = 1e6       # no altitude
-        gps.pose.covariance[21] = gps.pose.covariance[28] = gps.pose.covariance[35] = 1e6  # no orientation
         gps.twist.twist.linear.x, gps.twist.twist.linear.y = m.vx, m.vy
-        gps.twist.covariance[0] = gps.twist.covariance[7] = vc
-        gps.twist.covariance[14] = 1e6
-        gps.twist.covariance[21] = gps.twist.covariance[28] = gps.twist.covariance[35] = 1e6
         self.gps_pub.publish(gps)
 
-        imu = Imu()
-        imu.header.stamp, imu.header.frame_id = stamp, self.base_frame
+        imu.header.stamp = stamp
         imu.orientation = yaw_quaternion(m.yaw)
-        imu.orientation_covariance[0] = imu.orientation_covariance[4] = 1e6   # roll, pitch unknown
-        imu.orientation_covariance[8] = self.cov["yaw"]
         imu.angular_velocity.z = m.yaw_rate
-        imu.angular_velocity_covariance[0] = imu.angular_velocity_covariance[4] = 1e6
-        imu.angular_velocity_covariance[8] = self.cov["yaw_rate"]
-        imu.linear_acceleration_covariance[0] = -1.0   # not provided (REP-145 convention)
         self.imu_pub.publish(imu)
 
-        truth = Odometry()
-        truth.header.stamp, truth.header.frame_id = stamp, "map"
-        truth.child_frame_id = self.base_frame
+        truth.header.stamp = stamp
         truth.pose.pose.position.x, truth.pose.pose.position.y = st.x, st.y
         truth.pose.pose.orientation = yaw_quaternion(st.theta)
         truth.twist.twist.linear.x, truth.twist.twist.linear.y = st.u, st.v
@@ -195,8 +207,8 @@ class SimulatorNode(Node):
         self.command, self.command_ns = (wl, wr), t_ns
         self.vehicle.step(wl, wr, self.dt)
         self.state_ns = t_ns + s_to_ns(self.dt)
-        ack = StepAck(kind=StepAck.STEP, stamp=from_ns(t_ns), robot=self.robot, node="simulator")
-        self.ack_pub.publish(ack)
+        self._ack.stamp = from_ns(t_ns)
+        self.ack_pub.publish(self._ack)
 
 
 def main(args: list[str] | None = None) -> int:

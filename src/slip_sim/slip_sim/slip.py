@@ -12,6 +12,8 @@ All functions are vectorised over numpy broadcasting; scalar inputs give numpy s
 """
 from __future__ import annotations
 
+import math
+
 from typing import Any
 
 import numpy as np
@@ -69,8 +71,16 @@ def slip_from_measurements(wheel_l: Any, wheel_r: Any, vx: Any, vy: Any, yaw: An
         (beta_l, beta_r, alpha): m/s, m/s, rad.
     """
     B, r = _geometry(track_spacing, sprocket_radius)
-    wl, wr, vx, vy, yaw, om = _arrays(("wheel_l", "wheel_r", "vx", "vy", "yaw", "yaw_rate"),
-                                      (wheel_l, wheel_r, vx, vy, yaw, yaw_rate))
+    names = ("wheel_l", "wheel_r", "vx", "vy", "yaw", "yaw_rate")
+    values = (wheel_l, wheel_r, vx, vy, yaw, yaw_rate)
+    if all(type(v) is float for v in values):
+        # one sample (the estimator node, every step): numpy scalars, without the array checks
+        for name, val in zip(names, values):
+            if not math.isfinite(val):
+                raise ValueError(f"{name} must be finite")
+        wl, wr, vx, vy, yaw, om = (np.float64(v) for v in values)
+    else:
+        wl, wr, vx, vy, yaw, om = _arrays(names, values)
     c, s = np.cos(yaw), np.sin(yaw)
     vbx = c * vx + s * vy  # eq. 12
     vby = -s * vx + c * vy

@@ -131,8 +131,14 @@ class TerrainMap:
         return row * self.cols + col
 
     def patch_at(self, x: float, y: float) -> int:
-        """Patch index of one point (outside the map: nearest patch)."""
-        return int(self.patch_index(float(x), float(y)))
+        """Patch index of one point (outside the map: nearest patch); patch_index in plain
+        floats (a per-step call; same arithmetic, so the same index)."""
+        x, y = float(x), float(y)
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise ValueError("patch lookup needs finite coordinates")
+        col = min(max(math.floor((x - self.x_min) / self.patch_size), 0), self.cols - 1)
+        row = min(max(math.floor((y - self.y_min) / self.patch_size), 0), self.rows - 1)
+        return row * self.cols + col
 
     def friction_at(self, xs: Any, ys: Any) -> np.ndarray:
         """Friction coefficient under each point (same broadcast shape as xs, ys)."""

@@ -90,3 +90,16 @@ def test_bad_input_raises():
         slip_from_measurements(1.0, 1.0, 0.0, 0.0, 0.0, 0.0, track_spacing=0.0)
     with pytest.raises(ValueError, match="broadcast"):
         slip_from_measurements(np.ones(2), np.ones(3), 0.0, 0.0, 0.0, 0.0)
+
+
+def test_one_sample_path_equals_the_array_path():
+    """slip_from_measurements of Python floats (the estimator's per-step call) takes a shortcut
+    past the array checks; it must give the same bits as the array path."""
+    rng = np.random.default_rng(3)
+    cols = rng.uniform(-3, 3, (6, 500))
+    arr = slip_from_measurements(*cols)
+    for i in range(500):
+        one = slip_from_measurements(*(float(c[i]) for c in cols))
+        assert tuple(float(v) for v in one) == tuple(float(a[i]) for a in arr)
+    with pytest.raises(ValueError, match="yaw must be finite"):
+        slip_from_measurements(1.0, 1.0, 1.0, 1.0, float("inf"), 1.0)

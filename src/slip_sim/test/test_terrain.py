@@ -121,3 +121,13 @@ def test_bad_queries_raise():
         TerrainMap.from_dict({"x_min": 0.0})
     with pytest.raises(ValueError, match="mu_range"):
         TerrainMap.random(1, mu_range=(0.2, 0.1))
+
+
+def test_patch_at_equals_patch_index_everywhere():
+    t = TerrainMap.seed_default()
+    rng = np.random.default_rng(2)
+    xs = np.concatenate([rng.uniform(-7, 7, 2000), np.arange(-6.0, 6.01, 0.5)])     # edges too
+    ys = np.concatenate([rng.uniform(-7, 7, 2000), np.arange(-6.0, 6.01, 0.5)[::-1]])
+    assert [t.patch_at(x, y) for x, y in zip(xs, ys)] == list(t.patch_index(xs, ys))
+    with pytest.raises(ValueError):
+        t.patch_at(float("nan"), 0.0)
