@@ -1,10 +1,18 @@
 #!/usr/bin/env python3
-"""Real-time factor of the fleet: multi-process (one OS process per node, scripts/fleet.py)
-against all nodes in one process on one executor, for 1, 3 and 5 robots, measured in one run.
+"""Speed of the fleet: one OS process per node (scripts/fleet.py, lockstep), for 1, 5 and 10 robots.
 
-    ./bench/bench_fleet.py [--laps 0.3] [--robots 1 3 5]
+    ./bench/bench_fleet.py [--laps 0.6] [--robots 1 5 10] [--no-record] [--strategy irls]
 
-Prints sim seconds per wall second (from the first clock tick to the end) and the ratio.
+Prints per robot count:
+- the real-time factor of the multi-process fleet (sim seconds per wall second from the first
+  clock tick to the end, fleet.py's run.json);
+- the same robots and sim time run by the pure one-process closed loop
+  (slip_controller.closed_loop.simulate_fleet: the same physics, controller and sensors, no
+  ROS, no estimator), measured in the same run, and the ratio of the two: the ratio does not
+  depend on how fast the machine is, only on what the fleet pays around the physics;
+- CPU ms per robot per 20 ms step of each node kind and in all (from /proc, fleet.py's run.json:
+  per-robot kinds are the mean over robots, fleet-wide processes are shared over the robots).
+
 It measures and prints; it asserts nothing. Run it on an otherwise idle machine.
 """
 from __future__ import annotations
@@ -18,40 +26,63 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+KINDS = ("simulator", "controller", "estimator", "consensus", "world", "recorder", "orchestrator")
+
+
+def closed_loop_rtf(robots: int, laps: float, strategy_seed: int) -> float:
+    from slip_controller.closed_loop import simulate_fleet
+    from slip_controller.fleet_config import load_config, make_plan
+    from slip_controller.predictors import NoCompensation
+
+    plan = make_plan(load_config(None, {"robots": robots, "laps": laps, "seed": strategy_seed}))
+    cfg = plan.config
+    t0 = time.monotonic()
+    simulate_fleet(plan.trajectory, [NoCompensation() for _ in plan.robots], plan.duration, phases=plan.phases,
+                   control_dt=float(cfg["control_period"]), terrain=plan.terrain,
+                   seeds=[int(cfg["seed"]) * 1000 + r for r in plan.robots], physics_dt=float(cfg["physics_dt"]))
+    return plan.duration / (time.monotonic() - t0)
+
+
+def fleet_run(robots: int, laps: float, strategy: str, seed: int, record: bool) -> dict:
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = [str(ROOT / "scripts" / "fleet.py"), "--robots", str(robots), "--laps", str(laps),
+               "--strategy", strategy, "--seed", str(seed), "--quiet", "--out", tmp]
+        if not record:
+            cmd.append("--no-record")
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+        return json.loads((Path(tmp) / "run.json").read_text())
 
 
 def main() -> int:
     sys.path.insert(0, str(ROOT / "scripts"))
     from project_env import enter_environment
     enter_environment(__file__)
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--laps", type=float, default=0.3)
-    ap.add_argument("--robots", type=int, nargs="+", default=[1, 3, 5])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--laps", type=float, default=0.6, help="laps per run (default 0.6: 30 s of sim time)")
+    ap.add_argument("--robots", type=int, nargs="+", default=[1, 5, 10])
+    ap.add_argument("--strategy", default="irls", choices=["none", "exponential", "irls"])
+    ap.add_argument("--seed", type=int, default=13)
+    ap.add_argument("--no-record", action="store_true", help="run the fleet without its recorder")
     args = ap.parse_args()
-    sys.path.insert(0, str(ROOT / "scripts"))
-    from fleet_inprocess import InProcessFleet
-    from slip_controller.fleet_config import load_config, make_plan
 
     rows = []
     for n in args.robots:
-        cfg = load_config(None, {"robots": n, "laps": args.laps, "strategy": "none"})
-        plan = make_plan(cfg)
-        with tempfile.TemporaryDirectory() as tmp:
-            subprocess.run([str(ROOT / "scripts" / "fleet.py"), "--robots", str(n), "--laps", str(args.laps),
-                            "--strategy", "none", "--no-record", "--quiet", "--out", tmp],
-                           check=True, stdout=subprocess.DEVNULL)
-            multi = json.loads((Path(tmp) / "run.json").read_text())["running_real_time_factor"]
-        with InProcessFleet(plan) as fleet:
-            fleet.run_until(lambda: fleet.world.started, 120)
-            t0 = time.monotonic()
-            fleet.run_until(lambda: fleet.world.finished, 3600)
-            single = fleet.sim_time / (time.monotonic() - t0)
-        rows.append((n, multi, single))
-        print(f"{n} robot(s): multi-process RTF {multi:.3f}, one process RTF {single:.3f}, "
-              f"ratio multi/single {multi / single:.2f}", flush=True)
-    print("\n| robots | multi-process RTF | single-process RTF | ratio |\n|---|---|---|---|")
-    for n, m, s in rows:
-        print(f"| {n} | {m:.3f} | {s:.3f} | {m / s:.2f} |")
+        print(f"{n} robot(s): fleet ({args.strategy}, {args.laps} laps, recording "
+              f"{'off' if args.no_record else 'on'}) ...", flush=True)
+        run = fleet_run(n, args.laps, args.strategy, args.seed, not args.no_record)
+        pure = closed_loop_rtf(n, args.laps, args.seed)
+        multi = run["running_real_time_factor"]
+        cpu = run.get("cpu_ms_per_robot_step", {})
+        rows.append((n, multi, pure, cpu))
+        print(f"  real-time factor {multi:.3f}, pure closed loop {pure:.3f}, ratio {multi / pure:.3f}; "
+              f"CPU per robot per step {cpu.get('total', float('nan')):.2f} ms", flush=True)
+    kinds = [k for k in KINDS if any(k in r[3] for r in rows)]
+    print("\n| robots | real-time factor | pure closed loop | ratio | CPU ms/robot/step | "
+          + " | ".join(kinds) + " |")
+    print("|---" * (5 + len(kinds)) + "|")
+    for n, multi, pure, cpu in rows:
+        print(f"| {n} | {multi:.2f} | {pure:.2f} | {multi / pure:.3f} | {cpu.get('total', float('nan')):.2f} | "
+              + " | ".join(f"{cpu.get(k, float('nan')):.2f}" for k in kinds) + " |")
     return 0
 
 

@@ -61,9 +61,9 @@ def buffer_sizes(fleet) -> dict[str, int]:
     for (robot, kind), node in fleet.nodes.items():
         if kind == "estimator":
             put("slip_map samples", node.slip_map.buffer_sizes.sum())
-            put("estimator sensor buffers", len(node.enc) + len(node.gps) + len(node.imu))
+            put("estimator sensor buffers", len(node.sensors))
         elif kind == "controller":
-            put("controller sensor buffers", len(node.gps) + len(node.imu))
+            put("controller sensor buffers", len(node.sensors))
             put("controller path poses", len(node.path.poses))
             put("controller patch models", len(node.patch_models))
         elif kind == "consensus":
@@ -169,8 +169,8 @@ def node_processes(out: Path) -> dict[str, int]:
 
 
 class Probe:
-    """A subscriber in this process (its own thread): the latest /clock and, per robot, the
-    tracking_status messages received and the stamp of the newest. A topic falling behind shows
+    """A subscriber in this process (its own thread): the latest lockstep tick (/lockstep/tick,
+    every step) and, per robot, the tracking_status messages received and the stamp of the newest. A topic falling behind shows
     as a growing lag (clock step - newest status step)."""
 
     def __init__(self, robots: int) -> None:
@@ -189,7 +189,7 @@ class Probe:
         self.clock_ns = 0
         self.received = {r: 0 for r in range(robots)}
         self.newest_ns = {r: 0 for r in range(robots)}
-        self.node.create_subscription(ClockMsg, "/clock", self._on_clock, CLOCK_QOS)
+        self.node.create_subscription(ClockMsg, "/lockstep/tick", self._on_clock, CLOCK_QOS)
         for r in range(robots):
             self.node.create_subscription(TrackingStatus, f"/robot_{r}/tracking_status",
                                           lambda m, r=r: self._on_status(r, m), RELIABLE_QOS)

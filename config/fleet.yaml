@@ -11,6 +11,7 @@ realtime: false           # true: pace the clock to the wall clock instead of lo
 world:
   step_timeout: null      # wall s a silent node may take before the world goes on without it
                           # (null: estimator.update_timeout + 15)
+  clock_period: 0.1       # sim s between /clock messages (every step goes out on /lockstep/tick)
 trajectory:
   lap_time: 50.0          # s, t_tot
   ramp_time: 5.0          # s, start-up ramp from rest
@@ -18,7 +19,8 @@ trajectory:
   via_points: [[-4, 1], [-3.5, -0.7], [-3, -3], [-1.5, -3.5], [-0.3, -4], [1, -3.5], [2.5, -4],
                [3.5, -2.5], [4, -1], [3.5, 0.5], [4, 2], [3.5, 3.5], [2, 4], [0, 3], [-1.5, 2.5],
                [-2.5, 3], [-3.5, 2.5]]
-  start_gap: [5.0, 10.0]  # s, seeded gaps between the robots' start points on the loop
+  start_gap: auto         # s, seeded gaps between the robots' start points on the loop: [min, max],
+                          # or auto = the seed's [5, 10] while the robots fit the lap, else scaled to fit
 terrain:                  # Table II; row 0 = southmost band, col 0 = westmost
   origin: [-4.5, -4.5]
   patch_size: 3.0

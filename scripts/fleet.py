@@ -65,9 +65,13 @@ def main(argv: list[str] | None = None) -> int:
             overrides[key] = getattr(args, key)
     if args.realtime:
         overrides["realtime"] = True
-    run = FleetRun.from_config(args.config, overrides, out=args.out, root=ROOT,
-                               record=not args.no_record, keep_going=args.keep_going,
-                               progress=not args.quiet)
+    try:
+        run = FleetRun.from_config(args.config, overrides, out=args.out, root=ROOT,
+                                   record=not args.no_record, keep_going=args.keep_going,
+                                   progress=not args.quiet)
+    except ValueError as exc:           # a config that cannot work: one line, before any process starts
+        print(f"fleet.py: {exc}", file=sys.stderr)
+        return 2
     return run.execute()
 
 

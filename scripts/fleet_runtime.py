@@ -56,6 +56,49 @@ class NodeProcess:
             return "(no log)"
 
 
+def process_cpu_seconds(pid: int) -> float | None:
+    """utime + stime of a process (all its threads) from /proc, None when it is gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+class CpuMeter:
+    """CPU per lockstep step of every node process and of this one, between start() (the first
+    clock tick) and stop() (the end, before the nodes are stopped), from /proc."""
+
+    def __init__(self, processes: list["NodeProcess"]) -> None:
+        self.processes = processes
+        self.t0: dict[str, float] = {}
+        self.used: dict[str, float] = {}
+
+    def _read(self) -> dict[str, float]:
+        out = {p.name: process_cpu_seconds(p.popen.pid) for p in self.processes}
+        out["orchestrator"] = time.process_time()
+        return {k: v for k, v in out.items() if v is not None}
+
+    def start(self) -> None:
+        self.t0 = self._read()
+
+    def stop(self) -> None:
+        now = self._read()
+        self.used = {k: now[k] - self.t0[k] for k in now if k in self.t0}
+
+    def per_step_ms(self, steps: int, robots: int) -> dict[str, float]:
+        """ms of CPU per robot per step by node kind (per-robot kinds: the mean over robots;
+        fleet-wide processes: their total shared over the robots), and their sum."""
+        if steps <= 0 or not self.used:
+            return {}
+        kinds: dict[str, float] = {}
+        for name, sec in self.used.items():
+            kind = name.split("/", 1)[1] if "/" in name else name
+            kinds[kind] = kinds.get(kind, 0.0) + sec * 1e3 / steps / robots
+        kinds["total"] = sum(kinds.values())
+        return {k: round(v, 3) for k, v in kinds.items()}
+
+
 def write_params(path: Path, fq_name: str, params: dict) -> None:
     path.write_text(yaml.safe_dump({fq_name: {"ros__parameters": params}}, sort_keys=True))
 
@@ -152,9 +195,9 @@ class FleetRun:
 
     def execute(self) -> int:
         import rclpy
-        from rclpy.executors import SingleThreadedExecutor
 
         from slip_controller.monitor_node import FleetMonitor
+        from slip_sim.ros_util import make_executor
 
         cfg = self.plan.config
         print(f"fleet: {len(self.plan.robots)} robots, strategy {cfg['strategy']}, {cfg['laps']} laps "
@@ -171,12 +214,14 @@ class FleetRun:
 
         previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
         monitor = FleetMonitor(self.plan)
-        executor = SingleThreadedExecutor()
+        executor = make_executor()
         executor.add_node(monitor)
         status = 0
         interrupted = False
         wall0 = time.monotonic()
         first_clock_wall = None
+        cpu = CpuMeter(self.processes)
+        clock_at_start = 0.0
         last_print = 0.0
         laps_reported = 0
         domain = os.environ.get("ROS_DOMAIN_ID", "0")
@@ -194,12 +239,19 @@ class FleetRun:
             return 2
         try:
             self.start()
+            next_check = 0.0
             while not monitor.finished:
                 if stop_signal:
                     raise KeyboardInterrupt
-                executor.spin_once(timeout_sec=0.1)
+                executor.spin_once(timeout_sec=0.1)      # one message (or none within 0.1 s)
                 if first_clock_wall is None and monitor.sim_time > 0:
                     first_clock_wall = time.monotonic()
+                    cpu.start()
+                    clock_at_start = monitor.sim_time
+                if time.monotonic() < next_check:
+                    continue
+                # processes, laps and progress ten times a second, not once per message
+                next_check = time.monotonic() + 0.1
                 for p in self.dead_processes():
                     p.reported = True
                     print(f"\nfleet: node {p.name} died (exit code {p.popen.returncode}); last log lines:\n"
@@ -233,6 +285,8 @@ class FleetRun:
             interrupted = True
             print("\nfleet: interrupted, stopping every node", file=sys.stderr, flush=True)
         finally:
+            if first_clock_wall is not None:
+                cpu.stop()
             self.stop()
             executor.remove_node(monitor)
             monitor.destroy_node()
@@ -257,10 +311,18 @@ class FleetRun:
                    "running_real_time_factor": (monitor.sim_time / (end_wall - first_clock_wall)
                                                 if first_clock_wall else 0.0),
                    "completed": bool(monitor.finished), "exit_status": status,
+                   # from the first clock tick the orchestrator saw to the end, per robot and step
+                   "cpu_ms_per_robot_step": cpu.per_step_ms(
+                       int(round((monitor.sim_time - clock_at_start) / float(cfg["control_period"]))),
+                       len(self.plan.robots)),
                    "events": monitor.events}
         (self.out / "run.json").write_text(json.dumps(summary, indent=2))
         print(f"\nper-lap mean tracking error ({cfg['strategy']}, mean over robots):")
         print(format_table({cfg["strategy"]: rows}))
         print(f"\nwall time {wall:.1f} s, sim time {monitor.sim_time:.1f} s, "
               f"real-time factor {summary['real_time_factor']:.2f}; results in {self.out}", flush=True)
+        per_kind = summary["cpu_ms_per_robot_step"]
+        if per_kind:
+            print("CPU per robot per step: " + ", ".join(f"{k} {v:.2f} ms" for k, v in per_kind.items()
+                                                         if k != "total") + f"; total {per_kind['total']:.2f} ms")
         return status

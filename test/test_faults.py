@@ -37,7 +37,8 @@ from slip_consensus.token_codec import Token, encode_token  # noqa: E402
 from slip_consensus.token_protocol import ProtocolConfig, RingNode  # noqa: E402
 from slip_controller.controller_node import ControllerNode  # noqa: E402
 from slip_controller.fleet_config import load_config, make_plan  # noqa: E402
-from slip_estimator.estimator_node import MAX_PENDING, EstimatorNode  # noqa: E402
+from slip_common.stamps import DEFAULT_MAX_PENDING as MAX_PENDING  # noqa: E402
+from slip_estimator.estimator_node import EstimatorNode  # noqa: E402
 from slip_estimator.fleet_irls import centralised_fleet_irls, robot_contribution  # noqa: E402
 from slip_estimator.information import LocalInformation  # noqa: E402
 from slip_estimator.msg_conversions import local_information_to_msg, patch_models_to_msg  # noqa: E402
@@ -445,9 +446,10 @@ def test_every_node_rejects_malformed_input_logs_once_per_kind_and_keeps_running
         t_ns = stamps.next()
         enc, gps, _ = _sensors(t_ns)
         pub["encoders"].publish(enc)
-        send("gps", gps, lambda t_ns=t_ns: t_ns in est.gps and t_ns in ctl.gps and t_ns in est.enc)
-        assert len(est.gps) <= MAX_PENDING and len(est.enc) <= MAX_PENDING and len(ctl.gps) <= MAX_PENDING
-    assert len(est.gps) == len(est.enc) == len(ctl.gps) == MAX_PENDING
+        waiting = (est.sensors.pending["gps"], est.sensors.pending["encoders"], ctl.sensors.pending["gps"])
+        send("gps", gps, lambda t_ns=t_ns: all(t_ns in w for w in waiting))
+        assert all(len(w) <= MAX_PENDING for w in waiting)
+    assert [len(w) for w in waiting] == [MAX_PENDING] * 3
 
 
 @pytest.mark.slow
@@ -591,25 +593,28 @@ def test_ctrl_c_during_recording_leaves_a_complete_bag(tmp_path, clock_watcher):
     assert proc.returncode == 130, output
     assert _processes_of(out) == [], "node processes left behind"
     stamps: dict[str, list[int]] = {}
-    wanted = {"/clock"} | {f"/robot_{r}/{t}" for r in (0, 1) for t in ("tracking_status", "ground_truth", "wheel_cmd")}
+    wanted = {"/clock", "/lockstep/tick"} | {f"/robot_{r}/{t}" for r in (0, 1)
+                                             for t in ("tracking_status", "ground_truth", "wheel_cmd", "slip_samples")}
     with AnyReader([out / "bag"], default_typestore=fleet_typestore()) as reader:
         conns = [c for c in reader.connections if c.topic in wanted]
         assert {c.topic for c in conns} == wanted
         for conn, _, raw in reader.messages(connections=conns):
             msg = reader.deserialize(raw, conn.msgtype)
-            st = msg.clock if conn.topic == "/clock" else msg.header.stamp
+            st = msg.clock if conn.topic in ("/clock", "/lockstep/tick") else msg.header.stamp
             stamps.setdefault(conn.topic, []).append(st.sec * 1_000_000_000 + st.nanosec)
-    last_clock = max(stamps["/clock"])
+    last_clock = max(stamps["/lockstep/tick"])
     steps = last_clock // DT_NS
-    print(f"\nbag after Ctrl-C: {steps} steps on /clock; per topic " +
+    clock_every = 5 * DT_NS                  # /clock: every world.clock_period (0.1 s)
+    print(f"\nbag after Ctrl-C: {steps} steps on /lockstep/tick; per topic " +
           ", ".join(f"{t} {len(v)}" for t, v in sorted(stamps.items())))
     assert steps > 25, "the clock hardly ran"
     for topic, v in stamps.items():
         # every step once, from step 0 (READY waits until the recorder has matched both ends
         # of every topic: slip_sim.readiness), with no gap, up to the stop
+        every = clock_every if topic == "/clock" else DT_NS
         assert min(v) == 0, (topic, min(v))
-        assert v == list(range(min(v), max(v) + 1, DT_NS)), (topic, len(v), max(v))
-        assert max(v) >= last_clock - 2 * DT_NS, (topic, max(v), last_clock)
+        assert v == list(range(min(v), max(v) + 1, every)), (topic, len(v), max(v))
+        assert max(v) >= last_clock - 2 * max(every, DT_NS), (topic, max(v), last_clock)
 
 
 # ------------------------------------------------------------------------------------------------

@@ -1,4 +1,4 @@
-"""The four Python packages import, and each console script they declare is installed and resolves."""
+"""The Python packages import, and each console script they declare is installed and resolves."""
 from __future__ import annotations
 
 import importlib
@@ -9,7 +9,7 @@ import pathlib
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-PACKAGES = ["slip_sim", "slip_estimator", "slip_controller", "slip_consensus"]
+PACKAGES = ["slip_common", "slip_sim", "slip_estimator", "slip_controller", "slip_consensus"]
 
 
 @pytest.mark.parametrize("package", PACKAGES)

@@ -37,7 +37,8 @@ ROOT = Path(__file__).resolve().parents[1]
 # list them (independent of recorder_node.fleet_topics): (name, class, reliable, transient_local)
 REL, BE = True, False
 TOPICS = [
-    ("/clock", Clock, REL, False), ("/lockstep/ack", StepAck, REL, False), ("/world/events", String, REL, False),
+    ("/clock", Clock, REL, False), ("/lockstep/tick", Clock, REL, False), ("/lockstep/ack", StepAck, REL, False),
+    ("/world/events", String, REL, False),
     ("/world/terrain_markers", MarkerArray, REL, True), ("/world/reference_path", PathMsg, REL, True),
     ("/robot_0/encoders", JointState, BE, False), ("/robot_0/gps", Odometry, BE, False),
     ("/robot_0/imu", Imu, BE, False), ("/robot_0/ground_truth", Odometry, REL, False),
@@ -85,7 +86,9 @@ class FakeFleet:
     def step(self, k: int) -> None:
         """Sim step k: the clock, then what the robot's nodes publish at t_k."""
         ns = k * STEP_NS
-        self.publish("/clock", Clock(clock=_stamp(ns)))
+        self.publish("/lockstep/tick", Clock(clock=_stamp(ns)))
+        if k % 5 == 0:                              # /clock goes out every world.clock_period
+            self.publish("/clock", Clock(clock=_stamp(ns)))
         truth = Odometry()
         truth.header.stamp, truth.header.frame_id = _stamp(ns), "map"
         truth.pose.pose.position.x = float(k)
@@ -251,9 +254,9 @@ def test_console_recorder_drains_and_closes_on_sigterm(ros_context, executor, tm
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
     try:
-        # the five global topics (robots = 0), so the recorder reports READY as in a fleet: only
+        # the six global topics (robots = 0), so the recorder reports READY as in a fleet: only
         # then does it know the publishers (matched on its side, not just on the writer's)
-        fleet = FakeFleet(ros_context, executor, names={n for n, *_ in TOPICS[:5]})
+        fleet = FakeFleet(ros_context, executor, names={n for n, *_ in TOPICS[:6]})
         assert spin_until(executor, lambda: fleet.ready_acks > 0, 30.0), "recorder never reported READY"
         n = 900                                  # < the publisher's depth (1000): a reliable writer
         for i in range(n):                       # keeps them all; a burst right before the signal

@@ -11,6 +11,7 @@
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>slip_msgs</exec_depend>
+  <exec_depend>slip_common</exec_depend>
   <exec_depend>slip_estimator</exec_depend>
   <exec_depend>slip_sim</exec_depend>
   <exec_depend>python3-numpy</exec_depend>

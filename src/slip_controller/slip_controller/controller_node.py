@@ -6,27 +6,29 @@ publishes it stamped t, with a tracking status. Strategies: `none` (unicycle bas
 `exponential` (constants of the patch the robot is on, model.md 8), `irls` (the latest global
 slip model from the consensus node; before the first one arrives it behaves as `none`).
 
-Topics (robot namespace): gps, imu in (sensor QoS); slip_model in (reliable, transient local);
-model_ack out (StepAck MODEL: the round of the model now in use); wheel_cmd out (JointState velocity, rad/s); tracking_status out; actual_path out (1 Hz, RViz).
+Topics (robot namespace): gps, imu in (sensor QoS, taken raw: slip_common.cdr); slip_model in
+(reliable, transient local); model_ack out (StepAck MODEL: the round of the model now in use);
+wheel_cmd out (JointState velocity, rad/s); tracking_status out; actual_path out (1 Hz, RViz).
 """
 from __future__ import annotations
 
 import math
-from collections import OrderedDict
 
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseStamped, Quaternion
 from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
 
+from slip_common.cdr import ImuFields, OdometryFields, read_imu, read_odometry
+from slip_common.rotations import yaw_from_quaternion
+from slip_common.stamps import RejectCounts, StampMatcher, is_stale, out_of_range
 from slip_estimator.msg_conversions import msg_to_patch_models
 from slip_msgs.msg import SlipModel, StepAck, TrackingStatus
 from slip_sim.readiness import Readiness
 from slip_sim.ros_util import (ESTIMATE_QOS, LATCHED_QOS, LOCKSTEP_ACK_TOPIC, MAX_SENSOR_AGE_PARAM,
-                               MAX_STAMP_LEAD_NS, RELIABLE_QOS,
-                               SENSOR_QOS, WHEEL_JOINTS, Param, ParameterValidationError,
-                               all_finite, declare_parameters, finite_array, one_of, positive,
-                               run_node, terrain_from, terrain_params, to_ns)
+                               RELIABLE_QOS, SENSOR_QOS, WHEEL_JOINTS, Param, ParameterValidationError,
+                               all_finite, declare_parameters, from_ns, one_of, positive, run_node,
+                               terrain_from, terrain_params)
 from slip_sim.vehicle import VehicleParams
 
 from slip_controller.control_law import compute_wheel_command
@@ -37,13 +39,8 @@ from slip_controller.ros_params import trajectory_from, trajectory_params
 from slip_controller.trajectory import ReferenceSampler
 
 STRATEGIES = ("none", "exponential", "irls")
-MAX_PENDING = 64          # unmatched sensor stamps kept while waiting for the partner message
 PATH_EVERY = 50           # steps between actual_path updates
 PATH_MAX_POSES = 3000
-
-
-def yaw_of(q) -> float:
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
 
 
 class ControllerNode(Node):
@@ -86,10 +83,11 @@ class ControllerNode(Node):
             self.predictor = ExponentialPredictor(self.terrain, table)
         self.model_round = 0
         self.patch_models: dict = {}   # patch -> PatchModel of the predictor in use
-        self.rejected: dict[str, int] = {}
+        self.rejected = RejectCounts()
         self.last_command = (0.0, 0.0)
-        self.gps: OrderedDict[int, Odometry] = OrderedDict()
-        self.imu: OrderedDict[int, Imu] = OrderedDict()
+        self.sensors = StampMatcher(("gps", "imu"))
+        self._cmd_msg = JointState(name=list(WHEEL_JOINTS))
+        self._cmd_msg.header.frame_id = f"robot_{self.robot}/base_link"
         self.steps = 0
         self.path = Path()
         self.path.header.frame_id = "map"
@@ -101,8 +99,10 @@ class ControllerNode(Node):
         # MODEL acks go to this robot's estimator only: on the fleet-wide ack topic every
         # estimator would also receive every STEP ack of every robot.
         self.model_ack_pub = self.create_publisher(StepAck, "model_ack", RELIABLE_QOS)
-        gps_sub = self.create_subscription(Odometry, "gps", self._on_gps, SENSOR_QOS)
-        imu_sub = self.create_subscription(Imu, "imu", self._on_imu, SENSOR_QOS)
+        gps_sub = self.create_subscription(Odometry, "gps", lambda d: self._on_sensor("gps", d, read_odometry),
+                                           SENSOR_QOS, raw=True)
+        imu_sub = self.create_subscription(Imu, "imu", lambda d: self._on_sensor("imu", d, read_imu),
+                                           SENSOR_QOS, raw=True)
         subs = [(gps_sub, 1), (imu_sub, 1)]
         if self.strategy == "irls":
             subs.append((self.create_subscription(SlipModel, "slip_model", self._on_model, ESTIMATE_QOS), 1))
@@ -111,62 +111,56 @@ class ControllerNode(Node):
         self.get_logger().info(f"robot {self.robot}: strategy {self.strategy}, phase {self.phase:.3f} s")
 
     def _reject(self, kind: str, detail: str) -> None:
-        self.rejected[kind] = self.rejected.get(kind, 0) + 1
-        if self.rejected[kind] == 1:  # log once per kind; the count keeps growing
+        if self.rejected.count(kind):  # log once per kind; the count keeps growing
             self.get_logger().error(f"rejected {kind}: {detail} (further ones counted, not logged)")
 
-    # ---- sensors ------------------------------------------------------------------------------
-    def _on_gps(self, msg: Odometry) -> None:
-        self._pair(self.gps, to_ns(msg.header.stamp), msg)
-
-    def _on_imu(self, msg: Imu) -> None:
-        self._pair(self.imu, to_ns(msg.header.stamp), msg)
-
-    def _pair(self, buf: OrderedDict, t_ns: int, msg) -> None:
-        if t_ns < 0 or t_ns > self.get_clock().now().nanoseconds + MAX_STAMP_LEAD_NS:
+    # ---- sensors (raw CDR: slip_common.cdr says why) -------------------------------------------
+    def _on_sensor(self, topic: str, data: bytes, read) -> None:
+        try:
+            fields = read(data)
+        except ValueError as exc:
+            self._reject("malformed", f"{topic}: {exc}")
+            return
+        t_ns = fields.stamp_ns
+        if out_of_range(t_ns, self.get_clock().now().nanoseconds):
             # the reference is defined from t = 0 on; a stamp far ahead of the clock is forged or
             # broken (and would be held by the simulator as the newest command)
             self._reject("stamp", f"sensor stamp {t_ns * 1e-9:.3f} s is negative or ahead of the clock")
             return
-        buf[t_ns] = msg
-        while len(buf) > MAX_PENDING:
-            buf.popitem(last=False)
-        if t_ns in self.gps and t_ns in self.imu:
-            gps, imu = self.gps.pop(t_ns), self.imu.pop(t_ns)
-            now_ns = self.get_clock().now().nanoseconds
-            if t_ns < now_ns - self.max_age_ns:
-                # a replayed (or very late) pair for a step long gone: it must not drive the
-                # robot nor add a tracking sample. Judged against the clock, not against the newest
-                # stamp seen, so one forged future stamp cannot lock out the real ones.
-                self._reject("stale_stamp", f"sensor pair stamped {t_ns * 1e-9:.3f} s, more than "
-                                            f"{self.max_age_ns * 1e-9:g} s before the clock ({now_ns * 1e-9:.3f} s)")
-                return
-            for old in [k for k in self.gps if k < t_ns]:
-                del self.gps[old]
-            for old in [k for k in self.imu if k < t_ns]:
-                del self.imu[old]
-            self._control(t_ns, gps, imu)
+        pair = self.sensors.add(topic, t_ns, fields)
+        if pair is None:
+            return
+        now_ns = self.get_clock().now().nanoseconds
+        if is_stale(t_ns, now_ns, self.max_age_ns):
+            # a replayed (or very late) pair for a step long gone: it must not drive the robot
+            # nor add a tracking sample (slip_common.stamps)
+            self._reject("stale_stamp", f"sensor pair stamped {t_ns * 1e-9:.3f} s, more than "
+                                        f"{self.max_age_ns * 1e-9:g} s before the clock ({now_ns * 1e-9:.3f} s)")
+            return
+        self.sensors.drop_older(t_ns)
+        self._control(t_ns, pair["gps"], pair["imu"])
 
-    def _control(self, t_ns: int, gps: Odometry, imu: Imu) -> None:
+    def _control(self, t_ns: int, gps: OdometryFields, imu: ImuFields) -> None:
         t = t_ns * 1e-9
-        x, y = gps.pose.pose.position.x, gps.pose.pose.position.y
-        q = imu.orientation
+        x, y = gps.x, gps.y
+        stamp = from_ns(t_ns)
         ref = self.reference.at_ns(t_ns)
         status = TrackingStatus()
-        status.header.stamp, status.header.frame_id = gps.header.stamp, "map"
+        status.header.stamp, status.header.frame_id = stamp, "map"
         status.robot, status.strategy, status.model_round = self.robot, self.strategy, self.model_round
         status.lap = int(ref.lap)
         status.lap_fraction = float((ref.s / self.trajectory.length) % 1.0)
         status.x_desired, status.y_desired, status.theta_desired = ref.x, ref.y, float(wrap_angle(ref.theta))
         status.v_desired, status.omega_desired = ref.v, ref.omega
-        if not all_finite(x, y, q.x, q.y, q.z, q.w):
+        if not all_finite(x, y, imu.qx, imu.qy, imu.qz, imu.qw):
             # Keep the loop alive: hold the last command for this step, and say so.
             self._reject("non_finite_sensor", f"gps/imu at t = {t:.3f} s has non-finite values")
             wl, wr = self.last_command
             status.error_x = status.error_y = status.error_xy = status.error_theta = math.nan
         else:
             try:
-                cmd = compute_wheel_command(x, y, yaw_of(q), ref, self.predictor, self.gains, self.B, self.r)
+                cmd = compute_wheel_command(x, y, yaw_from_quaternion(imu.qx, imu.qy, imu.qz, imu.qw), ref,
+                                            self.predictor, self.gains, self.B, self.r)
                 wl, wr = cmd.wheel_l, cmd.wheel_r
                 if not all_finite(wl, wr):
                     raise ValueError("non-finite command")
@@ -182,9 +176,9 @@ class ControllerNode(Node):
                 status.alpha_compensation, status.alpha_rate_compensation = pr.alpha, pr.alpha_dot
         self.last_command = (wl, wr)
         status.wheel_l_command, status.wheel_r_command = wl, wr
-        out = JointState()
-        out.header.stamp, out.header.frame_id = gps.header.stamp, f"robot_{self.robot}/base_link"
-        out.name, out.velocity = list(WHEEL_JOINTS), [wl, wr]
+        out = self._cmd_msg
+        out.header.stamp = stamp
+        out.velocity = [wl, wr]
         self.cmd_pub.publish(out)
         self.status_pub.publish(status)
         self.steps += 1
@@ -192,10 +186,10 @@ class ControllerNode(Node):
             pose = PoseStamped()
             pose.header = status.header
             pose.pose.position.x, pose.pose.position.y = x, y
-            pose.pose.orientation = q
+            pose.pose.orientation = Quaternion(x=imu.qx, y=imu.qy, z=imu.qz, w=imu.qw)
             self.path.poses.append(pose)
             del self.path.poses[:-PATH_MAX_POSES]
-            self.path.header.stamp = gps.header.stamp
+            self.path.header.stamp = stamp
             self.path_pub.publish(self.path)
 
     # ---- global slip model ----------------------------------------------------------------------

@@ -75,14 +75,44 @@ def make_plan(cfg: dict[str, Any]) -> FleetPlan:
     te = cfg["terrain"]
     terrain = TerrainMap(x_min=float(te["origin"][0]), y_min=float(te["origin"][1]),
                          patch_size=float(te["patch_size"]), friction=np.asarray(te["friction"], dtype=float))
-    gap = tr.get("start_gap", [5.0, 10.0])
     n = int(cfg["robots"])
-    phases = seeded_phases(n, int(cfg["seed"]), float(gap[0]), float(gap[1]), lap_time=trajectory.lap_time) \
+    gap = start_gaps(tr.get("start_gap", "auto"), n, trajectory.lap_time)
+    phases = seeded_phases(n, int(cfg["seed"]), gap[0], gap[1], lap_time=trajectory.lap_time) \
         if n > 1 else np.zeros(1)
     duration = trajectory.time_for_laps(float(cfg["laps"]))
     cp = float(cfg["control_period"])
     duration = float(np.ceil(duration / cp - 1e-9) * cp)
     return FleetPlan(cfg, trajectory, terrain, phases, duration)
+
+
+SEED_START_GAP = (5.0, 10.0)   # s, model.md 6: seeded offsets of 5 to 10 s between robots
+
+
+def start_gaps(spec: Any, robots: int, lap_time: float) -> tuple[float, float]:
+    """(min, max) gap between robots' start points on the loop (spline time, s).
+
+    'auto': the seed's 5-10 s while the fleet fits the lap with them, else gaps scaled to fit
+    (lap_time / robots at most, half of that at least). Explicit gaps must fit: the last robot
+    must not lap onto the first, (robots - 1) max + min <= lap_time.
+    """
+    if spec == "auto":
+        lo, hi = SEED_START_GAP
+        if robots > 1 and (robots - 1) * hi + lo > lap_time:
+            hi = lap_time / robots
+            lo = hi / 2.0
+        return lo, hi
+    try:
+        lo, hi = (float(v) for v in spec)
+    except (TypeError, ValueError):
+        raise ValueError(f"trajectory.start_gap must be 'auto' or [min, max] in s, got {spec!r}") from None
+    if not (0.0 < lo <= hi):
+        raise ValueError(f"trajectory.start_gap must have 0 < min <= max, got {spec!r}")
+    if robots > 1 and (robots - 1) * hi + lo > lap_time:
+        fit = lap_time / robots
+        raise ValueError(f"trajectory.start_gap {[lo, hi]}: {robots} robots need (robots - 1) max + min <= "
+                         f"lap_time = {lap_time:g} s; set trajectory.start_gap=auto or at most "
+                         f"[{fit / 2:g}, {fit:g}]")
+    return lo, hi
 
 
 def _terrain_params(terrain: TerrainMap) -> dict[str, Any]:
@@ -107,6 +137,7 @@ def world_parameters(plan: FleetPlan, *, extra_ready: list[str] | None = None,
     return {
         "robots": int(cfg["robots"]), "control_period": float(cfg["control_period"]),
         "duration": float(plan.duration), "realtime": bool(cfg.get("realtime", False)),
+        "clock_period": float((cfg.get("world") or {}).get("clock_period", 0.1)),
         "step_ackers": step_ackers or ["simulator", "estimator"],
         "ready_nodes": ready_nodes or list(NODE_KINDS),
         "extra_ready": extra_ready or [""],

@@ -15,6 +15,8 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import String
 
+from slip_common.cdr import read_odometry
+from slip_common.rotations import yaw_from_quaternion
 from slip_msgs.msg import StepAck
 from slip_sim.readiness import Readiness
 from slip_sim.ros_util import CLOCK_QOS, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS, to_ns
@@ -28,6 +30,7 @@ class FleetMonitor(Node):
         self.plan = plan
         self.errors = LapErrors(plan.trajectory, plan.phases, int(math.ceil(float(plan.config["laps"]))))
         self._poses: dict[int, list[tuple[float, float, float, float]]] = {r: [] for r in plan.robots}
+        self.until_ns = int(round(plan.duration * 1e9))
         self.sim_time = 0.0
         self.events: list[dict] = []
         self.finished = False
@@ -37,7 +40,7 @@ class FleetMonitor(Node):
         for robot in plan.robots:
             subs.append(self.create_subscription(
                 Odometry, f"/robot_{robot}/ground_truth",
-                lambda msg, r=robot: self._on_truth(r, msg), RELIABLE_QOS))
+                lambda data, r=robot: self._on_truth(r, data), RELIABLE_QOS, raw=True))
         self.ack_pub = self.create_publisher(StepAck, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS)
         self.readiness = Readiness(self, self.ack_pub, 0, "monitor", subscriptions=[(s, 1) for s in subs])
 
@@ -52,12 +55,19 @@ class FleetMonitor(Node):
         self.events.append(event)
         if event.get("event") == "finished":
             self.finished = True
+            # /clock comes every world.clock_period: the event has the last step's time
+            if isinstance(event.get("stamp_ns"), int):
+                self.sim_time = max(self.sim_time, event["stamp_ns"] * 1e-9)
 
-    def _on_truth(self, robot: int, msg: Odometry) -> None:
-        q = msg.pose.pose.orientation
-        yaw = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+    def _on_truth(self, robot: int, data: bytes) -> None:
+        try:
+            m = read_odometry(data)                 # raw: slip_common.cdr says why
+        except ValueError:
+            return
+        if m.stamp_ns > self.until_ns:
+            return      # the state after the last step (the simulator publishes it; no step follows)
         pending = self._poses[robot]
-        pending.append((to_ns(msg.header.stamp) * 1e-9, msg.pose.pose.position.x, msg.pose.pose.position.y, yaw))
+        pending.append((m.stamp_ns * 1e-9, m.x, m.y, yaw_from_quaternion(m.qx, m.qy, m.qz, m.qw)))
         if len(pending) >= 500:   # evaluate the reference in batches: one spline call per 500 poses
             self.flush()
 

@@ -39,7 +39,8 @@ def lap_errors(run: RunData) -> LapErrors:
         tr = data.truth
         if tr["t"].size == 0 or robot >= run.phases.size:
             continue
-        keep = tr["t"] >= 0.0
+        # (the simulator also publishes the state after the last step, which no step follows)
+        keep = (tr["t"] >= 0.0) & (tr["t"] <= run.plan.duration + 1e-6)
         errors.add(robot, tr["t"][keep], tr["x"][keep], tr["y"][keep], tr["theta"][keep])
     return errors
 

@@ -10,14 +10,16 @@ end of lap 1 and then every half lap (seed schedule, parameters) it starts an up
   `slip_model`; the estimator re-weights its samples against it for the next round.
 - `one_shot`: the seed's scheme, one round carrying the locally converged IRLS information.
 
-Lockstep: the ack of the step at which an update starts is held until the controller reports
-(MODEL ack) that it holds the final global model, or `update_timeout` wall seconds pass; the world
-keeps the clock there meanwhile, so results do not depend on machine speed.
+Every step's sample goes out on `slip_samples` (accepted or why not); in lockstep that message
+also tells the world this node is done with the step. At an update instant it is held until the
+controller reports (MODEL ack) that it holds the final global model, or `update_timeout` wall
+seconds pass (UpdateSchedule says when); the world keeps the clock there meanwhile, so results
+do not depend on machine speed.
 """
 from __future__ import annotations
 
 import time
-from collections import OrderedDict
+import math
 from typing import Optional
 
 import numpy as np
@@ -26,14 +28,17 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
 
+from slip_common.cdr import (ImuFields, JointStateFields, OdometryFields, read_imu, read_joint_state,
+                             read_odometry)
+from slip_common.rotations import yaw_from_quaternion
+from slip_common.stamps import RejectCounts, StampMatcher, is_stale, out_of_range
 from slip_msgs.msg import LocalInformation as LocalInformationMsg
 from slip_msgs.msg import SlipModel, SlipSample, StepAck
 from slip_sim.readiness import Readiness
-from slip_sim.ros_util import (ESTIMATE_QOS, LOCKSTEP_ACK_TOPIC, MAX_SENSOR_AGE_PARAM, MAX_STAMP_LEAD_NS,
-                               RELIABLE_QOS, SENSOR_QOS,
-                               WHEEL_JOINTS, Param, ParameterValidationError, declare_parameters,
-                               finite_array, from_ns, non_negative, one_of, positive, run_node,
-                               terrain_from, terrain_params, to_ns)
+from slip_sim.ros_util import (ESTIMATE_QOS, LOCKSTEP_ACK_TOPIC, MAX_SENSOR_AGE_PARAM, RELIABLE_QOS,
+                               SENSOR_QOS, WHEEL_JOINTS, Param, ParameterValidationError,
+                               declare_parameters, finite_array, from_ns, non_negative, one_of,
+                               positive, run_node, terrain_from, terrain_params)
 from slip_sim.slip import slip_from_measurements
 from slip_sim.vehicle import VehicleParams
 
@@ -43,13 +48,9 @@ from slip_estimator.information import LocalInformation
 from slip_estimator.irls import DEFAULT_MAX_CONDITION
 from slip_estimator.msg_conversions import (local_information_to_msg, msg_to_patch_models,
                                             msg_to_scales)
+from slip_estimator.schedule import UpdateSchedule
 from slip_estimator.slip_map import REJECT_REASONS, SlipMap
 
-MAX_PENDING = 64
-
-
-def _yaw(q) -> float:
-    return float(np.arctan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z)))
 
 
 class EstimatorNode(Node):
@@ -105,104 +106,105 @@ class EstimatorNode(Node):
             raise ParameterValidationError(f"{self.get_fully_qualified_name()}: {exc}") from exc
         self.p = p
         self.rounds = 1 if p["consensus_mode"] == "one_shot" else int(p["irls_rounds"])
-        self.next_update_ns = int(round(p["first_update_time"] * 1e9))
-        self.period_ns = int(round(p["update_period"] * 1e9))
+        self.schedule = UpdateSchedule(int(round(p["first_update_time"] * 1e9)), int(round(p["update_period"] * 1e9)))
         self.update = 0                  # updates started
         self.updating = False
-        self.held_step_ns: Optional[int] = None
+        self.held_sample: Optional[SlipSample] = None
         self.round_in_update = 0
         self.final_round_id: Optional[int] = None
         self.controller_round = 0        # latest model round the controller reported holding
         self.snapshot: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self.update_started_wall = 0.0
         self.update_timeouts = 0
-        self.rejected_inputs: dict[str, int] = {}
+        self.rejected_inputs = RejectCounts()
         self.max_age_ns = int(round(p["max_sensor_age"] * 1e9))
-        self.enc: OrderedDict[int, JointState] = OrderedDict()
-        self.gps: OrderedDict[int, Odometry] = OrderedDict()
-        self.imu: OrderedDict[int, Imu] = OrderedDict()
+        self.sensors = StampMatcher(("encoders", "gps", "imu"))
+        self._sample_msg = self._new_sample()
 
         self.sample_pub = self.create_publisher(SlipSample, "slip_samples", RELIABLE_QOS)
         self.info_pub = self.create_publisher(LocalInformationMsg, "local_information", ESTIMATE_QOS)
         self.ack_pub = self.create_publisher(StepAck, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS)
-        subs = [
-            self.create_subscription(JointState, "encoders", lambda m: self._on_sensor(self.enc, m), SENSOR_QOS),
-            self.create_subscription(Odometry, "gps", lambda m: self._on_sensor(self.gps, m), SENSOR_QOS),
-            self.create_subscription(Imu, "imu", lambda m: self._on_sensor(self.imu, m), SENSOR_QOS),
-        ]
+        subs = [self.create_subscription(msg_type, topic, lambda d, t=topic, r=read: self._on_sensor(t, d, r),
+                                         SENSOR_QOS, raw=True)
+                for topic, msg_type, read in (("encoders", JointState, read_joint_state),
+                                              ("gps", Odometry, read_odometry), ("imu", Imu, read_imu))]
         self.create_subscription(SlipModel, "slip_model", self._on_model, ESTIMATE_QOS)
         self.create_subscription(StepAck, "model_ack", self._on_ack, RELIABLE_QOS)
         self.create_timer(0.2, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.readiness = Readiness(self, self.ack_pub, self.robot, "estimator",
-                                   publishers=[(self.info_pub, 1)], subscriptions=[(s, 1) for s in subs])
+                                   publishers=[(self.info_pub, 1), (self.sample_pub, 1)],
+                                   subscriptions=[(s, 1) for s in subs])
 
     def _reject_input(self, kind: str, detail: str) -> None:
-        self.rejected_inputs[kind] = self.rejected_inputs.get(kind, 0) + 1
-        if self.rejected_inputs[kind] == 1:
+        if self.rejected_inputs.count(kind):
             self.get_logger().error(f"rejected {kind}: {detail} (further ones counted, not logged)")
 
-    # ---- samples ------------------------------------------------------------------------------
-    def _on_sensor(self, buf: OrderedDict, msg) -> None:
-        t_ns = to_ns(msg.header.stamp)
-        if t_ns < 0 or t_ns > self.get_clock().now().nanoseconds + MAX_STAMP_LEAD_NS:
+    # ---- samples (sensors taken raw: slip_common.cdr) ----------------------------------------
+    def _on_sensor(self, topic: str, data: bytes, read) -> None:
+        try:
+            fields = read(data)
+        except ValueError as exc:
+            self._reject_input("malformed", f"{topic}: {exc}")
+            return
+        t_ns = fields.stamp_ns
+        if out_of_range(t_ns, self.get_clock().now().nanoseconds):
             self._reject_input("stamp", f"sensor stamp {t_ns * 1e-9:.3f} s is negative or ahead of the clock")
             return
-        buf[t_ns] = msg
-        while len(buf) > MAX_PENDING:
-            buf.popitem(last=False)
-        if t_ns in self.enc and t_ns in self.gps and t_ns in self.imu:
-            enc, gps, imu = self.enc.pop(t_ns), self.gps.pop(t_ns), self.imu.pop(t_ns)
-            now_ns = self.get_clock().now().nanoseconds
-            if t_ns < now_ns - self.max_age_ns:
-                # a replayed (or very late) triple for a step long gone: no sample, no ack. Judged
-                # against the clock so that one forged future stamp cannot lock out the real ones.
-                self._reject_input("stale_stamp", f"sensor triple stamped {t_ns * 1e-9:.3f} s, more than "
-                                                  f"{self.max_age_ns * 1e-9:g} s before the clock ({now_ns * 1e-9:.3f} s)")
+        triple = self.sensors.add(topic, t_ns, fields)
+        if triple is None:
+            return
+        now_ns = self.get_clock().now().nanoseconds
+        if is_stale(t_ns, now_ns, self.max_age_ns):
+            # a replayed (or very late) triple for a step long gone: no sample, no ack
+            # (slip_common.stamps)
+            self._reject_input("stale_stamp", f"sensor triple stamped {t_ns * 1e-9:.3f} s, more than "
+                                              f"{self.max_age_ns * 1e-9:g} s before the clock ({now_ns * 1e-9:.3f} s)")
+            return
+        self.sensors.drop_older(t_ns)
+        starts_update = self.schedule.due(t_ns, busy=self.updating)
+        # the sample message goes out at once, except at an update instant in lockstep: it is the
+        # world's sign that this node is done with the step, so it waits for the new model
+        sample = self._new_sample() if starts_update else self._sample_msg
+        self._file_sample(t_ns, triple["encoders"], triple["gps"], triple["imu"], sample)
+        if starts_update:
+            self._start_update(t_ns)
+            if self.p["lockstep"]:
+                self.held_sample = sample
                 return
-            for b in (self.enc, self.gps, self.imu):
-                for old in [k for k in b if k < t_ns]:
-                    del b[old]
-            self._file_sample(t_ns, enc, gps, imu)
-            self._after_step(t_ns)
+        self.sample_pub.publish(sample)
 
-    def _file_sample(self, t_ns: int, enc: JointState, gps: Odometry, imu: Imu) -> None:
+    def _new_sample(self) -> SlipSample:
+        sample = SlipSample()
+        sample.header.frame_id = f"robot_{self.robot}/base_link"
+        return sample
+
+    def _file_sample(self, t_ns: int, enc: JointStateFields, gps: OdometryFields, imu: ImuFields,
+                     sample: SlipSample) -> None:
+        """Slip from the step's sensors (seed eq. 11-16) into the slip map, and its record in sample."""
         t = t_ns * 1e-9
+        sample.header.stamp = from_ns(t_ns)
+        x, y = gps.x, gps.y
+        sample.patch = self.terrain.patch_at(x, y) if math.isfinite(x) and math.isfinite(y) else -1
         if len(enc.velocity) != 2:
             self._reject_input("encoders", f"expected 2 velocities, got {len(enc.velocity)}")
+            nan = float("nan")
+            sample.wheel_l = sample.wheel_r = sample.beta_l = sample.beta_r = sample.alpha = nan
+            sample.accepted, sample.reject_reason = False, "encoders"
             return
-        wl, wr = float(enc.velocity[0]), float(enc.velocity[1])
-        if list(enc.name) == [WHEEL_JOINTS[1], WHEEL_JOINTS[0]]:
+        wl, wr = enc.velocity
+        if enc.name == (WHEEL_JOINTS[1], WHEEL_JOINTS[0]):
             wl, wr = wr, wl
-        x, y = gps.pose.pose.position.x, gps.pose.pose.position.y
-        vx, vy = gps.twist.twist.linear.x, gps.twist.twist.linear.y
-        yaw, yaw_rate = _yaw(imu.orientation), imu.angular_velocity.z
-        if np.all(np.isfinite([wl, wr, vx, vy, yaw, yaw_rate])):
+        vx, vy = gps.vx, gps.vy
+        yaw, yaw_rate = yaw_from_quaternion(imu.qx, imu.qy, imu.qz, imu.qw), imu.wz
+        if all(math.isfinite(v) for v in (wl, wr, vx, vy, yaw, yaw_rate)):
             bl, br, al = (float(v) for v in slip_from_measurements(wl, wr, vx, vy, yaw, yaw_rate, self.B, self.r))
         else:
             bl = br = al = float("nan")   # the slip map counts it as non_finite
         before = dict(self.slip_map.rejected)
         accepted = self.slip_map.add_sample(t, x, y, wl, wr, bl, br, al)
         reason = "" if accepted else next((k for k in REJECT_REASONS if self.slip_map.rejected[k] != before[k]), "unknown")
-        sample = SlipSample()
-        sample.header.stamp, sample.header.frame_id = enc.header.stamp, f"robot_{self.robot}/base_link"
         sample.wheel_l, sample.wheel_r, sample.beta_l, sample.beta_r, sample.alpha = wl, wr, bl, br, al
-        sample.patch = int(self.terrain.patch_at(x, y)) if np.isfinite(x) and np.isfinite(y) else -1
         sample.accepted, sample.reject_reason = bool(accepted), reason
-        self.sample_pub.publish(sample)
-
-    def _ack(self, t_ns: int) -> None:
-        self.ack_pub.publish(StepAck(kind=StepAck.STEP, stamp=from_ns(t_ns), robot=self.robot, node="estimator"))
-
-    def _after_step(self, t_ns: int) -> None:
-        if not self.updating and t_ns >= self.next_update_ns:
-            # the next update instant after t (arithmetic, not a loop: a stamp far ahead, e.g. on
-            # the wall clock, would take millions of iterations)
-            self.next_update_ns += ((t_ns - self.next_update_ns) // self.period_ns + 1) * self.period_ns
-            self._start_update(t_ns)
-            if self.p["lockstep"]:
-                self.held_step_ns = t_ns
-                return
-        self._ack(t_ns)
 
     # ---- updates ------------------------------------------------------------------------------
     def _start_update(self, t_ns: int) -> None:
@@ -271,9 +273,9 @@ class EstimatorNode(Node):
                                f"({self.round_in_update + 1} of {self.rounds} rounds)")
         self.updating = False
         self.snapshot = {}
-        if self.held_step_ns is not None:
-            self._ack(self.held_step_ns)
-            self.held_step_ns = None
+        if self.held_sample is not None:
+            self.sample_pub.publish(self.held_sample)
+            self.held_sample = None
 
     def _on_timer(self) -> None:
         if self.updating and time.monotonic() - self.update_started_wall > self.p["update_timeout"]:

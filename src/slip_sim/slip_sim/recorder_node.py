@@ -5,7 +5,8 @@ thirteen topics of each of `robots` robots with the publishers' reliability and 
 reliable topics lose nothing (deep KEEP_LAST queues: `reliable_depth`) and latched topics
 (transient local) arrive even when published before the recorder started. Each wake-up drains
 the subscription's queue (see _on_message). Bag stamps are sim time: header stamps for data
-messages, the /clock value at receipt for the rest (parameter `stamps`, slip_sim.bag_writer).
+messages, the sim time at receipt for the rest: the last /lockstep/tick (every step), or /clock
+when no lockstep world runs (parameter `stamps`, slip_sim.bag_writer).
 For the file layout and crash recovery (split files, one-second checkpoints, recover()) see
 slip_sim.bag_writer; `ros2 bag reindex PATH` or `scripts/play.py --recover` run the recovery.
 
@@ -37,9 +38,10 @@ from visualization_msgs.msg import MarkerArray
 from slip_msgs.msg import ConsensusStatus, LocalInformation, SlipModel, SlipSample, StepAck, TrackingStatus
 from slip_sim.bag_writer import BagWriter, TopicSpec, remove_bag
 from slip_sim.readiness import Readiness
-from slip_sim.ros_util import (CLOCK_QOS, ESTIMATE_QOS, LATCHED_QOS, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS,
-                               SENSOR_QOS, Param, ParameterValidationError, declare_parameters,
-                               non_negative, one_of, positive, run_node)
+from slip_sim.ros_util import (CLOCK_QOS, CLOCK_TOPIC, ESTIMATE_QOS, LATCHED_QOS, LOCKSTEP_ACK_TOPIC,
+                               LOCKSTEP_TICK_TOPIC, RELIABLE_QOS, SENSOR_QOS, Param,
+                               ParameterValidationError, declare_parameters, non_negative, one_of,
+                               positive, run_node)
 
 
 @dataclass(frozen=True)
@@ -58,7 +60,8 @@ class FleetTopic:
 def fleet_topics(robots: int) -> list[FleetTopic]:
     """Every topic of a fleet of `robots` robots, with the QoS its publishers use."""
     topics = [
-        FleetTopic("/clock", ClockMsg, CLOCK_QOS),
+        FleetTopic(CLOCK_TOPIC, ClockMsg, CLOCK_QOS),
+        FleetTopic(LOCKSTEP_TICK_TOPIC, ClockMsg, CLOCK_QOS),
         FleetTopic(LOCKSTEP_ACK_TOPIC, StepAck, RELIABLE_QOS),
         FleetTopic("/world/events", String, RELIABLE_QOS),
         FleetTopic("/world/terrain_markers", MarkerArray, LATCHED_QOS),
@@ -186,6 +189,7 @@ class RecorderNode(Node):
         self._wall0 = time.monotonic()
         self._last_msg_wall = time.monotonic()
         self.dropped_after_close = 0
+        self._ticked = False
         subs = []
         self._subs = {}
         for t in self.topics:
@@ -225,15 +229,18 @@ class RecorderNode(Node):
 
     def _record(self, topic: str, data: bytes) -> None:
         self.received += 1
-        if topic == "/clock":
-            ns = _clock_ns(data)
-            if ns is not None:
-                self.sim_ns = ns
+        own_ns = None
+        if topic in (LOCKSTEP_TICK_TOPIC, CLOCK_TOPIC):
+            own_ns = _clock_ns(data)              # a clock message is filed at its own time
+            # sim time at receipt: the lockstep tick (every step) when there is one, else /clock
+            if own_ns is not None and (topic == LOCKSTEP_TICK_TOPIC or not self._ticked):
+                self.sim_ns = own_ns
+                self._ticked = self._ticked or topic == LOCKSTEP_TICK_TOPIC
         if self.writer.closed:
             self.dropped_after_close += 1
             return
         try:
-            self.writer.write_received(topic, self.sim_ns, data)
+            self.writer.write_received(topic, self.sim_ns if own_ns is None else own_ns, data)
         except (OSError, ValueError) as exc:
             self.write_errors += 1
             if self.write_errors == 1 or self.write_errors % 1000 == 0:

@@ -42,6 +42,10 @@ CLOCK_QOS = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST,
                        durability=DurabilityPolicy.VOLATILE)
 
 LOCKSTEP_ACK_TOPIC = "/lockstep/ack"
+# Every lockstep step, for the simulators (and the recorder); /clock, which every use_sim_time
+# node's time source takes, goes out only every world.clock_period (world_node says why).
+LOCKSTEP_TICK_TOPIC = "/lockstep/tick"
+CLOCK_TOPIC = "/clock"
 WHEEL_JOINTS = ("left_sprocket_joint", "right_sprocket_joint")
 
 

@@ -1,9 +1,11 @@
 """Simulator node (one per robot): integrates the terramechanics model, publishes noisy sensors.
 
-Per step at sim time t_k (lockstep): on the /clock tick it publishes the sensors measured at the
-state of t_k (encoders, gps, imu, all stamped t_k) and the noise-free ground truth; when the wheel
-command stamped t_k arrives it integrates the vehicle to t_k + dt and acks the step on
-/lockstep/ack. In realtime mode it integrates on every tick with the latest command instead.
+Per step at sim time t_k (lockstep): on the world's tick (/lockstep/tick) it publishes the
+sensors measured at the state of t_k (encoders, gps, imu, all stamped t_k); when the wheel
+command stamped t_k arrives it integrates the vehicle to t_k + dt and publishes the noise-free
+ground truth there (stamped t_k+1), which also tells the world the step is done (world_node).
+In realtime mode it integrates on every tick with the latest command instead, and publishes the
+ground truth of the tick with the sensors.
 
 Topics (in the robot's namespace):
   wheel_cmd     sensor_msgs/JointState in   sprocket speed commands (velocity, rad/s)
@@ -11,7 +13,8 @@ Topics (in the robot's namespace):
   gps           nav_msgs/Odometry      out  position (pose) and ENU world velocity (twist, in the
                                             header frame "map": a GPS measures velocity in ENU)
   imu           sensor_msgs/Imu        out  yaw (orientation) and yaw rate (angular_velocity.z)
-  ground_truth  nav_msgs/Odometry      out  true pose and body-frame twist, evaluation only
+  ground_truth  nav_msgs/Odometry      out  true pose and body-frame twist: evaluation (and the
+                                            world's step signal); no robot node subscribes
 """
 from __future__ import annotations
 
@@ -24,10 +27,11 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu, JointState
 
 from slip_msgs.msg import StepAck
-from slip_sim.ros_util import (CLOCK_QOS, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS, SENSOR_QOS, WHEEL_JOINTS,
-                               Param, ParameterValidationError, all_finite, declare_parameters,
+from slip_sim.ros_util import (CLOCK_QOS, LOCKSTEP_ACK_TOPIC, LOCKSTEP_TICK_TOPIC, RELIABLE_QOS, SENSOR_QOS,
+                               WHEEL_JOINTS, Param, ParameterValidationError, all_finite, declare_parameters,
                                finite_array, from_ns, non_negative, positive, run_node, s_to_ns,
-                               terrain_from, terrain_params, to_ns)
+                               terrain_from, terrain_params)
+from slip_common.cdr import read_clock, read_joint_state
 from slip_sim.readiness import Readiness
 from slip_sim.sensors import SensorModel, SensorNoise
 from slip_sim.vehicle import TrackedVehicle, VehicleParams, VehicleState
@@ -85,6 +89,7 @@ class SimulatorNode(Node):
 
         self.state_ns = 0            # sim time of self.vehicle.state
         self.published_ns = -1       # last tick whose sensors went out
+        self.truth_ns = -1           # stamp of the last ground truth that went out
         self.command = (0.0, 0.0)
         self.rejected_commands = 0
         self.command_ns = -1          # stamp of the command held
@@ -96,15 +101,17 @@ class SimulatorNode(Node):
         # evaluation data, not a sensor: reliable, so recordings and the monitor miss nothing
         self.truth_pub = self.create_publisher(Odometry, "ground_truth", RELIABLE_QOS)
         self.ack_pub = self.create_publisher(StepAck, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS)
-        cmd_sub = self.create_subscription(JointState, "wheel_cmd", self._on_command, RELIABLE_QOS)
-        self.create_subscription(ClockMsg, "/clock", self._on_clock, CLOCK_QOS)
+        cmd_sub = self.create_subscription(JointState, "wheel_cmd", self._on_command, RELIABLE_QOS, raw=True)
+        # in READY's list too: a tick missed at the start would leave step 0 without sensors
+        tick_sub = self.create_subscription(ClockMsg, LOCKSTEP_TICK_TOPIC, self._on_clock, CLOCK_QOS, raw=True)
         self.readiness = Readiness(self, self.ack_pub, self.robot, "simulator",
-                                   publishers=[(self.gps_pub, 2), (self.imu_pub, 2), (self.encoders_pub, 1)],
-                                   subscriptions=[(cmd_sub, 1)])
+                                   publishers=[(self.gps_pub, 2), (self.imu_pub, 2), (self.encoders_pub, 1),
+                                               (self.truth_pub, 1)],
+                                   subscriptions=[(cmd_sub, 1), (tick_sub, 1)])
 
     # ---- clock: publish sensors at t_k ----------------------------------------------------------
-    def _on_clock(self, msg: ClockMsg) -> None:
-        t_ns = to_ns(msg.clock)
+    def _on_clock(self, data: bytes) -> None:
+        t_ns = read_clock(data).stamp_ns
         if self.realtime:
             if t_ns > self.state_ns:
                 self.vehicle.step(*self.command, (t_ns - self.state_ns) * 1e-9)
@@ -149,13 +156,12 @@ class SimulatorNode(Node):
         truth.header.frame_id = "map"
         truth.child_frame_id = self.base_frame
         self._msgs = (enc, gps, imu, truth)
-        self._ack = StepAck(kind=StepAck.STEP, robot=self.robot, node="simulator")
 
     def _publish_sensors(self, t_ns: int) -> None:
         st = self.vehicle.state
         m = self.sensors.measure(st, t_ns * 1e-9)
         stamp = from_ns(t_ns)
-        enc, gps, imu, truth = self._msgs
+        enc, gps, imu, _ = self._msgs
         enc.header.stamp = stamp
         enc.velocity = [m.wheel_l, m.wheel_r]
         self.encoders_pub.publish(enc)
@@ -170,26 +176,39 @@ class SimulatorNode(Node):
         imu.angular_velocity.z = m.yaw_rate
         self.imu_pub.publish(imu)
 
-        truth.header.stamp = stamp
+        self.published_ns = t_ns
+        if self.truth_ns != t_ns:     # the first step, or after catching up (else sent after integrating)
+            self._publish_truth(t_ns, st)
+
+    def _publish_truth(self, t_ns: int, st: VehicleState) -> None:
+        """The true state at t_ns. In lockstep this goes out as soon as a step is integrated, and
+        tells the world that the simulator is done with the step before t_ns (world_node)."""
+        truth = self._msgs[3]
+        truth.header.stamp = from_ns(t_ns)
         truth.pose.pose.position.x, truth.pose.pose.position.y = st.x, st.y
         truth.pose.pose.orientation = yaw_quaternion(st.theta)
         truth.twist.twist.linear.x, truth.twist.twist.linear.y = st.u, st.v
         truth.twist.twist.angular.z = st.omega
         self.truth_pub.publish(truth)
-        self.published_ns = t_ns
+        self.truth_ns = t_ns
 
     # ---- command: integrate to t_k + dt -----------------------------------------------------------
-    def _on_command(self, msg: JointState) -> None:
-        if len(msg.velocity) != 2 or not all_finite(*msg.velocity):
+    def _on_command(self, data: bytes) -> None:
+        try:
+            msg = read_joint_state(data)             # raw: slip_common.cdr says why
+        except ValueError as exc:
+            msg, problem = None, str(exc)
+        else:
+            problem = None if len(msg.velocity) == 2 and all_finite(*msg.velocity) else f"{list(msg.velocity)}"
+        if problem is not None:
             self.rejected_commands += 1
             if self.rejected_commands == 1:
-                self.get_logger().error(f"rejecting malformed/non-finite wheel command {list(msg.velocity)}; holding the last one")
+                self.get_logger().error(f"rejecting malformed/non-finite wheel command {problem}; holding the last one")
             return
-        names = list(msg.name)
-        wl, wr = float(msg.velocity[0]), float(msg.velocity[1])
-        if names == [WHEEL_JOINTS[1], WHEEL_JOINTS[0]]:
+        wl, wr = msg.velocity
+        if msg.name == (WHEEL_JOINTS[1], WHEEL_JOINTS[0]):
             wl, wr = wr, wl
-        t_ns = to_ns(msg.header.stamp)
+        t_ns = msg.stamp_ns
         if self.realtime:
             self.command, self.command_ns = (wl, wr), t_ns   # the latest received drives the robot
             return
@@ -207,8 +226,7 @@ class SimulatorNode(Node):
         self.command, self.command_ns = (wl, wr), t_ns
         self.vehicle.step(wl, wr, self.dt)
         self.state_ns = t_ns + s_to_ns(self.dt)
-        self._ack.stamp = from_ns(t_ns)
-        self.ack_pub.publish(self._ack)
+        self._publish_truth(self.state_ns, self.vehicle.state)
 
 
 def main(args: list[str] | None = None) -> int:

@@ -177,6 +177,18 @@ class TrackContact:
         X, Y = self.x_e, self.y_e
         self.footprint_radius = float(np.max(np.hypot(X, Y)))  # farthest element centre
         self._W = np.stack([np.ones_like(X), X, Y, X * X, Y * Y, X * Y], axis=-1)
+        self._W_track = [np.ascontiguousarray(self._W[t]) for t in range(2)]
+
+    def _moments(self, arrays: np.ndarray, w: int) -> np.ndarray:
+        """Per-track sums of each of arrays (K, N, 2, M) times the first w moment weights:
+        (K, N, 2, w). One matrix product per vehicle and track: a batched matmul over (K, N, 2)
+        cost several times more for the single vehicle of a simulator node."""
+        k, n, _, m = arrays.shape
+        out = np.empty((k, n, 2, w))
+        for i in range(n):       # per vehicle, so a vehicle's result does not depend on the batch
+            for t in (0, 1):
+                out[:, i, t, :] = arrays[:, i, t, :] @ self._W_track[t][:, :w]
+        return out
 
     @property
     def num_elements(self) -> int:
@@ -230,7 +242,7 @@ class TrackContact:
         fx = -ts * vjx
         fy = -ts * vjy
         if not jacobian:
-            S = (np.stack([fx, fy])[..., None, :] @ self._W[:, :, :3])[..., 0, :]  # (2, N, 2, 3)
+            S = self._moments(np.stack([fx, fy]), 3)  # (2, N, 2, 3)
             S = S.sum(axis=2)
             return S[0, :, 0], S[1, :, 0], S[1, :, 1] - S[0, :, 2]
 
@@ -246,7 +258,7 @@ class TrackContact:
         dfy_u = -(gx * ny + Q)
         A = gy * nx
         Bc = gy * ny
-        S = (np.stack([fx, fy, dfx_u, dfy_u, A, Q, Bc, R])[..., None, :] @ self._W)[..., 0, :]
+        S = self._moments(np.stack([fx, fy, dfx_u, dfy_u, A, Q, Bc, R]), 6)
         # S: per-track moments (8, N, 2, 6)
         ct = c_t[:, :, 0]  # (N, 2)
         T = S.sum(axis=2)  # whole-vehicle moments (8, N, 6)

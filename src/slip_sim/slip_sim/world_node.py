@@ -1,15 +1,23 @@
-"""The world node: owns /clock and advances simulation time in lockstep with the fleet.
+"""The world node: owns sim time and advances it in lockstep with the fleet.
 
-Lockstep: the world publishes a /clock tick at time t_k; each robot's simulator publishes its
-sensors at t_k, its controller answers with a wheel command stamped t_k, the simulator
-integrates to t_k + dt and acks; the estimator acks once it has filed the step's sample (and,
-at an update instant, only once its controller holds the new global model). The world
-publishes t_{k+1} only when every expected (robot, node) pair has acked t_k, so a run is
-deterministic for a seed and runs as fast as the machine allows. With `realtime` the clock is
-paced to the wall clock instead and nobody waits.
+Lockstep: the world publishes a tick at time t_k on /lockstep/tick; each robot's simulator
+publishes its sensors at t_k, its controller answers with a wheel command stamped t_k, the
+simulator integrates to t_k + dt and publishes the true state there (ground_truth stamped
+t_k+1); the estimator files the step's sample and publishes it (slip_samples stamped t_k; at
+an update instant only once its controller holds the new global model). Those two messages tell
+the world that the robot is done with step k (STEP_SIGNALS): it publishes t_k+1 only when every
+expected (robot, node) pair is, so a run is deterministic for a seed and runs as fast as the
+machine allows (slip_sim.lockstep holds the bookkeeping). With `realtime` the clock is paced to
+the wall clock instead and nobody waits.
 
-A node that stays silent for `step_timeout` wall seconds is declared dead (logged once, counted
-in /world/events) and no longer waited for; when it acks again it is waited for again.
+/clock (rosgraph_msgs/Clock, the ROS sim time of every use_sim_time node) carries the same
+times, but only every `clock_period` (default 0.1 s of sim time, i.e. every 5th step): the
+nodes that run on sim time need it only to judge sensor stamps and for logs, while every /clock
+message wakes each of them through rclpy's time source; measured with 5 robots, publishing /clock
+to its ~17 readers was two thirds of the world's CPU and sat on every step's critical path.
+
+A node the step waits for that stays silent for `step_timeout` wall seconds is declared dead
+(logged once, event on /world/events) and no longer waited for; when it speaks again it is.
 Also publishes the terrain map (MarkerArray, patches coloured by friction) and the reference
 path (nav_msgs/Path) latched, for RViz.
 """
@@ -19,21 +27,34 @@ import json
 import time
 
 from geometry_msgs.msg import PoseStamped
-from nav_msgs.msg import Path
+from nav_msgs.msg import Odometry, Path
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import ColorRGBA, String
 from visualization_msgs.msg import Marker, MarkerArray
 
-from slip_msgs.msg import StepAck
+from slip_common.cdr import CdrReader, read_step_ack
+from slip_msgs.msg import SlipSample, StepAck
+from slip_sim.lockstep import LockstepBarrier
 from slip_sim.readiness import recorder_matched
-from slip_sim.ros_util import (CLOCK_QOS, LATCHED_QOS, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS, Param,
-                               declare_parameters, finite_array, from_ns, non_negative, positive,
-                               run_node, s_to_ns, terrain_from, terrain_params, to_ns)
+from slip_sim.ros_util import (CLOCK_QOS, CLOCK_TOPIC, LATCHED_QOS, LOCKSTEP_ACK_TOPIC, LOCKSTEP_TICK_TOPIC,
+                               RELIABLE_QOS, Param, ParameterValidationError, declare_parameters,
+                               finite_array, from_ns, non_negative, positive, run_node, s_to_ns,
+                               terrain_from, terrain_params)
 from slip_sim.terrain import TerrainMap
 
 NODE_KINDS = ("simulator", "controller", "estimator", "consensus")
+# What tells the world that a robot's node has finished step k: the node's own output of that
+# step, so no separate ack goes out each step (every message costs its publisher and each reader
+# a wake-up; the two per-step acks of each robot were a fifth of the fleet's messages). Topic,
+# type, and the step it finishes relative to its header stamp (in steps):
+STEP_SIGNALS = {
+    # the true state at t_k+1, published as soon as step k is integrated
+    "simulator": ("ground_truth", Odometry, -1),
+    # the sample of step k; at an update instant held until the controller holds the new model
+    "estimator": ("slip_samples", SlipSample, 0),
+}
 
 
 def friction_colour(mu: float, lo: float, hi: float) -> ColorRGBA:
@@ -76,8 +97,11 @@ class WorldNode(Node):
             Param("duration", 0.0, "Stop advancing the clock at this sim time, 0 = never (s)", non_negative),
             Param("realtime", False, "Pace the clock to the wall clock instead of lockstep"),
             Param("realtime_factor", 1.0, "Sim seconds per wall second when realtime (-)", positive),
+            Param("clock_period", 0.1, "Sim seconds between /clock messages, a multiple of control_period "
+                  "(every step goes out on /lockstep/tick); 0 = every step (s)", non_negative),
             Param("step_ackers", ["simulator", "estimator"],
-                  "Node kinds per robot whose STEP ack each lockstep step waits for",
+                  "Node kinds per robot each lockstep step waits for (simulator: its ground_truth of the "
+                  "next step; estimator: its slip sample; other kinds: a StepAck STEP)",
                   lambda v: None if set(v) <= set(NODE_KINDS) else f"entries must be in {NODE_KINDS}"),
             Param("ready_nodes", list(NODE_KINDS),
                   "Node kinds per robot that must report READY before the first step",
@@ -93,29 +117,39 @@ class WorldNode(Node):
         self.terrain = terrain_from(p)
         self.robots = list(range(p["robots"]))
         self.dt_ns = s_to_ns(p["control_period"])
+        every = p["clock_period"] / p["control_period"]
+        if p["clock_period"] and (every < 1 - 1e-9 or abs(every - round(every)) > 1e-6):
+            raise ParameterValidationError(
+                f"{self.get_fully_qualified_name()}: parameter 'clock_period' = {p['clock_period']} must be 0 "
+                f"or a multiple of control_period = {p['control_period']}")
+        self.clock_every = max(1, int(round(every)))
         self.duration_ns = s_to_ns(p["duration"])
         self.realtime = bool(p["realtime"])
-        self.step_ackers = [(r, k) for r in self.robots for k in p["step_ackers"]]
-        self.ready_expected = {(r, k) for r in self.robots for k in p["ready_nodes"]}
-        self.ready_expected |= {(-1, k) for k in p["extra_ready"] if k}
-        self.ready: set[tuple[int, str]] = set()
-        self.dead: set[tuple[int, str]] = set()
-        self.acked: set[tuple[int, str]] = set()
-        self.now_ns = 0
-        self.started = False
+        ready = {(r, k) for r in self.robots for k in p["ready_nodes"]} | {(-1, k) for k in p["extra_ready"] if k}
+        self.barrier = LockstepBarrier([(r, k) for r in self.robots for k in p["step_ackers"]], ready,
+                                       float(p["step_timeout"]))
         self.missing_at_start: list[tuple[int, str]] = []
         self.finished = False
         self.steps = 0
-        self.timeouts = 0
-        self._last_progress_wall = time.monotonic()
+        self.malformed = 0
         self._start_wall = time.monotonic()
         self._rt_origin: tuple[float, int] | None = None
-        self._last_seen_wall: dict[tuple[int, str], float] = {}
-        self._step_wall = time.monotonic()
 
-        self.clock_pub = self.create_publisher(ClockMsg, "/clock", CLOCK_QOS)
+        self.clock_pub = self.create_publisher(ClockMsg, CLOCK_TOPIC, CLOCK_QOS)
+        self.tick_pub = self.create_publisher(ClockMsg, LOCKSTEP_TICK_TOPIC, CLOCK_QOS)
         self.events_pub = self.create_publisher(String, "/world/events", RELIABLE_QOS)
-        self.create_subscription(StepAck, LOCKSTEP_ACK_TOPIC, self._on_ack, RELIABLE_QOS)
+        self.create_subscription(StepAck, LOCKSTEP_ACK_TOPIC, self._on_ack, RELIABLE_QOS, raw=True)
+        # a step's work is done when the node's own output of that step arrives (STEP_SIGNALS)
+        self._signal_subs = []
+        for kind in p["step_ackers"]:
+            if kind not in STEP_SIGNALS:
+                continue                  # such a node kind acks with StepAck STEP (_on_ack)
+            topic, msg_type, offset = STEP_SIGNALS[kind]
+            for r in self.robots:
+                self._signal_subs.append(self.create_subscription(
+                    msg_type, f"/robot_{r}/{topic}",
+                    lambda data, who=(r, kind), off=offset * self.dt_ns: self._on_step_signal(who, data, off),
+                    RELIABLE_QOS, raw=True))
         markers_pub = self.create_publisher(MarkerArray, "/world/terrain_markers", LATCHED_QOS)
         markers_pub.publish(terrain_markers(self.terrain))
         path_pub = self.create_publisher(Path, "/world/reference_path", LATCHED_QOS)
@@ -127,7 +161,7 @@ class WorldNode(Node):
         self.get_logger().info(
             f"world: {len(self.robots)} robots, dt = {p['control_period']} s, "
             f"{'realtime x%g' % p['realtime_factor'] if self.realtime else 'lockstep'}; waiting for "
-            f"{len(self.ready_expected)} nodes to report READY")
+            f"{len(self.barrier.ready_expected)} nodes to report READY")
 
     def _reference_path(self, flat: list[float]) -> Path:
         path = Path()
@@ -144,66 +178,89 @@ class WorldNode(Node):
     def _event(self, **data) -> None:
         self.events_pub.publish(String(data=json.dumps(data, sort_keys=True)))
 
-    def _on_ack(self, msg: StepAck) -> None:
-        # per-robot nodes are keyed by robot; fleet-wide ones (recorder, monitor) by -1
-        who = (int(msg.robot) if msg.node in NODE_KINDS else -1, msg.node)
-        if who in self.dead:
-            self.dead.discard(who)
+    @property
+    def started(self) -> bool:
+        return self.barrier.started
+
+    @property
+    def now_ns(self) -> int:
+        return self.barrier.step_ns
+
+    @property
+    def dead(self) -> set[tuple[int, str]]:
+        return self.barrier.dead
+
+    def _heard(self, who: tuple[int, str]) -> None:
+        if self.barrier.heard(who):
             self.get_logger().warning(f"robot {who[0]} {who[1]} is back; waiting for it again")
             self._event(event="rejoined", robot=who[0], node=who[1], stamp_ns=self.now_ns)
-        self._last_seen_wall[who] = time.monotonic()
-        if msg.kind == StepAck.READY:
-            self.ready.add(who)
-            if not self.started and self.ready_expected <= self.ready and self._recorder_matched():
-                self._start()
-        elif msg.kind == StepAck.STEP and self.started and not self.realtime:
-            if to_ns(msg.stamp) == self.now_ns:
-                self.acked.add(who)
-                self._maybe_advance()
 
-    def _recorder_matched(self) -> bool:
-        """When a recorder is expected, it must have matched /clock and /world/events on this
-        side too (a reliable writer delivers only to readers it has matched itself)."""
-        if (-1, "recorder") not in self.ready_expected:
+    def _on_ack(self, data: bytes) -> None:
+        try:
+            msg = read_step_ack(data)               # raw: slip_common.cdr says why
+        except ValueError:
+            self.malformed += 1
+            return
+        # per-robot nodes are keyed by robot; fleet-wide ones (recorder, monitor) by -1
+        who = (msg.robot if msg.node in NODE_KINDS else -1, msg.node)
+        self._heard(who)
+        if msg.kind == StepAck.READY:
+            if self.barrier.report_ready(who) and self._peers_matched():
+                self._start()
+        elif msg.kind == StepAck.STEP and not self.realtime:
+            # a node kind without a STEP_SIGNALS topic may still ack on /lockstep/ack
+            if self.barrier.finished_step(who, msg.stamp_ns):
+                self._advance()
+
+    def _on_step_signal(self, who: tuple[int, str], data: bytes, offset_ns: int) -> None:
+        try:
+            stamp_ns = CdrReader(data).stamp_ns()     # every signal message starts with its header
+        except ValueError:
+            self.malformed += 1
+            return
+        self._heard(who)
+        if not self.realtime and self.barrier.finished_step(who, stamp_ns + offset_ns):
+            self._advance()
+
+    def _peers_matched(self) -> bool:
+        """Our ends of the step signals are matched with every robot's publisher, and when a
+        recorder is expected it has matched /clock, the tick and /world/events on this side too
+        (a reliable writer delivers only to readers it has matched itself)."""
+        if not all(sub.get_publisher_count() >= 1 for sub in self._signal_subs):
+            return False
+        if (-1, "recorder") not in self.barrier.ready_expected:
             return True
-        return all(recorder_matched(self, pub) for pub in (self.clock_pub, self.events_pub))
+        return all(recorder_matched(self, pub) for pub in (self.clock_pub, self.tick_pub, self.events_pub))
 
     def _start(self) -> None:
         if self.started:
             return
-        self._last_seen_wall = {k: time.monotonic() for k in self.ready_expected | set(self.step_ackers)}
-        self.started = True
-        missing = sorted(self.ready_expected - self.ready)
+        missing = self.barrier.missing_ready()
         self.missing_at_start = missing       # nodes that never reported READY (start_timeout)
         self.get_logger().info("all nodes ready; starting the clock" if not missing else
                                f"starting without READY from {missing}")
         self._event(event="started", missing=[list(m) for m in missing])
         self._rt_origin = (time.monotonic(), 0)
+        self.barrier.start(time.monotonic())
         self._publish_clock(0)
 
     def _publish_clock(self, ns: int) -> None:
-        self.now_ns = ns
-        self.acked = set()
-        self._step_wall = time.monotonic()
-        self.clock_pub.publish(ClockMsg(clock=from_ns(ns)))
-
-    def _waiting_for(self) -> list[tuple[int, str]]:
-        return [w for w in self.step_ackers if w not in self.acked and w not in self.dead]
-
-    def _maybe_advance(self) -> None:
-        if self.finished or self._waiting_for():
-            return
-        self._advance()
+        msg = ClockMsg(clock=from_ns(ns))
+        self.tick_pub.publish(msg)
+        if (ns // self.dt_ns) % self.clock_every == 0:
+            self.clock_pub.publish(msg)
 
     def _advance(self) -> None:
+        if self.finished:
+            return
         nxt = self.now_ns + self.dt_ns
         if self.duration_ns and nxt > self.duration_ns:
-            if not self.finished:
-                self.finished = True
-                self.get_logger().info(f"duration reached at t = {self.now_ns * 1e-9:.3f} s after {self.steps} steps")
-                self._event(event="finished", stamp_ns=self.now_ns, steps=self.steps, timeouts=self.timeouts)
+            self.finished = True
+            self.get_logger().info(f"duration reached at t = {self.now_ns * 1e-9:.3f} s after {self.steps} steps")
+            self._event(event="finished", stamp_ns=self.now_ns, steps=self.steps, timeouts=self.barrier.timeouts)
             return
         self.steps += 1
+        self.barrier.begin_step(nxt, time.monotonic())
         self._publish_clock(nxt)
 
     def _on_timer(self) -> None:
@@ -218,16 +275,13 @@ class WorldNode(Node):
             while not self.finished and self.now_ns + self.dt_ns <= target:
                 self._advance()
             return
-        waiting = self._waiting_for()
-        if waiting and now - self._step_wall > self._p["step_timeout"]:
-            for who in waiting:
-                self.dead.add(who)
-                self.get_logger().error(
-                    f"robot {who[0]} {who[1]} did not ack t = {self.now_ns * 1e-9:.3f} s within "
-                    f"{self._p['step_timeout']} s; declaring it dead and going on without it")
-                self._event(event="dead", robot=who[0], node=who[1], stamp_ns=self.now_ns)
-            self.timeouts += 1
-            self._maybe_advance()
+        for who in self.barrier.expire(now):
+            self.get_logger().error(
+                f"robot {who[0]} {who[1]} did not finish t = {self.now_ns * 1e-9:.3f} s within "
+                f"{self._p['step_timeout']} s; declaring it dead and going on without it")
+            self._event(event="dead", robot=who[0], node=who[1], stamp_ns=self.now_ns)
+        if self.barrier.complete():
+            self._advance()
 
 
 def main(args: list[str] | None = None) -> int:
