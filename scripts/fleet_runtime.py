@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -190,6 +191,24 @@ class FleetRun:
             p.popen.wait()
 
     # ---- run --------------------------------------------------------------------------------
+    def realtime_report(self, monitor) -> dict:
+        """What a realtime run could not keep up with: the steps each simulator integrated on an
+        older command than the one answering its last sensors (from the line it logs when it
+        stops), and how far the controllers' tracking_status trailed /clock (the monitor)."""
+        from slip_sim.simulator_node import LATE_STEPS_LOG
+        pattern = re.compile(re.escape(LATE_STEPS_LOG).replace(r"\{late\}", r"(\d+)").replace(r"\{steps\}", r"(\d+)"))
+        late = steps = 0
+        for p in self.processes:
+            if p.kind == "simulator":
+                found = pattern.findall(p.log_path.read_text(errors="replace")) if p.log_path.is_file() else []
+                if found:
+                    late += int(found[-1][0])
+                    steps += int(found[-1][1])
+        lags = monitor.status_lags
+        return {"late_steps": late, "steps": steps,
+                "status_lag_mean_s": float(sum(lags) / len(lags)) if lags else float("nan"),
+                "status_lag_max_s": float(max(lags)) if lags else float("nan")}
+
     def dead_processes(self) -> list[NodeProcess]:
         return [p for p in self.processes if p.popen.poll() is not None and not p.reported]
 
@@ -220,6 +239,7 @@ class FleetRun:
         interrupted = False
         wall0 = time.monotonic()
         first_clock_wall = None
+        finish_wall = None
         cpu = CpuMeter(self.processes)
         clock_at_start = 0.0
         last_print = 0.0
@@ -281,6 +301,7 @@ class FleetRun:
                     rtf = t / max(now - first_clock_wall, 1e-9)
                     print(f"  t = {t:7.2f} / {self.plan.duration:.2f} s  lap {lap}/{cfg['laps']}  "
                           f"real-time factor {rtf:4.2f}  wall {now - wall0:6.1f} s", flush=True)
+            finish_wall = time.monotonic()      # the run's end, before the nodes are stopped
         except KeyboardInterrupt:
             interrupted = True
             print("\nfleet: interrupted, stopping every node", file=sys.stderr, flush=True)
@@ -295,6 +316,7 @@ class FleetRun:
                 signal.signal(sig, handler)
         end_wall = time.monotonic()
         wall = end_wall - wall0
+        run_end = finish_wall or end_wall
         for event in monitor.events:
             if event.get("event") in ("dead", "rejoined"):
                 print(f"fleet: world reported robot {event.get('robot')} {event.get('node')} "
@@ -308,7 +330,7 @@ class FleetRun:
                    "seed": cfg["seed"], "sim_time_s": monitor.sim_time, "wall_time_s": wall,
                    "real_time_factor": monitor.sim_time / wall if wall > 0 else 0.0,
                    # from the first clock tick on: excludes process start-up and discovery
-                   "running_real_time_factor": (monitor.sim_time / (end_wall - first_clock_wall)
+                   "running_real_time_factor": (monitor.sim_time / (run_end - first_clock_wall)
                                                 if first_clock_wall else 0.0),
                    "completed": bool(monitor.finished), "exit_status": status,
                    # from the first clock tick the orchestrator saw to the end, per robot and step
@@ -316,11 +338,18 @@ class FleetRun:
                        int(round((monitor.sim_time - clock_at_start) / float(cfg["control_period"]))),
                        len(self.plan.robots)),
                    "events": monitor.events}
+        if cfg.get("realtime"):
+            summary["realtime"] = self.realtime_report(monitor)
         (self.out / "run.json").write_text(json.dumps(summary, indent=2))
         print(f"\nper-lap mean tracking error ({cfg['strategy']}, mean over robots):")
         print(format_table({cfg["strategy"]: rows}))
         print(f"\nwall time {wall:.1f} s, sim time {monitor.sim_time:.1f} s, "
               f"real-time factor {summary['real_time_factor']:.2f}; results in {self.out}", flush=True)
+        if "realtime" in summary:
+            rt = summary["realtime"]
+            print(f"realtime: {rt['late_steps']} of {rt['steps']} robot steps ran on a late command; "
+                  f"tracking_status lagged /clock by {rt['status_lag_mean_s']:.3f} s on average, "
+                  f"{rt['status_lag_max_s']:.3f} s at most", flush=True)
         per_kind = summary["cpu_ms_per_robot_step"]
         if per_kind:
             print("CPU per robot per step: " + ", ".join(f"{k} {v:.2f} ms" for k, v in per_kind.items()

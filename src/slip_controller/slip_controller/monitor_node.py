@@ -15,9 +15,9 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import String
 
-from slip_common.cdr import read_odometry
+from slip_common.cdr import CdrReader, read_odometry
 from slip_common.rotations import yaw_from_quaternion
-from slip_msgs.msg import StepAck
+from slip_msgs.msg import StepAck, TrackingStatus
 from slip_sim.readiness import Readiness
 from slip_sim.ros_util import CLOCK_QOS, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS, to_ns
 
@@ -41,11 +41,28 @@ class FleetMonitor(Node):
             subs.append(self.create_subscription(
                 Odometry, f"/robot_{robot}/ground_truth",
                 lambda data, r=robot: self._on_truth(r, data), RELIABLE_QOS, raw=True))
+        # realtime: how far each controller's tracking_status trails /clock, sampled at each /clock
+        self.status_lags: list[float] = []
+        self._newest_status_ns: dict[int, int] = {}
+        if plan.config.get("realtime"):
+            for robot in plan.robots:
+                self.create_subscription(TrackingStatus, f"/robot_{robot}/tracking_status",
+                                         lambda data, r=robot: self._on_status(r, data), RELIABLE_QOS, raw=True)
         self.ack_pub = self.create_publisher(StepAck, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS)
         self.readiness = Readiness(self, self.ack_pub, 0, "monitor", subscriptions=[(s, 1) for s in subs])
 
     def _on_clock(self, msg: ClockMsg) -> None:
-        self.sim_time = to_ns(msg.clock) * 1e-9
+        now_ns = to_ns(msg.clock)
+        self.sim_time = now_ns * 1e-9
+        for newest in self._newest_status_ns.values():
+            self.status_lags.append(max(0, now_ns - newest) * 1e-9)
+
+    def _on_status(self, robot: int, data: bytes) -> None:
+        try:
+            stamp = CdrReader(data).stamp_ns()
+        except ValueError:
+            return
+        self._newest_status_ns[robot] = max(stamp, self._newest_status_ns.get(robot, 0))
 
     def _on_event(self, msg: String) -> None:
         try:

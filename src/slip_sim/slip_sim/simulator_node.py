@@ -90,6 +90,8 @@ class SimulatorNode(Node):
         self.state_ns = 0            # sim time of self.vehicle.state
         self.published_ns = -1       # last tick whose sensors went out
         self.truth_ns = -1           # stamp of the last ground truth that went out
+        self.realtime_steps = 0      # realtime: steps integrated, and those on a late command
+        self.late_steps = 0
         self.command = (0.0, 0.0)
         self.rejected_commands = 0
         self.command_ns = -1          # stamp of the command held
@@ -114,6 +116,12 @@ class SimulatorNode(Node):
         t_ns = read_clock(data).stamp_ns
         if self.realtime:
             if t_ns > self.state_ns:
+                if self.published_ns >= 0:
+                    self.realtime_steps += 1
+                    if self.command_ns < self.published_ns:
+                        # the controller's answer to the last sensors is not here yet: the step
+                        # runs on an older command (the fleet could not keep up with the clock)
+                        self.late_steps += 1
                 self.vehicle.step(*self.command, (t_ns - self.state_ns) * 1e-9)
                 self.state_ns = t_ns
             self._publish_sensors(t_ns)
@@ -192,6 +200,11 @@ class SimulatorNode(Node):
         self.truth_pub.publish(truth)
         self.truth_ns = t_ns
 
+    def destroy_node(self) -> None:
+        if self.realtime and self.realtime_steps:
+            self.get_logger().info(LATE_STEPS_LOG.format(late=self.late_steps, steps=self.realtime_steps))
+        super().destroy_node()
+
     # ---- command: integrate to t_k + dt -----------------------------------------------------------
     def _on_command(self, data: bytes) -> None:
         try:
@@ -231,6 +244,10 @@ class SimulatorNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     return run_node(SimulatorNode, args)
+
+
+# the line fleet.py reads back from a realtime run's simulator logs
+LATE_STEPS_LOG = "realtime: {late} of {steps} steps ran on a late command"
 
 
 if __name__ == "__main__":
