@@ -7,7 +7,7 @@ Prints per robot count:
 - the real-time factor of the multi-process fleet (sim seconds per wall second from the first
   clock tick to the end, fleet.py's run.json);
 - the same robots and sim time run by the pure one-process closed loop
-  (slip_controller.closed_loop.simulate_fleet: the same physics, controller and sensors, no
+  (slip_fleet.closed_loop.simulate_fleet: the same physics, controller and sensors, no
   ROS, no estimator), measured in the same run, and the ratio of the two: the ratio does not
   depend on how fast the machine is, only on what the fleet pays around the physics;
 - CPU ms per robot per 20 ms step of each node kind and in all (from /proc, fleet.py's run.json:
@@ -25,13 +25,15 @@ import tempfile
 import time
 from pathlib import Path
 
+from project_env import enter_environment  # bench/project_env.py: a link to scripts/project_env.py
+
 ROOT = Path(__file__).resolve().parents[1]
 KINDS = ("simulator", "controller", "estimator", "consensus", "world", "recorder", "orchestrator")
 
 
 def closed_loop_rtf(robots: int, laps: float, strategy_seed: int) -> float:
-    from slip_controller.closed_loop import simulate_fleet
-    from slip_controller.fleet_config import load_config, make_plan
+    from slip_fleet.closed_loop import simulate_fleet
+    from slip_fleet.fleet_config import load_config, make_plan
     from slip_controller.predictors import NoCompensation
 
     plan = make_plan(load_config(None, {"robots": robots, "laps": laps, "seed": strategy_seed}))
@@ -54,8 +56,6 @@ def fleet_run(robots: int, laps: float, strategy: str, seed: int, record: bool) 
 
 
 def main() -> int:
-    sys.path.insert(0, str(ROOT / "scripts"))
-    from project_env import enter_environment
     enter_environment(__file__)
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--laps", type=float, default=0.6, help="laps per run (default 0.6: 30 s of sim time)")

@@ -11,7 +11,7 @@
    scheme, and the cost of distributed IRLS against the centralised robust fit.
 
 statsmodels is a benchmark-only dependency (pip install statsmodels).
-Run:  PYTHONPATH=src/slip_estimator:src/slip_consensus python bench/bench_irls.py
+Run:  ./bench/bench_irls.py
 """
 from __future__ import annotations
 
@@ -21,6 +21,11 @@ import os
 # multi-threaded OpenBLAS makes tall-skinny Gram products X'WX ~20x slower, not faster.
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
+
+from project_env import enter_environment  # bench/project_env.py: a link to scripts/project_env.py
+
+if __name__ == "__main__":
+    enter_environment(__file__)     # a fresh clone: ./scripts/setup.sh, then into scripts/env.sh
 
 import time  # noqa: E402
 

@@ -1,3 +1,4 @@
+#!/usr/bin/env python3
 """Physics benchmark and step-size evidence for slip_sim.vehicle (prints, never asserts).
 
 Run from the repository root:
@@ -8,6 +9,11 @@ from __future__ import annotations
 import argparse
 import math
 import time
+
+from project_env import enter_environment  # bench/project_env.py: a link to scripts/project_env.py
+
+if __name__ == "__main__":
+    enter_environment(__file__)     # a fresh clone: ./scripts/setup.sh, then into scripts/env.sh
 
 import numpy as np
 

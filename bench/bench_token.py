@@ -1,3 +1,4 @@
+#!/usr/bin/env python3
 """Ring token size and codec speed (seed section II-A token; model.md section 9 payload).
 
 Prints, for the seed's features (p = 7) and the full cubic (p = 10): numbers and bytes per robot
@@ -6,7 +7,7 @@ second-pass token (5 robots x 9 patches, signed), and best-of-N times to encode 
 to re-encode a decoded token (what a forwarding robot does: the wire form is reused) and to
 decode + validate it. Run from the repository root:
 
-    python bench/bench_token.py [--repeats 20] [--seed 0]
+    ./bench/bench_token.py [--repeats 20] [--seed 0]
 """
 from __future__ import annotations
 
@@ -15,13 +16,13 @@ import os
 import sys
 import time
 
+from project_env import enter_environment  # bench/project_env.py: a link to scripts/project_env.py
+
+if __name__ == "__main__":
+    enter_environment(__file__)     # a fresh clone: ./scripts/setup.sh, then into scripts/env.sh
+
 import numpy as np
 
-_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-for _pkg in ("slip_sim", "slip_estimator", "slip_consensus"):
-    _path = os.path.join(_ROOT, "src", _pkg)
-    if _path not in sys.path:
-        sys.path.insert(0, _path)
 
 from slip_estimator.features import FeatureMap  # noqa: E402
 from slip_estimator.information import LocalInformation, PatchInformation  # noqa: E402

@@ -5,7 +5,7 @@
     ./bench/soak.py --laps 5 --tracemalloc   # + Python allocations per package (slower)
     ./bench/soak.py --fleet --laps 20        # scripts/fleet.py, resident memory of every node process
 
-In-process (scripts/fleet_inprocess.py, one executor): every lap it prints the process's resident
+In-process (slip_fleet.inprocess, one executor): every lap it prints the process's resident
 memory (VmRSS), optionally tracemalloc's live Python allocations grouped by package, and the
 sizes of every buffer that could grow: samples held by each SlipMap (bounded by
 max_samples_per_patch), the estimator's and controller's unmatched-sensor buffers, the ring
@@ -28,6 +28,8 @@ import subprocess
 import sys
 import tempfile
 import time
+
+from project_env import enter_environment  # bench/project_env.py: a link to scripts/project_env.py
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -89,9 +91,8 @@ def python_allocations() -> dict[str, float]:
 
 
 def run_inprocess(args) -> int:
-    sys.path.insert(0, str(ROOT / "scripts"))
-    from fleet_inprocess import InProcessFleet
-    from slip_controller.fleet_config import load_config, make_plan
+    from slip_fleet.inprocess import InProcessFleet
+    from slip_fleet.fleet_config import load_config, make_plan
     from slip_msgs.msg import ConsensusStatus, TrackingStatus
 
     if args.tracemalloc:
@@ -181,7 +182,7 @@ class Probe:
         from rclpy.node import Node
         from rosgraph_msgs.msg import Clock as ClockMsg
         from slip_msgs.msg import TrackingStatus
-        from slip_sim.ros_util import CLOCK_QOS, RELIABLE_QOS
+        from slip_common.ros_util import CLOCK_QOS, RELIABLE_QOS
 
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
@@ -279,11 +280,7 @@ def run_fleet(args) -> int:
 
 
 def main() -> int:
-    if os.environ.get("SLIP_FLEET_ENV") != str(ROOT):
-        subprocess.run([str(ROOT / "scripts" / "setup.sh")], check=True)
-        os.environ["SLIP_FLEET_ENV"] = str(ROOT)
-        os.execvp("bash", ["bash", "-c", 'source "$0/scripts/env.sh" && exec python "$0/bench/soak.py" "$@"',
-                           str(ROOT), *sys.argv[1:]])
+    enter_environment(__file__)
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--laps", type=float, default=20)
     ap.add_argument("--robots", type=int, default=2)

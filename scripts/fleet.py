@@ -1,79 +1,12 @@
 #!/usr/bin/env python3
 """Run the slip fleet: world + 4 nodes per robot, each its own OS process, without ros2 launch.
 
-    ./scripts/fleet.py                                  # the seed's experiment into runs/irls
-    ./scripts/fleet.py --strategy irls --robots 5 --laps 5 --seed 13 --out runs/irls
-    ./scripts/fleet.py --set estimator.irls_rounds=4 --set consensus.weights=max_degree
-
-On a fresh clone it runs ./scripts/setup.sh first and enters the project environment itself.
-Each node's log goes to OUT/logs/, its parameters to OUT/params/; at the end the per-lap mean
-tracking error table (seed Fig. 5) is printed and written to OUT/tracking_errors.{csv,json}.
-Exit status: 0 on success, 1 if a node died (its name and last log lines are printed),
-130 on Ctrl-C, 143 on SIGTERM (everything is stopped cleanly first).
+A thin entry point: the program is slip_fleet.orchestrator (`fleet.py --help`). On a fresh clone it
+runs ./scripts/setup.sh first and enters the project environment itself.
 """
-from __future__ import annotations
-
-import os
-import subprocess
-import sys
-from pathlib import Path
-
-ROOT = Path(__file__).resolve().parents[1]
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from project_env import enter_environment  # noqa: E402  (stdlib only)
+from project_env import enter_environment  # stdlib only: scripts/ is this script's own directory
 
 if __name__ == "__main__":
     enter_environment(__file__)
-
-# ---- from here on we run inside the project environment -------------------------------------------
-import argparse  # noqa: E402
-import json  # noqa: E402
-import signal  # noqa: E402
-import time  # noqa: E402
-
-import yaml  # noqa: E402
-
-sys.path.insert(0, str(ROOT / "scripts"))
-from fleet_runtime import FleetRun, parse_overrides  # noqa: E402
-
-
-def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--config", default=str(ROOT / "config" / "fleet.yaml"), help="fleet YAML (default: config/fleet.yaml)")
-    ap.add_argument("--strategy", choices=["none", "exponential", "irls"], help="slip compensation")
-    ap.add_argument("--robots", type=int, help="number of robots")
-    ap.add_argument("--laps", type=float, help="laps to drive")
-    ap.add_argument("--seed", type=int, help="seed of the run (noise, start points)")
-    ap.add_argument("--out", help="run directory (default: runs/<strategy>)")
-    ap.add_argument("--realtime", action="store_true", help="pace the clock to the wall clock (no lockstep)")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="override any config key, dotted (e.g. estimator.irls_rounds=4); repeatable")
-    ap.add_argument("--keep-going", action="store_true",
-                    help="when a robot's node dies, report it and let the rest finish the run")
-    ap.add_argument("--no-record", action="store_true", help="do not record a bag")
-    ap.add_argument("--quiet", action="store_true", help="no progress lines")
-    return ap
-
-
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    overrides = parse_overrides(args.set)
-    for key in ("strategy", "robots", "laps", "seed"):
-        if getattr(args, key) is not None:
-            overrides[key] = getattr(args, key)
-    if args.realtime:
-        overrides["realtime"] = True
-    try:
-        run = FleetRun.from_config(args.config, overrides, out=args.out, root=ROOT,
-                                   record=not args.no_record, keep_going=args.keep_going,
-                                   progress=not args.quiet)
-    except ValueError as exc:           # a config that cannot work: one line, before any process starts
-        print(f"fleet.py: {exc}", file=sys.stderr)
-        return 2
-    return run.execute()
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+    from slip_fleet.orchestrator import main
+    raise SystemExit(main())

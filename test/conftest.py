@@ -85,7 +85,7 @@ class ClockWatcher:
     in other processes can wait for sim time to pass instead of sleeping a wall time."""
 
     def __init__(self) -> None:
-        from slip_sim.ros_util import CLOCK_QOS
+        from slip_common.ros_util import CLOCK_QOS
         self.context = Context()
         rclpy.init(context=self.context)
         self.node = Node("test_clock_watcher", context=self.context)

@@ -1,4 +1,4 @@
-"""The analysis (scripts/analyze.py, slip_controller.bag_data / run_analysis) on a synthetic bag.
+"""The analysis (scripts/analyze.py, slip_fleet.bag_data / run_analysis) on a synthetic bag.
 
 A small run is built by hand with rosbags' Writer (rosbag2, MCAP, version 9): 2 robots, 2 laps of
 a 9 s loop, uniform friction. Every number the analysis must find is put in by construction:
@@ -23,7 +23,7 @@ import yaml
 
 import rosbags  # noqa: F401
 
-from slip_controller.fleet_config import load_config, make_plan, robot_parameters  # noqa: E402
+from slip_fleet.fleet_config import load_config, make_plan, robot_parameters  # noqa: E402
 from slip_estimator.features import FeatureMap  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -104,7 +104,7 @@ def build_run(run_dir: Path) -> dict:
     """Write fleet.yaml, params/ and bag/ of a synthetic 2-robot run; returns what was put in."""
     from rosbags.rosbag2 import StoragePlugin, Writer
 
-    from slip_controller.bag_data import typestore
+    from slip_fleet.bag_data import typestore
 
     ts = typestore()
     T = ts.types
@@ -202,7 +202,7 @@ def synthetic_run(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def loaded(synthetic_run):
-    from slip_controller.bag_data import load_run
+    from slip_fleet.bag_data import load_run
 
     return load_run(synthetic_run[0])
 
@@ -227,7 +227,7 @@ def test_bag_without_metadata_is_read_from_its_mcap_files(synthetic_run, tmp_pat
     """A recorder that died before writing metadata.yaml leaves only .mcap files: still readable."""
     import shutil
 
-    from slip_controller.bag_data import read_bag
+    from slip_fleet.bag_data import read_bag
 
     run_dir, built = synthetic_run
     bare = tmp_path / "bare"
@@ -244,7 +244,7 @@ def test_bag_without_metadata_is_read_from_its_mcap_files(synthetic_run, tmp_pat
 def test_fast_decoder_matches_full_deserialisation(synthetic_run):
     from operator import attrgetter
 
-    from slip_controller.bag_data import _FIELDS, FlatDecoder, iter_raw
+    from slip_fleet.bag_data import _FIELDS, FlatDecoder, iter_raw
 
     run_dir, _ = synthetic_run
     checked = {}
@@ -261,14 +261,14 @@ def test_fast_decoder_matches_full_deserialisation(synthetic_run):
         checked[name] = checked.get(name, 0) + 1
     assert checked == {"ground_truth": 50, "slip_samples": 50, "tracking_status": 50}
     # a field behind a sequence cannot be reached by fixed reads: no decoder, full decoding instead
-    from slip_controller.bag_data import typestore
+    from slip_fleet.bag_data import typestore
 
     assert FlatDecoder.compile(typestore(), "slip_msgs/msg/ConsensusStatus", ["bytes_sent"]) is None
     assert FlatDecoder.compile(typestore(), "slip_msgs/msg/ConsensusStatus", ["round"]) is not None
 
 
 def test_per_lap_error_equals_constructed_error(loaded):
-    from slip_controller import run_analysis as ra
+    from slip_fleet import run_analysis as ra
 
     errors = ra.lap_errors(loaded)
     xy, th = errors.per_robot()
@@ -282,7 +282,7 @@ def test_per_lap_error_equals_constructed_error(loaded):
 
 
 def test_r2_score_by_hand_and_perfect_model():
-    from slip_controller import run_analysis as ra
+    from slip_fleet import run_analysis as ra
 
     assert ra.r2_score([1.0, 2.0, 3.0], [1.0, 2.0, 4.0]) == pytest.approx(0.5)   # 1 - 1 / 2
     assert ra.r2_score([1.0, 2.0, 3.0], [2.0, 2.0, 2.0]) == pytest.approx(0.0)
@@ -307,7 +307,7 @@ def test_r2_score_by_hand_and_perfect_model():
 
 
 def test_coverage_mask_counts_samples_per_cell():
-    from slip_controller import run_analysis as ra
+    from slip_fleet import run_analysis as ra
 
     gl, gr = np.array([0.0, 1.0, 2.0]), np.array([0.0, 1.0])
     wl = np.r_[np.full(5, 0.1), np.full(2, 1.9)]
@@ -317,7 +317,7 @@ def test_coverage_mask_counts_samples_per_cell():
 
 
 def test_consensus_distance_zero_for_centralised_model(loaded):
-    from slip_controller import run_analysis as ra
+    from slip_fleet import run_analysis as ra
 
     rows = ra.consensus_rows(loaded)
     assert len(rows) == 2 * len(UPDATES) * ROUNDS
@@ -352,9 +352,7 @@ def test_construction_discriminates_snapshots(loaded):
 @pytest.mark.slow
 def test_analyze_script_writes_figures_and_report(synthetic_run, tmp_path):
     run_dir, _ = synthetic_run
-    spec = importlib.util.spec_from_file_location("analyze_script", ROOT / "scripts" / "analyze.py")
-    analyze = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(analyze)
+    from slip_fleet import analyze
     out = tmp_path / "out"
     assert analyze.main([str(run_dir), "--out", str(out), "--gt-grid", "4", "--gt-settle", "1.0",
                          "--min-cell-samples", "5", "--dpi", "40", "--quiet"]) == 0

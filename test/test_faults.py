@@ -2,7 +2,7 @@
 dying in a multi-process run, ring token loss and duplication, malformed input on every
 subscribed topic, ill-conditioned or empty patches, Ctrl-C while recording, bounded buffers.
 
-In-process runs use scripts/fleet_inprocess.py on the small ellipse of test_fleet_inprocess (18 s
+In-process runs use slip_fleet.inprocess on the small ellipse of test_fleet_inprocess (18 s
 laps, quadratic features: patch fits are well conditioned early) with early, frequent updates;
 multi-process runs start scripts/fleet.py on the small circle of test_fleet_orchestrator.
 Expected values come from the inputs (independent least squares, the number of lockstep steps),
@@ -29,14 +29,13 @@ from sensor_msgs.msg import Imu, JointState  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "scripts"))
 
-from fleet_inprocess import InProcessFleet  # noqa: E402
+from slip_fleet.inprocess import InProcessFleet  # noqa: E402
 from slip_consensus.consensus_node import ConsensusNode  # noqa: E402
 from slip_consensus.token_codec import Token, encode_token  # noqa: E402
 from slip_consensus.token_protocol import ProtocolConfig, RingNode  # noqa: E402
 from slip_controller.controller_node import ControllerNode  # noqa: E402
-from slip_controller.fleet_config import load_config, make_plan  # noqa: E402
+from slip_fleet.fleet_config import load_config, make_plan  # noqa: E402
 from slip_common.stamps import DEFAULT_MAX_PENDING as MAX_PENDING  # noqa: E402
 from slip_estimator.estimator_node import EstimatorNode  # noqa: E402
 from slip_estimator.fleet_irls import centralised_fleet_irls, robot_contribution  # noqa: E402
@@ -45,7 +44,7 @@ from slip_estimator.msg_conversions import local_information_to_msg, patch_model
 from slip_estimator.slip_map import PatchModel, SlipMap  # noqa: E402
 from slip_msgs.msg import ConsensusStatus, SlipModel  # noqa: E402
 from slip_msgs.msg import LocalInformation as LocalInformationMsg  # noqa: E402
-from slip_sim.ros_util import ESTIMATE_QOS, RELIABLE_QOS, SENSOR_QOS, WHEEL_JOINTS, parameter_overrides  # noqa: E402
+from slip_common.ros_util import ESTIMATE_QOS, RELIABLE_QOS, SENSOR_QOS, WHEEL_JOINTS, parameter_overrides  # noqa: E402
 from slip_sim.simulator_node import SimulatorNode  # noqa: E402
 from slip_sim.terrain import TerrainMap  # noqa: E402
 
@@ -580,7 +579,7 @@ def test_ill_conditioned_or_empty_patch_keeps_the_previous_model(ros_context, ex
 @pytest.mark.slow
 def test_ctrl_c_during_recording_leaves_a_complete_bag(tmp_path, clock_watcher):
     from rosbags.highlevel import AnyReader
-    from slip_sim.bag_writer import fleet_typestore
+    from slip_fleet.bag_writer import fleet_typestore
     out = tmp_path / "run"
     proc = _start_fleet(out, "--strategy", "none", "--laps", "3")
     try:
@@ -610,7 +609,7 @@ def test_ctrl_c_during_recording_leaves_a_complete_bag(tmp_path, clock_watcher):
     assert steps > 25, "the clock hardly ran"
     for topic, v in stamps.items():
         # every step once, from step 0 (READY waits until the recorder has matched both ends
-        # of every topic: slip_sim.readiness), with no gap, up to the stop
+        # of every topic: slip_common.readiness), with no gap, up to the stop
         every = clock_every if topic == "/clock" else DT_NS
         assert min(v) == 0, (topic, min(v))
         assert v == list(range(min(v), max(v) + 1, every)), (topic, len(v), max(v))

@@ -1,4 +1,4 @@
-"""The whole fleet in one process (scripts/fleet_inprocess.py): graph, lockstep, a model update
+"""The whole fleet in one process (slip_fleet.inprocess): graph, lockstep, a model update
 that equals the centralised fit on the pooled samples, and determinism for a seed (byte-identical serialised tracking status streams)."""
 from __future__ import annotations
 
@@ -11,11 +11,10 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "scripts"))
 
 from conftest import capture_update_snapshots, record_messages  # noqa: E402
-from fleet_inprocess import InProcessFleet  # noqa: E402
-from slip_controller.fleet_config import load_config, make_plan  # noqa: E402
+from slip_fleet.inprocess import InProcessFleet  # noqa: E402
+from slip_fleet.fleet_config import load_config, make_plan  # noqa: E402
 from slip_estimator.fleet_irls import centralised_fleet_irls  # noqa: E402
 from slip_msgs.msg import SlipModel, TrackingStatus  # noqa: E402
 

@@ -9,7 +9,7 @@ import pathlib
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-PACKAGES = ["slip_common", "slip_sim", "slip_estimator", "slip_controller", "slip_consensus"]
+PACKAGES = ["slip_common", "slip_sim", "slip_estimator", "slip_controller", "slip_consensus", "slip_fleet"]
 
 
 @pytest.mark.parametrize("package", PACKAGES)

@@ -1,4 +1,4 @@
-"""The recorder (slip_sim.recorder_node) against small in-process publishers, read back with
+"""The recorder (slip_fleet.recorder_node) against small in-process publishers, read back with
 rosbags' AnyReader and the mcap library: topics, types, counts, definitions, QoS, stamps, the
 READY handshake, a bag left by a dead recorder, and the console script stopped by SIGTERM."""
 from __future__ import annotations
@@ -25,9 +25,9 @@ from visualization_msgs.msg import Marker, MarkerArray  # noqa: E402
 import yaml  # noqa: E402
 
 from slip_msgs.msg import ConsensusStatus, LocalInformation, SlipModel, SlipSample, StepAck, TrackingStatus  # noqa: E402
-from slip_sim.bag_writer import bag_state, fleet_typestore, recover  # noqa: E402
-from slip_sim.recorder_node import RecorderNode  # noqa: E402
-from slip_sim.ros_util import parameter_overrides  # noqa: E402
+from slip_fleet.bag_writer import bag_state, fleet_typestore, recover  # noqa: E402
+from slip_fleet.recorder_node import RecorderNode  # noqa: E402
+from slip_common.ros_util import parameter_overrides  # noqa: E402
 
 from conftest import spin_until  # noqa: E402
 
@@ -247,7 +247,7 @@ def test_bag_of_a_killed_recorder_is_readable_and_recoverable(ros_context, execu
 
 
 def test_console_recorder_drains_and_closes_on_sigterm(ros_context, executor, tmp_path):
-    exe = ROOT / "install" / "slip_sim" / "lib" / "slip_sim" / "recorder"
+    exe = ROOT / "install" / "slip_fleet" / "lib" / "slip_fleet" / "recorder"
     bag = tmp_path / "bag"
     proc = subprocess.Popen([str(exe), "--ros-args", "-p", f"output:={bag}", "-p", "robots:=0",
                              "-p", "stats_period:=0.0"],

@@ -4,6 +4,7 @@ bag info."""
 from __future__ import annotations
 
 import re
+import importlib.util
 import sys
 import threading
 import time
@@ -19,11 +20,12 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profi
 from sensor_msgs.msg import JointState  # noqa: E402
 
 from slip_msgs.msg import StepAck  # noqa: E402
-from slip_sim.bag_writer import BagWriter, TopicSpec, make_qos  # noqa: E402
+from slip_fleet.bag_writer import BagWriter, TopicSpec, make_qos  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tools" / "ros2"))
-import ros2_lite  # noqa: E402
+_spec = importlib.util.spec_from_file_location("ros2_lite", ROOT / "tools" / "ros2" / "ros2_lite.py")
+ros2_lite = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(ros2_lite)
 
 RATE_HZ = 50.0
 

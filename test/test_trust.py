@@ -35,7 +35,7 @@ from slip_estimator.information import NUM_OUTPUTS, LocalInformation, PatchInfor
 from slip_estimator.msg_conversions import local_information_to_msg  # noqa: E402
 from slip_msgs.msg import ConsensusStatus, SlipModel  # noqa: E402
 from slip_msgs.msg import LocalInformation as LocalInformationMsg  # noqa: E402
-from slip_sim.ros_util import ESTIMATE_QOS, RELIABLE_QOS, parameter_overrides  # noqa: E402
+from slip_common.ros_util import ESTIMATE_QOS, RELIABLE_QOS, parameter_overrides  # noqa: E402
 
 from conftest import spin_until  # noqa: E402
 

@@ -13,7 +13,6 @@
   <exec_depend>slip_msgs</exec_depend>
   <exec_depend>slip_common</exec_depend>
   <exec_depend>slip_estimator</exec_depend>
-  <exec_depend>slip_sim</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
 

@@ -27,7 +27,6 @@ setup(
         "console_scripts": [
             "world = slip_sim.world_node:main",
             "simulator = slip_sim.simulator_node:main",
-            "recorder = slip_sim.recorder_node:main",
         ],
     },
 )

@@ -514,7 +514,7 @@ def bag_info(args) -> int | str:
 
 def bag_reindex(args) -> int | str:
     try:
-        from slip_sim.bag_writer import recover
+        from slip_fleet.bag_writer import recover
     except ImportError:
         return "ros2 bag reindex needs the workspace (source scripts/env.sh)"
     try:

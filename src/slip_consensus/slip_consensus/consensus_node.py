@@ -40,8 +40,8 @@ from slip_estimator.slip_map import PatchModel
 from slip_msgs.msg import ConsensusStatus
 from slip_msgs.msg import LocalInformation as LocalInformationMsg
 from slip_msgs.msg import SlipModel, StepAck, TrackingStatus
-from slip_sim.readiness import Readiness
-from slip_sim.ros_util import (ESTIMATE_QOS, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS, Param,
+from slip_common.readiness import Readiness
+from slip_common.ros_util import (ESTIMATE_QOS, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS, Param,
                                ParameterValidationError, declare_parameters, one_of, positive,
                                probability, run_node)
 

@@ -24,11 +24,11 @@ from slip_common.rotations import yaw_from_quaternion
 from slip_common.stamps import RejectCounts, StampMatcher, is_stale, out_of_range
 from slip_estimator.msg_conversions import msg_to_patch_models
 from slip_msgs.msg import SlipModel, StepAck, TrackingStatus
-from slip_sim.readiness import Readiness
-from slip_sim.ros_util import (ESTIMATE_QOS, LATCHED_QOS, LOCKSTEP_ACK_TOPIC, MAX_SENSOR_AGE_PARAM,
+from slip_common.readiness import Readiness
+from slip_sim.params import terrain_from, terrain_params
+from slip_common.ros_util import (ESTIMATE_QOS, LATCHED_QOS, LOCKSTEP_ACK_TOPIC, MAX_SENSOR_AGE_PARAM,
                                RELIABLE_QOS, SENSOR_QOS, WHEEL_JOINTS, Param, ParameterValidationError,
-                               all_finite, declare_parameters, from_ns, one_of, positive, run_node,
-                               terrain_from, terrain_params)
+                               all_finite, declare_parameters, from_ns, one_of, positive, run_node)
 from slip_sim.vehicle import VehicleParams
 
 from slip_controller.control_law import compute_wheel_command

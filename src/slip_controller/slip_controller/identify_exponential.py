@@ -22,10 +22,8 @@ Two protocols (``--protocol``), differing only in speed and radii:
   speed in it, so constants identified at 0.2 m/s and R <= 0.6 m are extrapolated far on a loop
   driven at 0.34-0.89 m/s with R mostly 0.9-13 m.
 
-CLI: ``python -m slip_controller.identify_exponential [--protocol loop|seed] [--mu 0.1 ...]
-[--config fleet.yaml] [--out file.yaml]`` (default: the distinct frictions of the default terrain
-map, the seed protocol, written to its shipped table; ``--protocol loop`` uses the loop of
-``--config``, default config/fleet.yaml).
+The command line is ``python -m slip_fleet.identify_exponential`` (it reads a fleet config: the
+loop and the terrain's frictions).
 """
 from __future__ import annotations
 
@@ -159,55 +157,3 @@ def identify(frictions: Sequence[float], progress: bool = False, **kwargs: Any):
 
 def _fmt(pair: tuple[float, float]) -> str:
     return f"({pair[0]:.4f}, {pair[1]:.4f})"
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m slip_controller.identify_exponential",
-                                 description="Identify the exponential slip constants (model.md 8).")
-    ap.add_argument("--mu", type=float, nargs="+", default=None,
-                    help="friction values (default: distinct values of the default terrain map)")
-    ap.add_argument("--protocol", choices=("seed", "loop"), default="seed",
-                    help="seed: model.md 8 (0.2 m/s, R 0.1-0.6 m); loop: the operating point of the "
-                         "loop of --config (median speed, its turning radii)")
-    ap.add_argument("--config", type=Path, default=None, help="fleet config of --protocol loop "
-                    "(default: config/fleet.yaml)")
-    ap.add_argument("--out", type=Path, default=None, help="YAML output (default: the protocol's shipped table)")
-    ap.add_argument("--speed", type=float, default=None, help="forward speed (m/s); overrides the protocol's")
-    ap.add_argument("--segment-time", type=float, default=DEFAULT_SEGMENT, help="seconds per radius")
-    ap.add_argument("--average-last", type=float, default=DEFAULT_AVERAGE, help="seconds averaged")
-    ap.add_argument("--dt", type=float, default=DEFAULT_DT, help="physics step (s)")
-    args = ap.parse_args(argv)
-    frictions = args.mu if args.mu else TerrainMap.load_default().distinct_frictions()
-    out = args.out or default_constants_path(args.protocol)
-    try:
-        if args.protocol == "loop":
-            from slip_controller.fleet_config import load_config, make_plan
-            speed, radii = loop_operating_point(make_plan(load_config(args.config)).trajectory)
-        else:
-            speed, radii = DEFAULT_SPEED, DEFAULT_RADII
-        speed = speed if args.speed is None else args.speed
-        print(f"protocol {args.protocol}: speed {speed:g} m/s, radii {', '.join(f'{r:g}' for r in radii)} m",
-              flush=True)
-        table, details = identify(frictions, progress=True, speed=speed, radii=radii,
-                                  segment_time=args.segment_time, average_last=args.average_last,
-                                  dt=args.dt)
-    except (OSError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    meta = {
-        "identification": {"protocol": args.protocol, "speed": speed, "radii": list(radii),
-                           "segment_time": args.segment_time, "average_last": args.average_last,
-                           "dt": args.dt, "simulator": "slip_sim.vehicle (Wong firm ground, defaults)"},
-        "details": details,
-    }
-    header = ("Exponential slip constants per friction value (model.md section 8), identified on\n"
-              f"slip_sim by: python -m slip_controller.identify_exponential --protocol {args.protocol}\n"
-              "alpha = C1 exp(C2 R) (R >= 0), -C1 exp(-C2 R) (R < 0); pairs are (a, b) of a exp(b R).\n"
-              "details: fit rms per curve and the steady-state sweep the fit used.")
-    save_constants(out, table, meta, header)
-    print(f"wrote {out}")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

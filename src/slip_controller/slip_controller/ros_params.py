@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from slip_sim.ros_util import Param, ParameterValidationError, finite_array, non_negative, positive
+from slip_common.ros_util import Param, ParameterValidationError, finite_array, non_negative, positive
 
 from slip_controller.trajectory import (DEFAULT_LAP_TIME, DEFAULT_RAMP_TIME, SEED_VIA_POINTS,
                                         Trajectory)

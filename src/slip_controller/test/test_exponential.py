@@ -8,7 +8,7 @@ import pytest
 from slip_controller.exponential import (LOCOSIM_MU_0_1, ExponentialConstants, constants_for_friction,
                                          exponential_slip, fit_exponential, load_constants,
                                          save_constants, turning_radius)
-from slip_controller.identify_exponential import fit_constants, main, steady_state_sweep
+from slip_controller.identify_exponential import fit_constants, steady_state_sweep
 from slip_sim.terrain import TerrainMap
 
 # Locosim's mu = 0.1 constants typed from model.md section 8
@@ -79,21 +79,6 @@ def test_constants_validation_and_yaml_round_trip(tmp_path):
         load_constants(tmp_path / "bad.yaml")
 
 
-# The identification is an iterative least-squares fit of a simulated sweep: the same command gives
-# constants that differ in the 9th digit across CPUs and BLAS builds (5e-9 relative seen). A real
-# change of the protocol moves them by far more: 0.1 % more speed, 0.1 % larger radii or 0.1 % more
-# friction each moved some constant by 1e-3 to 2e-3 relative (measured at mu = 0.1). 1e-6 sits
-# 200x above the first and 1000x below the second.
-IDENTIFICATION_RTOL = 1e-6
-
-
-def assert_constants_close(got: ExponentialConstants, want: ExponentialConstants, rtol: float) -> None:
-    g, w = got.to_dict(), want.to_dict()
-    assert g.keys() == w.keys()
-    for key in w:
-        np.testing.assert_allclose(np.atleast_1d(g[key]), np.atleast_1d(w[key]), rtol=rtol, atol=0, err_msg=key)
-
-
 def _same_sign_and_magnitude(c: ExponentialConstants):
     ours = c.to_dict()
     for key, ref in LOCO.items():
@@ -122,34 +107,3 @@ def test_identification_on_the_simulator_at_mu_0_1(tmp_path):
     consts, rms = fit_constants(sweep)
     _same_sign_and_magnitude(consts)
     assert rms["inner_left"] < 0.01 and rms["outer_left"] < 0.02
-    # the CLI end to end, writing a table
-    out = tmp_path / "ident.yaml"
-    assert main(["--mu", "0.1", "--out", str(out), "--segment-time", "2.0", "--average-last", "0.5"]) == 0
-    _same_sign_and_magnitude(load_constants(out)[0.1])
-
-
-def test_loop_protocol_operating_point_and_shipped_table(tmp_path):
-    from slip_controller.exponential import CONSTANT_TABLES, default_constants_path
-    from slip_controller.fleet_config import load_config, make_plan
-    from slip_controller.identify_exponential import loop_operating_point
-
-    tr = make_plan(load_config()).trajectory
-    speed, radii = loop_operating_point(tr)
-    t = tr.ramp_time + np.arange(0.0, tr.lap_time, 0.01)
-    v = tr.sample(t, 0.0).v
-    assert np.percentile(v, 25) < speed < np.percentile(v, 75)
-    assert len(radii) == 11 and list(radii) == sorted(radii) and 0.5 < radii[0] < 1.5 and radii[-1] == 5.0
-    # the shipped loop table is what its protocol gives (here at one friction, full segments)
-    out = tmp_path / "loop.yaml"
-    assert main(["--protocol", "loop", "--mu", "0.1", "--out", str(out)]) == 0
-    assert_constants_close(load_constants(out)[0.1], load_constants("loop")[0.1], IDENTIFICATION_RTOL)
-    # ... and by the same command: the protocol recorded in both files is the same
-    ours, shipped = (yaml.safe_load(f.read_text())["identification"] for f in (out, default_constants_path("loop")))
-    assert ours == shipped
-    assert load_constants() == load_constants("loop") == load_constants(default_constants_path("loop"))
-    assert load_constants("seed") == load_constants(default_constants_path("seed"))
-    assert set(CONSTANT_TABLES) == {"loop", "seed"}
-    with pytest.raises(ValueError, match="unknown shipped"):
-        default_constants_path("fast")
-    with pytest.raises(OSError):
-        load_constants(tmp_path / "missing.yaml")

@@ -34,11 +34,12 @@ from slip_common.rotations import yaw_from_quaternion
 from slip_common.stamps import RejectCounts, StampMatcher, is_stale, out_of_range
 from slip_msgs.msg import LocalInformation as LocalInformationMsg
 from slip_msgs.msg import SlipModel, SlipSample, StepAck
-from slip_sim.readiness import Readiness
-from slip_sim.ros_util import (ESTIMATE_QOS, LOCKSTEP_ACK_TOPIC, MAX_SENSOR_AGE_PARAM, RELIABLE_QOS,
+from slip_common.readiness import Readiness
+from slip_sim.params import terrain_from, terrain_params
+from slip_common.ros_util import (ESTIMATE_QOS, LOCKSTEP_ACK_TOPIC, MAX_SENSOR_AGE_PARAM, RELIABLE_QOS,
                                SENSOR_QOS, WHEEL_JOINTS, Param, ParameterValidationError,
                                declare_parameters, finite_array, from_ns, non_negative, one_of,
-                               positive, run_node, terrain_from, terrain_params)
+                               positive, run_node)
 from slip_sim.slip import slip_from_measurements
 from slip_sim.vehicle import VehicleParams
 

@@ -27,12 +27,12 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu, JointState
 
 from slip_msgs.msg import StepAck
-from slip_sim.ros_util import (CLOCK_QOS, LOCKSTEP_ACK_TOPIC, LOCKSTEP_TICK_TOPIC, RELIABLE_QOS, SENSOR_QOS,
+from slip_sim.params import terrain_from, terrain_params
+from slip_common.ros_util import (CLOCK_QOS, LOCKSTEP_ACK_TOPIC, LOCKSTEP_TICK_TOPIC, RELIABLE_QOS, SENSOR_QOS,
                                WHEEL_JOINTS, Param, ParameterValidationError, all_finite, declare_parameters,
-                               finite_array, from_ns, non_negative, positive, run_node, s_to_ns,
-                               terrain_from, terrain_params)
+                               finite_array, from_ns, non_negative, positive, run_node, s_to_ns)
 from slip_common.cdr import read_clock, read_joint_state
-from slip_sim.readiness import Readiness
+from slip_common.readiness import Readiness
 from slip_sim.sensors import SensorModel, SensorNoise
 from slip_sim.vehicle import TrackedVehicle, VehicleParams, VehicleState
 

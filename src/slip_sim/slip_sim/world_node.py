@@ -37,11 +37,11 @@ from visualization_msgs.msg import Marker, MarkerArray
 from slip_common.cdr import CdrReader, read_step_ack
 from slip_msgs.msg import SlipSample, StepAck
 from slip_sim.lockstep import LockstepBarrier
-from slip_sim.readiness import recorder_matched
-from slip_sim.ros_util import (CLOCK_QOS, CLOCK_TOPIC, LATCHED_QOS, LOCKSTEP_ACK_TOPIC, LOCKSTEP_TICK_TOPIC,
+from slip_common.readiness import recorder_matched
+from slip_sim.params import terrain_from, terrain_params
+from slip_common.ros_util import (CLOCK_QOS, CLOCK_TOPIC, LATCHED_QOS, LOCKSTEP_ACK_TOPIC, LOCKSTEP_TICK_TOPIC,
                                RELIABLE_QOS, Param, ParameterValidationError, declare_parameters,
-                               finite_array, from_ns, non_negative, positive, run_node, s_to_ns,
-                               terrain_from, terrain_params)
+                               finite_array, from_ns, non_negative, positive, run_node, s_to_ns)
 from slip_sim.terrain import TerrainMap
 
 NODE_KINDS = ("simulator", "controller", "estimator", "consensus")

@@ -1,5 +1,5 @@
 # Exponential slip constants per friction value (model.md section 8), identified on
-# slip_sim by: python -m slip_controller.identify_exponential --protocol seed
+# slip_sim by: python -m slip_fleet.identify_exponential --protocol seed
 # alpha = C1 exp(C2 R) (R >= 0), -C1 exp(-C2 R) (R < 0); pairs are (a, b) of a exp(b R).
 # details: fit rms per curve and the steady-state sweep the fit used.
 identification:

@@ -2,8 +2,7 @@
 
 - QoS profiles (house style: sensor topics use sensor-data QoS; estimates and maps reliable +
   transient local);
-- declared, described and validated parameters, with a one-line failure;
-- the terrain parameters every node that needs them declares the same way;
+- declaring the parameters of slip_common.params specs on a node, with a one-line failure;
 - the lockstep READY handshake;
 - `run_node`, the main() idiom of ros2/examples.
 """
@@ -24,7 +23,9 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityP
                        qos_profile_sensor_data)
 from rcl_interfaces.msg import ParameterDescriptor
 
-from slip_sim.terrain import TerrainMap
+from slip_common.params import (MAX_SENSOR_AGE_PARAM, MAX_STAMP_LEAD_NS, Param,  # noqa: F401 (re-exported)
+                                ParameterValidationError, finite_array, non_negative, one_of, positive,
+                                probability)
 
 SENSOR_QOS = qos_profile_sensor_data
 LATCHED_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
@@ -49,64 +50,6 @@ CLOCK_TOPIC = "/clock"
 WHEEL_JOINTS = ("left_sprocket_joint", "right_sprocket_joint")
 
 
-class ParameterValidationError(ValueError):
-    """A parameter has a bad value; the message is the one line the node prints before it stops."""
-
-
-@dataclass(frozen=True)
-class Param:
-    """A parameter to declare: name, default, description and an optional check.
-
-    The check returns None when the value is fine, else a short reason ("must be > 0").
-    """
-
-    name: str
-    default: Any
-    description: str
-    check: Callable[[Any], str | None] | None = None
-
-
-def positive(v: Any) -> str | None:
-    return None if np.isfinite(v) and v > 0 else "must be a finite number > 0"
-
-
-def non_negative(v: Any) -> str | None:
-    return None if np.isfinite(v) and v >= 0 else "must be a finite number >= 0"
-
-
-def probability(v: Any) -> str | None:
-    return None if 0.0 <= v <= 1.0 else "must be in [0, 1]"
-
-
-def one_of(*choices: str) -> Callable[[Any], str | None]:
-    def check(v: Any) -> str | None:
-        return None if v in choices else f"must be one of {', '.join(choices)}"
-    return check
-
-
-# ---- sensor stamps (controller and estimator judge them alike) ---------------------------------
-# A sensor stamp further ahead of a node's clock is malformed (for the estimator it would start an
-# update early and move the schedule; the simulator would hold the controller's command for it).
-# Lockstep stamps lead the clock by a step; in realtime a starved node's clock queue (100 ticks)
-# can lag its newest sensors by about 2 s.
-MAX_STAMP_LEAD_NS = 5_000_000_000
-MAX_SENSOR_AGE_PARAM = Param("max_sensor_age", 1.0, "Sensor messages stamped more than this before the clock are "
-                             "stale (replays, very late deliveries) and rejected (s, sim time)", positive)
-
-
-def finite_array(length: int | None = None, min_length: int = 0) -> Callable[[Any], str | None]:
-    def check(v: Any) -> str | None:
-        arr = np.asarray(list(v), dtype=float)
-        if not np.all(np.isfinite(arr)):
-            return "must hold finite numbers"
-        if length is not None and arr.size != length:
-            return f"must have {length} entries, got {arr.size}"
-        if arr.size < min_length:
-            return f"must have at least {min_length} entries"
-        return None
-    return check
-
-
 def declare_parameters(node: Node, specs: Sequence[Param]) -> dict[str, Any]:
     """Declare every parameter with its description and default, validate, return the values."""
     values: dict[str, Any] = {}
@@ -125,38 +68,6 @@ def declare_parameters(node: Node, specs: Sequence[Param]) -> dict[str, Any]:
                     f"{node.get_fully_qualified_name()}: parameter '{spec.name}' = {value!r} {reason}")
         values[spec.name] = value
     return values
-
-
-# ---- terrain parameters (the same names on every node) -------------------------
-
-def terrain_params() -> list[Param]:
-    default = TerrainMap.seed_default()
-    return [
-        Param("terrain_friction", [float(v) for v in default.friction.ravel()],
-              "Friction coefficient of each patch, row-major, row 0 = southmost band (-)",
-              finite_array(min_length=1)),
-        Param("terrain_rows", int(default.rows), "Patch rows of the terrain map (count)",
-              lambda v: None if v >= 1 else "must be >= 1"),
-        Param("terrain_cols", int(default.cols), "Patch columns of the terrain map (count)",
-              lambda v: None if v >= 1 else "must be >= 1"),
-        Param("terrain_patch_size", float(default.patch_size), "Side of a square patch (m)", positive),
-        Param("terrain_origin", [float(default.x_min), float(default.y_min)],
-              "South-west corner (x_min, y_min) of the map in the map frame (m)", finite_array(2)),
-    ]
-
-
-def terrain_from(values: dict[str, Any]) -> TerrainMap:
-    rows, cols = int(values["terrain_rows"]), int(values["terrain_cols"])
-    friction = np.asarray(values["terrain_friction"], dtype=float)
-    if friction.size != rows * cols:
-        raise ParameterValidationError(
-            f"parameter 'terrain_friction' has {friction.size} entries but terrain_rows x terrain_cols = {rows * cols}")
-    try:
-        return TerrainMap(x_min=float(values["terrain_origin"][0]), y_min=float(values["terrain_origin"][1]),
-                          patch_size=float(values["terrain_patch_size"]),
-                          friction=friction.reshape(rows, cols))
-    except ValueError as exc:
-        raise ParameterValidationError(f"terrain parameters: {exc}") from exc
 
 
 # ---- time ----------------------------------------------------------------------------------------

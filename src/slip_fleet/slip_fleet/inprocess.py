@@ -18,10 +18,10 @@ from rclpy.executors import SingleThreadedExecutor
 
 from slip_consensus.consensus_node import ConsensusNode
 from slip_controller.controller_node import ControllerNode
-from slip_controller.fleet_config import FleetPlan, robot_parameters, world_parameters
-from slip_controller.monitor_node import FleetMonitor
+from slip_fleet.fleet_config import FleetPlan, robot_parameters, world_parameters
+from slip_fleet.monitor_node import FleetMonitor
 from slip_estimator.estimator_node import EstimatorNode
-from slip_sim.ros_util import parameter_overrides
+from slip_common.ros_util import parameter_overrides
 from slip_sim.simulator_node import SimulatorNode
 from slip_sim.world_node import WorldNode
 

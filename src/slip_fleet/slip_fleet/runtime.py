@@ -18,11 +18,11 @@ from pathlib import Path
 
 import yaml
 
-from slip_controller.fleet_config import NODE_KINDS, load_config, make_plan, robot_parameters, world_parameters
-from slip_controller.tracking_table import format_table
+from slip_fleet.fleet_config import NODE_KINDS, load_config, make_plan, robot_parameters, world_parameters
+from slip_fleet.tracking_table import format_table
 
 PACKAGE_OF = {"world": "slip_sim", "simulator": "slip_sim", "controller": "slip_controller",
-              "estimator": "slip_estimator", "consensus": "slip_consensus", "recorder": "slip_sim"}
+              "estimator": "slip_estimator", "consensus": "slip_consensus", "recorder": "slip_fleet"}
 STOP_GRACE = 5.0     # s after SIGINT before SIGTERM, and again before SIGKILL
 
 
@@ -215,8 +215,8 @@ class FleetRun:
     def execute(self) -> int:
         import rclpy
 
-        from slip_controller.monitor_node import FleetMonitor
-        from slip_sim.ros_util import make_executor
+        from slip_fleet.monitor_node import FleetMonitor
+        from slip_common.ros_util import make_executor
 
         cfg = self.plan.config
         print(f"fleet: {len(self.plan.robots)} robots, strategy {cfg['strategy']}, {cfg['laps']} laps "

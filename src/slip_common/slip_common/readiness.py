@@ -31,7 +31,7 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from slip_msgs.msg import StepAck
-from slip_sim.ros_util import CLOCK_QOS
+from slip_common.ros_util import CLOCK_QOS
 
 RECORDER_NODE = "recorder"
 # rclpy's own publishers, never part of the fleet's data

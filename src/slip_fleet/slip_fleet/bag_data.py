@@ -33,7 +33,7 @@ from typing import Any, Callable, Iterator, Optional, Sequence
 import numpy as np
 import yaml
 
-from slip_controller.fleet_config import FleetPlan, make_plan, validate_config
+from slip_fleet.fleet_config import FleetPlan, make_plan, validate_config
 
 ROBOT_TOPICS = ("ground_truth", "slip_samples", "tracking_status", "slip_model", "consensus_status")
 _ROBOT_TOPIC_RE = re.compile(r"^/robot_(\d+)/([A-Za-z0-9_]+)$")

@@ -3,7 +3,7 @@ import warnings
 
 import numpy as np
 
-from slip_controller.tracking_table import LapErrors, format_table
+from slip_fleet.tracking_table import LapErrors, format_table
 from slip_controller.trajectory import Trajectory
 
 

@@ -238,7 +238,7 @@ class BagWriter:
         name = self._file_name(len(self.closed_files))
         self._file = open(self.path / name, "xb")
         self._writer = McapFileWriter(self._file, chunk_size=self.chunk_size, compression=self.compression)
-        self._writer.start(profile="ros2", library="slip_sim.bag_writer (mcap python)")
+        self._writer.start(profile="ros2", library="slip_fleet.bag_writer (mcap python)")
         self._channel, self._schema = {}, {}
         self._file_start, self._file_end, self._file_count = 2**63 - 1, 0, 0
         for topic in self.topics.values():
@@ -419,7 +419,7 @@ def salvage_mcap(path: Path, out: Path) -> int:
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
     messages: list[Message] = []
-    profile, library = "ros2", "slip_sim.bag_writer recover"
+    profile, library = "ros2", "slip_fleet.bag_writer recover"
     with open(path, "rb") as f:
         reader = StreamReader(f, emit_chunks=True, validate_crcs=False)
         try:

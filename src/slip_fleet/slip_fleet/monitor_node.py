@@ -18,10 +18,10 @@ from std_msgs.msg import String
 from slip_common.cdr import CdrReader, read_odometry
 from slip_common.rotations import yaw_from_quaternion
 from slip_msgs.msg import StepAck, TrackingStatus
-from slip_sim.readiness import Readiness
-from slip_sim.ros_util import CLOCK_QOS, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS, to_ns
+from slip_common.readiness import Readiness
+from slip_common.ros_util import CLOCK_QOS, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS, to_ns
 
-from slip_controller.tracking_table import LapErrors
+from slip_fleet.tracking_table import LapErrors
 
 
 class FleetMonitor(Node):

@@ -1,4 +1,4 @@
-"""The fleet's configuration (config/fleet.yaml) and the parameters of every node it implies.
+"""The fleet's configuration (src/slip_fleet/config/fleet.yaml) and the parameters of every node it implies.
 
 Pure Python (no rclpy): the orchestrator, the in-process test fixtures and the benchmarks all
 build node parameters here, so a run is described in one place. Robots start at seeded,
@@ -24,7 +24,8 @@ STRATEGIES = ("none", "exponential", "irls")
 
 
 def repo_default_config() -> Path:
-    return Path(__file__).resolve().parents[3] / "config" / "fleet.yaml"
+    """The shipped config: src/slip_fleet/config/fleet.yaml (installed as share/slip_fleet/config/)."""
+    return Path(__file__).resolve().parents[1] / "config" / "fleet.yaml"
 
 
 def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> dict[str, Any]:

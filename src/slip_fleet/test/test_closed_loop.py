@@ -3,7 +3,7 @@ the steady-state oracle agrees with an independent time simulation."""
 import numpy as np
 import pytest
 
-from slip_controller.closed_loop import (SteadyStateSlipTable, per_lap_mean_errors,
+from slip_fleet.closed_loop import (SteadyStateSlipTable, per_lap_mean_errors,
                                          simulate_closed_loop, simulate_fleet, steady_state_slips)
 from slip_controller.predictors import NoCompensation, OraclePredictor
 from slip_controller.trajectory import Trajectory

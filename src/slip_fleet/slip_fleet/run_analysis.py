@@ -20,8 +20,8 @@ from typing import Any, Callable, Optional
 
 import numpy as np
 
-from slip_controller.bag_data import ModelMessage, RunData
-from slip_controller.tracking_table import LapErrors
+from slip_fleet.bag_data import ModelMessage, RunData
+from slip_fleet.tracking_table import LapErrors
 
 Progress = Optional[Callable[[str], None]]
 OUTPUTS = ("beta_l", "beta_r", "alpha")
@@ -139,8 +139,8 @@ def generate_regression_data(config: dict[str, Any], mu: float, robots: int, lap
     from slip_sim.terrain import TerrainMap
     from slip_estimator.slip_map import SlipMap
 
-    from slip_controller.closed_loop import simulate_fleet
-    from slip_controller.fleet_config import make_plan
+    from slip_fleet.closed_loop import simulate_fleet
+    from slip_fleet.fleet_config import make_plan
     from slip_controller.predictors import NoCompensation
 
     cfg = dict(config)
@@ -174,7 +174,7 @@ def generate_regression_data(config: dict[str, Any], mu: float, robots: int, lap
         ys.append(np.column_stack([s[k][acc] for k in OUTPUTS]))
         ts.append(np.column_stack([res.true_beta_l[acc], res.true_beta_r[acc], res.true_alpha[acc]]))
     return RegressionData(np.concatenate(wl), np.concatenate(wr), np.vstack(ys), float(mu),
-                          f"simulated (slip_controller.closed_loop, {robots} robots x {laps:g} laps, "
+                          f"simulated (slip_fleet.closed_loop, {robots} robots x {laps:g} laps, "
                           f"no compensation, run's sensor noise, seed {seed})",
                           np.vstack(ts), {"robots": int(robots), "laps": float(laps), "rejected": rejected})
 

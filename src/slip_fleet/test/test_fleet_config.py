@@ -1,7 +1,7 @@
 """Fleet configuration: start gaps that fit the lap."""
 import pytest
 
-from slip_controller.fleet_config import load_config, make_plan, start_gaps
+from slip_fleet.fleet_config import load_config, make_plan, start_gaps
 
 
 def test_auto_start_gaps_keep_the_seed_ones_while_they_fit_and_scale_beyond():

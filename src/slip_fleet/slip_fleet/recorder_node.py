@@ -6,12 +6,12 @@ reliable topics lose nothing (deep KEEP_LAST queues: `reliable_depth`) and latch
 (transient local) arrive even when published before the recorder started. Each wake-up drains
 the subscription's queue (see _on_message). Bag stamps are sim time: header stamps for data
 messages, the sim time at receipt for the rest: the last /lockstep/tick (every step), or /clock
-when no lockstep world runs (parameter `stamps`, slip_sim.bag_writer).
+when no lockstep world runs (parameter `stamps`, slip_fleet.bag_writer).
 For the file layout and crash recovery (split files, one-second checkpoints, recover()) see
-slip_sim.bag_writer; `ros2 bag reindex PATH` or `scripts/play.py --recover` run the recovery.
+slip_fleet.bag_writer; `ros2 bag reindex PATH` or `scripts/play.py --recover` run the recovery.
 
 Lockstep: it reports READY ("recorder", robot 0) every 0.2 s until the first /clock, once each
-of its subscriptions is matched with a publisher (slip_sim.readiness).
+of its subscriptions is matched with a publisher (slip_common.readiness).
 
 On SIGINT/SIGTERM the console script does not stop at once: it keeps taking what is already
 queued until the topics have been quiet for `drain_quiet` s (at most `drain_timeout` s), then
@@ -36,9 +36,9 @@ from std_msgs.msg import String
 from visualization_msgs.msg import MarkerArray
 
 from slip_msgs.msg import ConsensusStatus, LocalInformation, SlipModel, SlipSample, StepAck, TrackingStatus
-from slip_sim.bag_writer import BagWriter, TopicSpec, remove_bag
-from slip_sim.readiness import Readiness
-from slip_sim.ros_util import (CLOCK_QOS, CLOCK_TOPIC, ESTIMATE_QOS, LATCHED_QOS, LOCKSTEP_ACK_TOPIC,
+from slip_fleet.bag_writer import BagWriter, TopicSpec, remove_bag
+from slip_common.readiness import Readiness
+from slip_common.ros_util import (CLOCK_QOS, CLOCK_TOPIC, ESTIMATE_QOS, LATCHED_QOS, LOCKSTEP_ACK_TOPIC,
                                LOCKSTEP_TICK_TOPIC, RELIABLE_QOS, SENSOR_QOS, Param,
                                ParameterValidationError, declare_parameters, non_negative, one_of,
                                positive, run_node)
@@ -48,7 +48,7 @@ from slip_sim.ros_util import (CLOCK_QOS, CLOCK_TOPIC, ESTIMATE_QOS, LATCHED_QOS
 class FleetTopic:
     name: str
     msg_class: Any
-    qos: QoSProfile            # what the fleet's publishers offer (slip_sim.ros_util)
+    qos: QoSProfile            # what the fleet's publishers offer (slip_common.ros_util)
     needs_publisher: bool = True
 
     @property

@@ -1,0 +1,34 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>slip_fleet</name>
+  <version>0.1.0</version>
+  <description>Bringup of the slip fleet: the fleet configuration and plan, the orchestrator, the in-process fleet, the monitor, the recorder and bag writer, bag reading and run analysis.</description>
+  <maintainer email="maintainers@slipfleet.org">Slip fleet maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>nav_msgs</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>visualization_msgs</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>slip_msgs</exec_depend>
+  <exec_depend>slip_common</exec_depend>
+  <exec_depend>slip_sim</exec_depend>
+  <exec_depend>slip_estimator</exec_depend>
+  <exec_depend>slip_controller</exec_depend>
+  <exec_depend>slip_consensus</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>
