@@ -60,7 +60,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--laps", type=float, default=0.6, help="laps per run (default 0.6: 30 s of sim time)")
     ap.add_argument("--robots", type=int, nargs="+", default=[1, 5, 10])
-    ap.add_argument("--strategy", default="irls", choices=["none", "exponential", "irls"])
+    from slip_controller.params import STRATEGIES
+    ap.add_argument("--strategy", default="irls", choices=STRATEGIES)
     ap.add_argument("--seed", type=int, default=13)
     ap.add_argument("--no-record", action="store_true", help="run the fleet without its recorder")
     args = ap.parse_args()

@@ -22,7 +22,7 @@ import os
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
-from project_env import enter_environment  # bench/project_env.py: a link to scripts/project_env.py
+from project_env import enter_environment  # noqa: E402  (bench/project_env.py: a link to scripts/project_env.py)
 
 if __name__ == "__main__":
     enter_environment(__file__)     # a fresh clone: ./scripts/setup.sh, then into scripts/env.sh
@@ -31,8 +31,9 @@ import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from slip_estimator.fleet_irls import combine_contributions, next_round_inputs, robot_contribution  # noqa: E402
 from slip_consensus.consensus import (  # noqa: E402
-    convergence_factor, distributed_irls, iterate_consensus,
+    convergence_factor, iterate_consensus,
     laplacian_nulling_steps, max_degree_weights, metropolis_weights, one_shot_average,
     ring_adjacency)
 from slip_estimator.features import FeatureMap  # noqa: E402
@@ -135,20 +136,27 @@ def bench_consensus() -> None:
     print(f"{'Laplacian nulling':<22s} {0.0:7.4f} {len(laplacian_nulling_steps(A)):11d}   (exact)")
     print(f"{'two-pass token':<22s} {'':>7s} {2 * (n - 1):11d}   hops, exact sum")
 
-    print("\n== distributed IRLS (Huber), 5 robots, 10 % outliers, unequal data ==")
+    print("\n== the fleet's distributed IRLS (Huber, pooled histogram scale), 5 robots, 10 % outliers, "
+          "unequal data ==")
     sizes = [200, 5000, 1200, 50, 3000]
     robots = [make_data(k, np.random.default_rng(SEED + 7 * i)) for i, k in enumerate(sizes)]
     Xp = np.vstack([X for X, _ in robots])
     Yp = np.vstack([Y for _, Y in robots])
     central, t_c = timed(lambda: fit_irls(Xp, Yp, tol=1e-10, max_iter=500))
-    print(f"centralised: {central.iterations} solves, {t_c:.3f} s")
-    print(f"{'scheme':<12s} {'rounds':>6s} {'cons. it':>9s} {'scale rds':>9s} "
-          f"{'rel err':>9s} {'time':>7s}")
-    for scheme in ("exact", "nulling", "metropolis", "max_degree"):
-        d, t = timed(lambda: distributed_irls(robots, consensus=scheme, tol=1e-10, rounds=500))
+    print(f"centralised robust fit (exact MAD scale, converged): {central.iterations} solves, {t_c:.3f} s")
+    print(f"{'rounds':>6s} {'rel err':>9s} {'time':>7s}   (robot contributions summed exactly, as the ring does)")
+
+    def fleet_rounds(n_rounds: int):
+        prev = None
+        for _ in range(n_rounds):
+            theta, scale = next_round_inputs(prev)
+            prev = combine_contributions([robot_contribution(X, Y, theta, scale) for X, Y in robots])
+        return prev
+
+    for n_rounds in (1, 4, 8, 25):
+        d, t = timed(lambda: fleet_rounds(n_rounds))
         err = np.max(np.abs(d.theta - central.theta)) / np.max(np.abs(central.theta))
-        print(f"{scheme:<12s} {d.rounds:6d} {d.consensus_iterations:9d} {d.scale_rounds:9d} "
-              f"{err:9.1e} {t:7.2f}")
+        print(f"{n_rounds:6d} {err:9.1e} {t:7.2f}")
     shot = one_shot_average(robots, tol=1e-10, max_iter=500)
     err = np.max(np.abs(shot.theta - central.theta)) / np.max(np.abs(central.theta))
     print(f"{'one-shot':<12s} {1:6d} {'':>9s} {'':>9s} {err:9.1e}   "

@@ -45,8 +45,10 @@ def main() -> None:
     p = VehicleParams()
     c = TrackContact(p)
     print(f"contact elements: {c.num_elements} ({p.n_long} x {p.n_lat} per track)")
-    print(f"force evaluation:            {per_call_us(lambda: c.forces(0.4, -0.02, 0.6, 0.25, 0.6, 0.1), reps):8.1f} us")
-    print(f"force + Jacobian evaluation: {per_call_us(lambda: c.forces(0.4, -0.02, 0.6, 0.25, 0.6, 0.1, jacobian=True), reps):8.1f} us")
+    forces = per_call_us(lambda: c.forces(0.4, -0.02, 0.6, 0.25, 0.6, 0.1), reps)
+    with_jacobian = per_call_us(lambda: c.forces(0.4, -0.02, 0.6, 0.25, 0.6, 0.1, jacobian=True), reps)
+    print(f"force evaluation:            {forces:8.1f} us")
+    print(f"force + Jacobian evaluation: {with_jacobian:8.1f} us")
 
     seed_map = TerrainMap.seed_default()
     for integ in ("implicit", "euler"):

@@ -12,8 +12,6 @@ decode + validate it. Run from the repository root:
 from __future__ import annotations
 
 import argparse
-import os
-import sys
 import time
 
 from project_env import enter_environment  # bench/project_env.py: a link to scripts/project_env.py

@@ -171,7 +171,8 @@ def node_processes(out: Path) -> dict[str, int]:
 
 class Probe:
     """A subscriber in this process (its own thread): the latest lockstep tick (/lockstep/tick,
-    every step) and, per robot, the tracking_status messages received and the stamp of the newest. A topic falling behind shows
+    every step) and, per robot, the tracking_status messages received and the stamp of the newest.
+    A topic falling behind shows
     as a growing lag (clock step - newest status step)."""
 
     def __init__(self, robots: int) -> None:

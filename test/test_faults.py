@@ -14,7 +14,6 @@ import math
 import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -361,7 +360,8 @@ def test_every_node_rejects_malformed_input_logs_once_per_kind_and_keeps_running
 
     def send(name: str, msg, cond) -> None:
         pub[name].publish(msg)
-        assert spin_until(executor, cond, 10.0), f"{name} message never handled: {est.rejected_inputs} {dict(est.slip_map.rejected)} {ctl.rejected}"
+        assert spin_until(executor, cond, 10.0), (
+            f"{name} message never handled: {est.rejected_inputs} {dict(est.slip_map.rejected)} {ctl.rejected}")
 
     def triple(t_ns: int, cond, **kw) -> None:
         enc, gps, imu = _sensors(t_ns, **kw)
@@ -579,7 +579,7 @@ def test_ill_conditioned_or_empty_patch_keeps_the_previous_model(ros_context, ex
 @pytest.mark.slow
 def test_ctrl_c_during_recording_leaves_a_complete_bag(tmp_path, clock_watcher):
     from rosbags.highlevel import AnyReader
-    from slip_fleet.bag_writer import fleet_typestore
+    from slip_fleet.typestore import fleet_typestore
     out = tmp_path / "run"
     proc = _start_fleet(out, "--strategy", "none", "--laps", "3")
     try:

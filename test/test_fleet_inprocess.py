@@ -1,10 +1,9 @@
 """The whole fleet in one process (slip_fleet.inprocess): graph, lockstep, a model update
-that equals the centralised fit on the pooled samples, and determinism for a seed (byte-identical serialised tracking status streams)."""
+that equals the centralised fit on the pooled samples, and determinism for a seed (byte-identical
+serialised tracking status streams)."""
 from __future__ import annotations
 
-import json
 import math
-import sys
 from pathlib import Path
 
 import numpy as np

@@ -68,7 +68,8 @@ def test_short_irls_run_end_to_end(tmp_path, clock_watcher):
 def test_ctrl_c_stops_everything_cleanly(tmp_path, clock_watcher):
     out = tmp_path / "run"
     proc = subprocess.Popen([str(ROOT / "scripts" / "fleet.py"), "--strategy", "none", "--laps", "3",
-                             "--out", str(out), *SHORT[:-1]], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                             "--out", str(out), *SHORT[:-1]],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         clock_watcher.wait_sim_time(1.0, proc)          # the clock runs
         assert len(_children_of(out)) == 9

@@ -11,7 +11,8 @@ from conftest import spin_until
 import rclpy  # noqa: F401
 from rclpy.qos import QoSProfile, ReliabilityPolicy, DurabilityPolicy
 
-MSG_DIR = pathlib.Path(__file__).resolve().parents[1] / "src" / "slip_msgs" / "msg"
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+MSG_DIR = ROOT / "src" / "slip_msgs" / "msg"
 MESSAGE_NAMES = sorted(p.stem for p in MSG_DIR.glob("*.msg"))
 
 
@@ -71,3 +72,20 @@ def test_round_trip_over_dds(name, ros_context, executor):
     pub.publish(sent)
     assert spin_until(executor, lambda: len(received) > 0, 10.0), f"{name} never arrived"
     assert received[0] == sent
+
+
+def test_the_readme_topic_table_is_the_topic_table_of_the_code():
+    from slip_common.topics import readme_table
+    readme = (ROOT / "README.md").read_text()
+    assert readme_table() in readme, "README's topic table differs from slip_common.topics.readme_table()"
+
+
+def test_every_topic_of_the_table_has_a_message_class_and_a_qos():
+    from slip_common.ros_util import QOS_PROFILES, qos_for
+    from slip_common.topics import TOPICS
+    from slip_fleet.recorder_node import fleet_topics, message_class
+    for topic in TOPICS:
+        assert message_class(topic.msg_type).__name__ == topic.msg_type.rsplit("/", 1)[1]
+        assert qos_for(topic) is QOS_PROFILES[topic.qos]
+    names = {t.name for t in fleet_topics(2)}
+    assert "/robot_1/ring_inbox" in names and "/clock" in names and len(names) == len(TOPICS) + 13

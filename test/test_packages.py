@@ -38,4 +38,15 @@ def test_package_is_in_the_ament_index(package):
     from ament_index_python.packages import get_package_share_directory
     share = pathlib.Path(get_package_share_directory(package))
     assert (share / "package.xml").is_file()
-    assert f'<package format="3">' in (share / "package.xml").read_text()
+    assert '<package format="3">' in (share / "package.xml").read_text()
+
+
+@pytest.mark.parametrize("package", PACKAGES)
+def test_the_imports_of_a_package_are_the_dependencies_its_package_xml_declares(package):
+    import re
+    manifest = (ROOT / "src" / package / "package.xml").read_text()
+    declared = set(re.findall(r"<(?:exec_)?depend>(slip_[a-z]+)</", manifest))
+    imported = set()
+    for path in (ROOT / "src" / package / package).rglob("*.py"):
+        imported |= set(re.findall(r"^\s*(?:from|import) (slip_[a-z]+)", path.read_text(), re.M))
+    assert imported - {package} == declared

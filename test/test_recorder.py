@@ -9,9 +9,7 @@ import signal
 import subprocess
 from pathlib import Path
 
-import pytest
 
-import rclpy
 from builtin_interfaces.msg import Time  # noqa: E402
 from mcap.reader import make_reader  # noqa: E402
 from nav_msgs.msg import Odometry, Path as PathMsg  # noqa: E402
@@ -25,7 +23,8 @@ from visualization_msgs.msg import Marker, MarkerArray  # noqa: E402
 import yaml  # noqa: E402
 
 from slip_msgs.msg import ConsensusStatus, LocalInformation, SlipModel, SlipSample, StepAck, TrackingStatus  # noqa: E402
-from slip_fleet.bag_writer import bag_state, fleet_typestore, recover  # noqa: E402
+from slip_fleet.bag_writer import bag_state, recover  # noqa: E402
+from slip_fleet.typestore import fleet_typestore  # noqa: E402
 from slip_fleet.recorder_node import RecorderNode  # noqa: E402
 from slip_common.ros_util import parameter_overrides  # noqa: E402
 
@@ -157,7 +156,8 @@ def test_recorder_records_every_reliable_message(ros_context, executor, tmp_path
     assert readiness.timer is None, "READY must stop at the first /clock"
     assert spin_until(executor, lambda: len(readies) == readiness.reports, 10.0)
     hashes = {n: str(fleet.node.get_publishers_info_by_topic(n)[0].topic_type_hash) for n in fleet.pubs}
-    hashes["/world/terrain_markers"] = str(early.get_publishers_info_by_topic("/world/terrain_markers")[0].topic_type_hash)
+    markers = early.get_publishers_info_by_topic("/world/terrain_markers")
+    hashes["/world/terrain_markers"] = str(markers[0].topic_type_hash)
     executor.remove_node(recorder)
     recorder.destroy_node()                       # closes the bag
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import re
 import importlib.util
-import sys
 import threading
 import time
 from pathlib import Path
@@ -35,7 +34,8 @@ def talker(ros_context, executor):
     """/robot_0/cli_talker: ground_truth (reliable, 50 Hz), encoders (sensor QoS), acks, a latched path."""
     node = Node("cli_talker", namespace="/robot_0", context=ros_context)
     executor.add_node(node)
-    truth = node.create_publisher(Odometry, "ground_truth", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+    truth = node.create_publisher(Odometry, "ground_truth",
+                                  QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
     enc = node.create_publisher(JointState, "encoders", qos_profile_sensor_data)
     ack = node.create_publisher(StepAck, "/lockstep/ack", 10)
     latched = node.create_publisher(PathMsg, "/world/reference_path",

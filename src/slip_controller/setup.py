@@ -4,7 +4,8 @@ from glob import glob
 from setuptools import find_packages, setup
 
 package_name = "slip_controller"
-DESCRIPTION = "Periodic-spline reference trajectory and Lyapunov tracking controller with slip compensation (none, exponential, IRLS)."
+DESCRIPTION = ("Periodic-spline reference trajectory and Lyapunov tracking controller with slip compensation "
+               "(none, exponential, IRLS).")
 
 setup(
     name=package_name,

@@ -4,7 +4,8 @@ from glob import glob
 from setuptools import find_packages, setup
 
 package_name = "slip_sim"
-DESCRIPTION = "Tracked-vehicle terramechanics simulator, terrain friction map, sensor noise and slip-from-sensors (eq. 11-16) for the slip fleet."
+DESCRIPTION = ("Tracked-vehicle terramechanics simulator, terrain friction map, sensor noise and slip-from-sensors "
+               "(eq. 11-16) for the slip fleet.")
 
 setup(
     name=package_name,

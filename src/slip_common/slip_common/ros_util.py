@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import os
 import sys
-from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
 import numpy as np
@@ -23,9 +22,8 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityP
                        qos_profile_sensor_data)
 from rcl_interfaces.msg import ParameterDescriptor
 
-from slip_common.params import (MAX_SENSOR_AGE_PARAM, MAX_STAMP_LEAD_NS, Param,  # noqa: F401 (re-exported)
-                                ParameterValidationError, finite_array, non_negative, one_of, positive,
-                                probability)
+from slip_common.params import Param, ParameterValidationError, coerce
+from slip_common.topics import CLOCK, LOCKSTEP_ACK, LOCKSTEP_TICK, Topic
 
 SENSOR_QOS = qos_profile_sensor_data
 LATCHED_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
@@ -42,31 +40,37 @@ CLOCK_QOS = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
 
-LOCKSTEP_ACK_TOPIC = "/lockstep/ack"
-# Every lockstep step, for the simulators (and the recorder); /clock, which every use_sim_time
-# node's time source takes, goes out only every world.clock_period (world_node says why).
-LOCKSTEP_TICK_TOPIC = "/lockstep/tick"
-CLOCK_TOPIC = "/clock"
+QOS_PROFILES = {"sensor": SENSOR_QOS, "reliable": RELIABLE_QOS, "latched": LATCHED_QOS,
+                "estimate": ESTIMATE_QOS, "clock": CLOCK_QOS}
+
+# /lockstep/tick goes out every lockstep step, for the simulators (and the recorder); /clock,
+# which every use_sim_time node's time source takes, only every world.clock_period (world_node
+# says why). Names, types and QoS kinds of every topic: slip_common.topics.
+LOCKSTEP_ACK_TOPIC = LOCKSTEP_ACK.name
+LOCKSTEP_TICK_TOPIC = LOCKSTEP_TICK.name
+CLOCK_TOPIC = CLOCK.name
 WHEEL_JOINTS = ("left_sprocket_joint", "right_sprocket_joint")
 
 
+def qos_for(topic: Topic) -> QoSProfile:
+    """The QoS profile of a topic of the table (slip_common.topics)."""
+    return QOS_PROFILES[topic.qos]
+
+
 def declare_parameters(node: Node, specs: Sequence[Param]) -> dict[str, Any]:
-    """Declare every parameter with its description and default, validate, return the values."""
+    """Declare every parameter with its description and default, validate, return the values.
+
+    A wrong type or a failed check stops the node with one line (ParameterValidationError).
+    """
     values: dict[str, Any] = {}
     for spec in specs:
         descriptor = ParameterDescriptor(description=spec.description)
         value = node.declare_parameter(spec.name, spec.default, descriptor).value
-        if isinstance(spec.default, float) and isinstance(value, int) and not isinstance(value, bool):
-            value = float(value)  # let users write 10 for 10.0 on the command line
-        if spec.check is not None:
-            try:
-                reason = spec.check(value)
-            except (TypeError, ValueError) as exc:
-                reason = f"is malformed ({exc})"
-            if reason:
-                raise ParameterValidationError(
-                    f"{node.get_fully_qualified_name()}: parameter '{spec.name}' = {value!r} {reason}")
-        values[spec.name] = value
+        try:
+            values[spec.name] = coerce(spec, value)
+        except ParameterValidationError as exc:
+            raise ParameterValidationError(
+                f"{node.get_fully_qualified_name()}: parameter '{spec.name}' {exc}") from None
     return values
 
 

@@ -17,8 +17,16 @@ from __future__ import annotations
 from collections import OrderedDict
 from typing import Any, Sequence
 
+from slip_common.params import Param, positive
+
 MAX_STAMP_LEAD_NS = 5_000_000_000
 DEFAULT_MAX_PENDING = 64      # unmatched messages kept per topic while waiting for the others
+
+
+def max_sensor_age_param(config: str) -> Param:
+    """The stale-sensor bound, declared alike by the controller and the estimator."""
+    return Param("max_sensor_age", 1.0, "Sensor messages stamped more than this before the clock are stale "
+                 "(replays, very late deliveries) and rejected (s, sim time)", positive, config)
 
 
 def out_of_range(t_ns: int, now_ns: int, lead_ns: int = MAX_STAMP_LEAD_NS) -> bool:

@@ -29,7 +29,8 @@ def test_odometry_fields(frame):
         m.header.frame_id, m.child_frame_id = frame, frame + "/child" * int(RNG.integers(0, 3))
         p, o, t = m.pose.pose.position, m.pose.pose.orientation, m.twist.twist
         p.x, p.y, p.z, o.x, o.y, o.z, o.w = (float(v) for v in RNG.normal(size=7))
-        t.linear.x, t.linear.y, t.linear.z, t.angular.x, t.angular.y, t.angular.z = (float(v) for v in RNG.normal(size=6))
+        t.linear.x, t.linear.y, t.linear.z, t.angular.x, t.angular.y, t.angular.z = (
+            float(v) for v in RNG.normal(size=6))
         m.pose.covariance = RNG.normal(size=36)
         m.twist.covariance = RNG.normal(size=36)
         f = read_odometry(bytes(serialize_message(m)))
@@ -45,7 +46,8 @@ def test_imu_joint_state_clock_and_step_ack_fields():
         imu = Imu()
         _stamp(imu, k, 7 * k)
         imu.header.frame_id = "b" * k
-        imu.orientation.x, imu.orientation.y, imu.orientation.z, imu.orientation.w = (float(v) for v in RNG.normal(size=4))
+        imu.orientation.x, imu.orientation.y, imu.orientation.z, imu.orientation.w = (
+            float(v) for v in RNG.normal(size=4))
         imu.angular_velocity.x, imu.angular_velocity.y, imu.angular_velocity.z = (float(v) for v in RNG.normal(size=3))
         imu.orientation_covariance = RNG.normal(size=9)
         f = read_imu(bytes(serialize_message(imu)))

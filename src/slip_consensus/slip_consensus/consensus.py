@@ -34,9 +34,7 @@ from typing import Callable, Optional, Sequence, Union
 import numpy as np
 
 from slip_estimator.information import NUM_OUTPUTS, LocalInformation, PatchInformation
-from slip_estimator.irls import (DEFAULT_MAX_CONDITION, HUBER_K, MAD_NORMAL, SCALE_FLOOR,
-                                 TUKEY_C, fit_irls, information, relative_change, residuals_of,
-                                 solve_information, weights_for)
+from slip_estimator.irls import (DEFAULT_MAX_CONDITION, fit_irls, relative_change, solve_information)
 
 SCHEMES = ("exact", "max_degree", "metropolis", "nulling")
 Values = Union[np.ndarray, Sequence[np.ndarray]]
@@ -430,75 +428,6 @@ def _prepare(robot_samples, feature_map) -> list[tuple[np.ndarray, np.ndarray]]:
     if len({X.shape[1] for X, _ in out}) != 1:
         raise ValueError("all robots must use the same features (same p)")
     return out
-
-
-def distributed_irls(robot_samples: Sequence[tuple[np.ndarray, np.ndarray]], *,
-                     feature_map=None, weight: str = "huber", consensus: str = "exact",
-                     adjacency: Optional[np.ndarray] = None, rounds: int = 100,
-                     tol: float = 1e-8, consensus_tol: float = 1e-12,
-                     max_consensus_iter: int = 100000, huber_k: float = HUBER_K,
-                     tukey_c: float = TUKEY_C, max_condition: float = DEFAULT_MAX_CONDITION,
-                     ridge: float = 0.0, scale_bins: int = 32,
-                     scale_floor: float = SCALE_FLOOR) -> DistributedFit:
-    """Pooled robust (Huber, or Huber then Tukey) fit of one patch, computed distributedly.
-
-    ``robot_samples``: per robot (X (N_i, p), Y (N_i, 3)), or (wheel speeds (N_i, 2), Y) with a
-    ``feature_map``. Mirrors ``fit_irls(mode="robust")`` on the pooled data step by step:
-    round 0 agrees on the OLS information; each later round every robot computes residuals of
-    its own samples against its current global theta, the robots agree on the pooled MAD scale
-    (``distributed_median_abs``), each computes its Huber/Tukey weights and information, and
-    the information is agreed again (``consensus``: see ``make_sum_agreement``). A phase stops
-    when the largest relative theta change over robots (agreed by max-consensus) is below
-    ``tol``, after at most ``rounds`` reweightings per phase.
-    """
-    if weight not in ("huber", "tukey"):
-        raise ValueError(f"weight must be 'huber' or 'tukey', got {weight!r}")
-    data = _prepare(robot_samples, feature_map)
-    n = len(data)
-    adj = ring_adjacency(n) if adjacency is None else _check_adjacency(adjacency)
-    agree = make_sum_agreement(n, consensus, adj, consensus_tol, max_consensus_iter)
-
-    def agree_info(infos):
-        agreed_F, agreed_a, agreed_c = stack_information(infos)
-        (F, a, c), its = agree(agreed_F, agreed_a, agreed_c)
-        F = 0.5 * (F + F.transpose(0, 1, 3, 2))
-        pooled = [PatchInformation(F[i], a[i], int(round(c[i]))) for i in range(n)]
-        thetas = [solve_information(p, max_condition, ridge) for p in pooled]
-        return pooled, thetas, its
-
-    infos = [information(X, Y) for X, Y in data]
-    pooled, thetas, cons_its = agree_info(infos)
-    nan_scale = np.full((n, NUM_OUTPUTS), np.nan)
-    if any(t is None for t in thetas):
-        return DistributedFit(None, pooled, nan_scale, 1, False, cons_its)
-    thetas = np.stack(thetas)
-    scale, n_rounds, scale_rounds, converged, history = nan_scale, 1, 0, False, []
-    for phase in (("huber",) if weight == "huber" else ("huber", "tukey")):
-        converged = False
-        for _ in range(int(rounds)):
-            res = [residuals_of(X, Y, thetas[i]) for i, (X, Y) in enumerate(data)]
-            med, sr = distributed_median_abs(res, agree, adj, scale_bins)
-            scale_rounds += sr
-            s = np.maximum(med / MAD_NORMAL, scale_floor)
-            infos = [information(X, Y, weights_for(res[i], s[i], phase, huber_k=huber_k,
-                                                   tukey_c=tukey_c))
-                     for i, (X, Y) in enumerate(data)]
-            new_pooled, new_thetas, its = agree_info(infos)
-            cons_its += its
-            n_rounds += 1
-            if any(t is None for t in new_thetas):   # keep the last well-posed round
-                return DistributedFit(thetas, pooled, scale, n_rounds, False, cons_its,
-                                      scale_rounds, history)
-            new_thetas = np.stack(new_thetas)
-            change = np.array([[relative_change(new_thetas[i], thetas[i])] for i in range(n)])
-            change, _ = max_consensus(change, adj)   # agreed stop: the worst robot's change
-            pooled, thetas, scale = new_pooled, new_thetas, s
-            history.append(float(change[0, 0]))
-            if change[0, 0] < tol:
-                converged = True
-                break
-    return DistributedFit(thetas, pooled, scale, n_rounds, converged, cons_its, scale_rounds,
-                          history)
 
 
 def one_shot_average(robot_samples: Sequence[tuple[np.ndarray, np.ndarray]], *,

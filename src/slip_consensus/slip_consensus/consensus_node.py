@@ -41,15 +41,15 @@ from slip_msgs.msg import ConsensusStatus
 from slip_msgs.msg import LocalInformation as LocalInformationMsg
 from slip_msgs.msg import SlipModel, StepAck, TrackingStatus
 from slip_common.readiness import Readiness
-from slip_common.ros_util import (ESTIMATE_QOS, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS, Param,
-                               ParameterValidationError, declare_parameters, one_of, positive,
-                               probability, run_node)
+from slip_common.topics import CONSENSUS_STATUS, LOCAL_INFORMATION, RING_INBOX, SLIP_MODEL, TRACKING_STATUS
+from slip_common.ros_util import (LOCKSTEP_ACK_TOPIC, RELIABLE_QOS, declare_parameters, ParameterValidationError,
+                                  qos_for, run_node)
 
-from slip_consensus.fleet_round import WEIGHT_SCHEMES, combine_round, is_consistent, round_key
+from slip_consensus.fleet_round import combine_round, is_consistent, round_key
+from slip_consensus.params import CONSENSUS_PARAMS, KEY_ENV
 from slip_consensus.token_codec import ERROR_KINDS
 from slip_consensus.token_protocol import ProtocolConfig, RingNode
 
-KEY_ENV = "SLIP_FLEET_KEY"
 DONE_KEYS_KEPT = 64
 
 
@@ -67,32 +67,12 @@ def load_key(key_file: str) -> Optional[bytes]:
 class ConsensusNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__("consensus", **kwargs)
-        p = declare_parameters(self, [
-            Param("robot", 0, "Robot index (namespace /robot_<robot>)", lambda v: None if v >= 0 else "must be >= 0"),
-            Param("ring", [0, 1, 2, 3, 4], "Robot ids in ring order (neighbours are adjacent entries)",
-                  lambda v: None if len(v) >= 1 and len(set(v)) == len(v) else "must be distinct robot ids"),
-            Param("weights", "exact", "Consensus on the collected set: exact (sum), max_degree (eq. 17) or metropolis",
-                  one_of(*WEIGHT_SCHEMES)),
-            Param("consensus_tolerance", 1e-12, "Relative tolerance of iterated consensus (max_degree, metropolis)", positive),
-            Param("ack_timeout", 0.5, "Wall seconds before an unacknowledged ring message is re-sent (s)", positive),
-            Param("max_retries", 3, "Re-sends before a silent peer is skipped", lambda v: None if v >= 0 else "must be >= 0"),
-            Param("round_timeout", 10.0, "Wall seconds before the leader restarts a round (s)", positive),
-            Param("round_period", 2.0, "Wall seconds between heartbeat rounds started by the leader (s)", positive),
-            Param("resync_delay", 0.05, "Wall seconds before the leader re-runs a round that mixed IRLS rounds (s)", positive),
-            Param("partial_after", 3.0,
-                  "Wall seconds after which a round missing some robots is accepted (they are taken as dead) (s)",
-                  positive),
-            Param("tick_period", 0.05, "Wall seconds between protocol timer ticks (s)", positive),
-            Param("max_token_bytes", 1_000_000, "Largest token accepted (bytes)", lambda v: None if v >= 256 else "must be >= 256"),
-            Param("key_file", "", f"File holding the fleet HMAC key ('' = ${KEY_ENV}, or unsigned)"),
-            Param("fault_drop", 0.0, "Fault injection: fraction of outgoing ring messages dropped", probability),
-            Param("fault_duplicate", 0.0, "Fault injection: fraction of outgoing ring messages sent twice", probability),
-            Param("fault_seed", 0, "Seed of the fault-injection generator"),
-        ])
+        p = declare_parameters(self, CONSENSUS_PARAMS)
         self.robot = int(p["robot"])
         self.ring_order = [int(r) for r in p["ring"]]
         if self.robot not in self.ring_order:
-            raise ParameterValidationError(f"{self.get_fully_qualified_name()}: robot {self.robot} is not in 'ring' {self.ring_order}")
+            raise ParameterValidationError(
+                f"{self.get_fully_qualified_name()}: robot {self.robot} is not in 'ring' {self.ring_order}")
         try:
             key = load_key(p["key_file"])
         except (OSError, ValueError) as exc:
@@ -125,16 +105,18 @@ class ConsensusNode(Node):
         self.update_since_wall = time.monotonic()
         self.update_stamp = Time()
 
-        self.inbox_pubs = {r: self.create_publisher(String, f"/robot_{r}/ring_inbox", RELIABLE_QOS)
+        self.inbox_pubs = {r: self.create_publisher(String, RING_INBOX.of_robot(r), qos_for(RING_INBOX))
                            for r in self.ring_order if r != self.robot}
-        self.model_pub = self.create_publisher(SlipModel, "slip_model", ESTIMATE_QOS)
-        self.status_pub = self.create_publisher(ConsensusStatus, "consensus_status", RELIABLE_QOS)
+        self.model_pub = self.create_publisher(SlipModel, SLIP_MODEL.name, qos_for(SLIP_MODEL))
+        self.status_pub = self.create_publisher(ConsensusStatus, CONSENSUS_STATUS.name, qos_for(CONSENSUS_STATUS))
         self.ack_pub = self.create_publisher(StepAck, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS)
-        inbox = self.create_subscription(String, f"/robot_{self.robot}/ring_inbox", self._on_inbox, RELIABLE_QOS)
-        local = self.create_subscription(LocalInformationMsg, "local_information", self._on_local, ESTIMATE_QOS)
+        inbox = self.create_subscription(String, RING_INBOX.of_robot(self.robot), self._on_inbox,
+                                         qos_for(RING_INBOX))
+        local = self.create_subscription(LocalInformationMsg, LOCAL_INFORMATION.name, self._on_local,
+                                         qos_for(LOCAL_INFORMATION))
         # until the first status: the round of the model the controller holds (see the docstring)
-        self._status_sub = self.create_subscription(TrackingStatus, "tracking_status", self._on_tracking,
-                                                    RELIABLE_QOS)
+        self._status_sub = self.create_subscription(TrackingStatus, TRACKING_STATUS.name, self._on_tracking,
+                                                    qos_for(TRACKING_STATUS))
         self._status_seen = False
         self.create_timer(p["tick_period"], self._on_tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.readiness = Readiness(self, self.ack_pub, self.robot, "consensus",

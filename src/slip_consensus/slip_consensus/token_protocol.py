@@ -89,10 +89,11 @@ STAT_KEYS = (
 class ProtocolConfig:
     """Timing (s), retry and validation settings. Derived defaults are documented per field."""
 
-    ack_timeout: float = 0.2          # wait for an ack before retransmitting
+    # the defaults are the fleet's (slip_consensus.params declares the node's parameters from them)
+    ack_timeout: float = 0.5          # wait for an ack before retransmitting
     max_retries: int = 3              # retransmissions before the peer is skipped
-    round_timeout: float = 5.0        # leader restarts a round not back by then
-    round_period: float = 1.0         # leader starts a round this often (it is also the heartbeat)
+    round_timeout: float = 10.0       # leader restarts a round not back by then
+    round_period: float = 2.0         # leader starts a round this often (it is also the heartbeat)
     leader_timeout: Optional[float] = None   # per rank; default round_period + round_timeout
     hello_interval: Optional[float] = None   # default min(1.5 round_period, leader_timeout / 2)
     startup_delay: Optional[float] = None    # first round after first tick; default 2 ack_timeout

@@ -1,9 +1,10 @@
-"""Consensus on slip information and distributed IRLS, against pooled (centralised) fits."""
+"""Consensus on slip information (eq. 17-18) and the seed's one-shot scheme, against pooled
+(centralised) fits. The distributed IRLS the fleet runs is slip_estimator.fleet_irls (its tests)."""
 import numpy as np
 import pytest
 
 from slip_consensus.consensus import (consensus_information, consensus_local_information,
-                                      consensus_step, convergence_factor, distributed_irls,
+                                      consensus_step, convergence_factor,
                                       distributed_median_abs, exact_average, global_estimate,
                                       is_connected, iterate_consensus, laplacian_nulling_steps,
                                       make_sum_agreement, max_consensus, max_degree_weights,
@@ -183,51 +184,13 @@ def _robust_robots():
             for i, (n, noise, out) in enumerate(specs)]
 
 
-@pytest.mark.parametrize("scheme,weight", [("exact", "huber"), ("max_degree", "huber"),
-                                           ("metropolis", "tukey")])
-def test_distributed_irls_matches_centralised_robust_fit(scheme, weight):
-    robots = _robust_robots()
-    Xp = np.vstack([X for X, _ in robots])
-    Yp = np.vstack([Y for _, Y in robots])
-    central = fit_irls(Xp, Yp, weight=weight, tol=1e-10, max_iter=500)
-    assert central.converged
-    dist = distributed_irls(robots, weight=weight, consensus=scheme, tol=1e-10, rounds=500)
-    assert dist.converged
-    for th in dist.thetas:
-        assert _rel(th, central.theta) < 1e-6
-    np.testing.assert_allclose(dist.scale[0], central.scale, rtol=1e-6)
-    if scheme == "exact":
-        assert dist.rounds == central.iterations             # same steps, same stopping rule
-        assert _rel(dist.theta, central.theta) < 1e-10
-    # it is a robust fit: far from the pooled OLS the outliers pull
-    ols = np.linalg.lstsq(Xp, Yp, rcond=None)[0].T
-    assert _rel(ols, central.theta) > 0.05
-
-
-def test_distributed_irls_takes_wheel_speeds_with_a_feature_map():
-    rng = np.random.default_rng(5)
-    robots = []
-    for n in (80, 700):
-        w = rng.uniform(1, 10, (n, 2))
-        Y = FM.transform(w[:, 0], w[:, 1]) @ THETA.T + rng.normal(0, 0.01, (n, 3))
-        robots.append((w, Y))
-    dist = distributed_irls(robots, feature_map=FM, tol=1e-10)
-    Xp = np.vstack([FM.transform(w[:, 0], w[:, 1]) for w, _ in robots])
-    central = fit_irls(Xp, np.vstack([Y for _, Y in robots]), tol=1e-10, max_iter=500)
-    assert _rel(dist.theta, central.theta) < 1e-8
-
-
 def test_one_shot_average_is_not_the_pooled_robust_fit():
     robots = _robust_robots()
     Xp = np.vstack([X for X, _ in robots])
     Yp = np.vstack([Y for _, Y in robots])
     central = fit_irls(Xp, Yp, tol=1e-10, max_iter=500)
-    dist = distributed_irls(robots, tol=1e-10)
     shot = one_shot_average(robots, tol=1e-10, max_iter=500)
-    d_dist = _rel(dist.theta, central.theta)
-    d_shot = _rel(shot.theta, central.theta)
-    assert d_dist < 1e-9
-    assert d_shot > 1e-2                                  # the seed's scheme misses it
+    assert _rel(shot.theta, central.theta) > 1e-2         # the seed's scheme misses the pooled fit
     # and its theta is what summing the locally converged F_i, a_i gives
     local = [fit_irls(X, Y, tol=1e-10, max_iter=500).info for X, Y in robots]
     assert _rel(shot.theta, global_estimate(local)) < 1e-12
@@ -235,12 +198,3 @@ def test_one_shot_average_is_not_the_pooled_robust_fit():
     assert _rel(shot_md.theta, shot.theta) < 1e-9
 
 
-def test_distributed_irls_under_determined_pool_gives_none():
-    robots = [_robot(3, 0), _robot(4, 1)]
-    dist = distributed_irls(robots)
-    assert dist.theta is None and not dist.converged
-
-
-def test_distributed_irls_rejects_mismatched_features():
-    with pytest.raises(ValueError):
-        distributed_irls([_robot(30, 0), (np.ones((30, 7)), np.zeros((30, 3)))])

@@ -260,15 +260,20 @@ def test_physical_bounds():
                                       bounds)
         return exc.value.kind
 
-    F = good.F.copy(); F[0, 2, 2] = -1.0
+    F = good.F.copy()
+
+    F[0, 2, 2] = -1.0
     assert kind_of(F, good.a, 200) == "out_of_bounds"                   # negative diagonal
-    F = good.F.copy(); F[1, 0, 3] = F[1, 3, 0] = 1.01 * np.sqrt(F[1, 0, 0] * F[1, 3, 3])
+    F = good.F.copy()
+    F[1, 0, 3] = F[1, 3, 0] = 1.01 * np.sqrt(F[1, 0, 0] * F[1, 3, 3])
     assert kind_of(F, good.a, 200) == "out_of_bounds"                   # Cauchy-Schwarz
     f_max, a_max = bounds.entry_bounds(200)
     assert f_max == 200 * 1e10 * 1e4 ** 2 and a_max == 200 * 1e10 * 1e4 * 10.0
-    a = good.a.copy(); a[2, 1] = 1.5 * a_max
+    a = good.a.copy()
+    a[2, 1] = 1.5 * a_max
     assert kind_of(good.F, a, 200) == "out_of_bounds"                   # |a| over n-scaled bound
-    F = np.zeros_like(good.F); F[0, 0, 0] = 3 * bounds.entry_bounds(1)[0]
+    F = np.zeros_like(good.F)
+    F[0, 0, 0] = 3 * bounds.entry_bounds(1)[0]
     assert kind_of(F, np.zeros_like(good.a), 1) == "out_of_bounds"      # |F| over n-scaled bound
     assert kind_of(good.F, good.a, 0) == "out_of_bounds"                # n = 0 must be all zeros
     assert kind_of(good.F, good.a, bounds.max_samples + 1) == "out_of_bounds"

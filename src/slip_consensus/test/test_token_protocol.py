@@ -307,7 +307,8 @@ def test_dead_leader_another_robot_takes_over_and_hands_back():
     net.kill(0)
     t_kill = net.now
     live = [1, 2, 3, 4]
-    got = lambda n: all(any(r.origin == 1 for _, r in n.results[i]) for i in live)
+    def got(n):
+        return all(any(r.origin == 1 for _, r in n.results[i]) for i in live)
     assert net.run(t_kill + 12.0, got)
     for i in live:
         t, r = next((t, r) for t, r in net.results[i] if r.origin == 1)
@@ -319,9 +320,9 @@ def test_dead_leader_another_robot_takes_over_and_hands_back():
     # 0 restarts fresh: it learns its old round ids and leads again with fresh ones
     net.revive(0)
     t_back = net.now
-    back = lambda n: all(any(r.origin == 0 and r.round > last_round_of_0
-                             and r.contributors == tuple(IDS) for _, r in n.results[i])
-                         for i in IDS)
+    def back(n):
+        return all(any(r.origin == 0 and r.round > last_round_of_0 and r.contributors == tuple(IDS)
+                       for _, r in n.results[i]) for i in IDS)
     assert net.run(t_back + 6.0, back)
     assert all(net.nodes[i].stats["rejected_stale_round"] == 0 for i in live)
     net.run(net.now + 3.0)

@@ -25,20 +25,18 @@ from slip_common.stamps import RejectCounts, StampMatcher, is_stale, out_of_rang
 from slip_estimator.msg_conversions import msg_to_patch_models
 from slip_msgs.msg import SlipModel, StepAck, TrackingStatus
 from slip_common.readiness import Readiness
-from slip_sim.params import terrain_from, terrain_params
-from slip_common.ros_util import (ESTIMATE_QOS, LATCHED_QOS, LOCKSTEP_ACK_TOPIC, MAX_SENSOR_AGE_PARAM,
-                               RELIABLE_QOS, SENSOR_QOS, WHEEL_JOINTS, Param, ParameterValidationError,
-                               all_finite, declare_parameters, from_ns, one_of, positive, run_node)
-from slip_sim.vehicle import VehicleParams
+from slip_sim.params import terrain_from
+from slip_common.topics import ACTUAL_PATH, GPS, IMU, MODEL_ACK, SLIP_MODEL, TRACKING_STATUS, WHEEL_CMD
+from slip_common.ros_util import (LOCKSTEP_ACK_TOPIC, RELIABLE_QOS, WHEEL_JOINTS, all_finite, declare_parameters,
+                                  from_ns, ParameterValidationError, qos_for, run_node)
 
 from slip_controller.control_law import compute_wheel_command
-from slip_controller.exponential import DEFAULT_TABLE, load_constants
+from slip_controller.exponential import load_constants
 from slip_controller.lyapunov import ControllerGains, wrap_angle
 from slip_controller.predictors import ExponentialPredictor, LearnedPredictor, NoCompensation
-from slip_controller.ros_params import trajectory_from, trajectory_params
+from slip_controller.params import CONTROLLER_PARAMS, trajectory_from
 from slip_controller.trajectory import ReferenceSampler
 
-STRATEGIES = ("none", "exponential", "irls")
 PATH_EVERY = 50           # steps between actual_path updates
 PATH_MAX_POSES = 3000
 
@@ -46,23 +44,7 @@ PATH_MAX_POSES = 3000
 class ControllerNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__("controller", **kwargs)
-        vp = VehicleParams()
-        p = declare_parameters(self, [
-            Param("robot", 0, "Robot index (namespace /robot_<robot>)", lambda v: None if v >= 0 else "must be >= 0"),
-            Param("strategy", "irls", "Slip compensation: none, exponential or irls", one_of(*STRATEGIES)),
-            Param("phase", 0.0, "Start phase of this robot on the loop, spline time (s)", lambda v: None if math.isfinite(v) else "must be finite"),
-            Param("k_p", 10.0, "Position gain k_p of seed eq. 9 (1/s)", positive),
-            MAX_SENSOR_AGE_PARAM,
-            Param("k_theta", 1.0, "Heading gain k_theta of seed eq. 9 (1/s)", positive),
-            Param("control_period", 0.02, "Control period = lockstep step; the reference is evaluated "
-                  "on its grid (s)", positive),
-            Param("track_spacing", vp.track_spacing, "Track spacing B (m)", positive),
-            Param("sprocket_radius", vp.sprocket_radius, "Sprocket radius r (m)", positive),
-            Param("exponential_constants", DEFAULT_TABLE, "Exponential-model constants per friction: a shipped table "
-                  "(loop: identified at the loop's speed and turning radii; seed: model.md 8's protocol) or a YAML path"),
-            *trajectory_params(),
-            *terrain_params(),
-        ])
+        p = declare_parameters(self, CONTROLLER_PARAMS)
         self.robot = int(p["robot"])
         self.strategy = p["strategy"]
         self.phase = float(p["phase"])
@@ -92,20 +74,20 @@ class ControllerNode(Node):
         self.path = Path()
         self.path.header.frame_id = "map"
 
-        self.cmd_pub = self.create_publisher(JointState, "wheel_cmd", RELIABLE_QOS)
-        self.status_pub = self.create_publisher(TrackingStatus, "tracking_status", RELIABLE_QOS)
-        self.path_pub = self.create_publisher(Path, "actual_path", LATCHED_QOS)
+        self.cmd_pub = self.create_publisher(JointState, WHEEL_CMD.name, qos_for(WHEEL_CMD))
+        self.status_pub = self.create_publisher(TrackingStatus, TRACKING_STATUS.name, qos_for(TRACKING_STATUS))
+        self.path_pub = self.create_publisher(Path, ACTUAL_PATH.name, qos_for(ACTUAL_PATH))
         self.ack_pub = self.create_publisher(StepAck, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS)
         # MODEL acks go to this robot's estimator only: on the fleet-wide ack topic every
         # estimator would also receive every STEP ack of every robot.
-        self.model_ack_pub = self.create_publisher(StepAck, "model_ack", RELIABLE_QOS)
-        gps_sub = self.create_subscription(Odometry, "gps", lambda d: self._on_sensor("gps", d, read_odometry),
-                                           SENSOR_QOS, raw=True)
-        imu_sub = self.create_subscription(Imu, "imu", lambda d: self._on_sensor("imu", d, read_imu),
-                                           SENSOR_QOS, raw=True)
+        self.model_ack_pub = self.create_publisher(StepAck, MODEL_ACK.name, qos_for(MODEL_ACK))
+        gps_sub = self.create_subscription(Odometry, GPS.name, lambda d: self._on_sensor("gps", d, read_odometry),
+                                           qos_for(GPS), raw=True)
+        imu_sub = self.create_subscription(Imu, IMU.name, lambda d: self._on_sensor("imu", d, read_imu),
+                                           qos_for(IMU), raw=True)
         subs = [(gps_sub, 1), (imu_sub, 1)]
         if self.strategy == "irls":
-            subs.append((self.create_subscription(SlipModel, "slip_model", self._on_model, ESTIMATE_QOS), 1))
+            subs.append((self.create_subscription(SlipModel, SLIP_MODEL.name, self._on_model, qos_for(SLIP_MODEL)), 1))
         self.readiness = Readiness(self, self.ack_pub, self.robot, "controller",
                                    publishers=[(self.cmd_pub, 1)], subscriptions=subs)
         self.get_logger().info(f"robot {self.robot}: strategy {self.strategy}, phase {self.phase:.3f} s")

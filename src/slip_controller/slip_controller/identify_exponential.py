@@ -27,22 +27,18 @@ loop and the terrain's frictions).
 """
 from __future__ import annotations
 
-import argparse
 import math
-import sys
 import time
-from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
 
-from slip_controller.exponential import (ExponentialConstants, default_constants_path,
-                                         fit_exponential, save_constants)
+from slip_controller.exponential import ExponentialConstants, fit_exponential
 from slip_sim.slip import slip_from_measurements
 from slip_sim.terrain import TerrainMap
 from slip_sim.vehicle import DEFAULT_DT, VehicleBatch, VehicleParams, wheel_speeds_for
 
-__all__ = ["steady_state_sweep", "fit_constants", "identify", "main", "DEFAULT_RADII", "loop_operating_point"]
+__all__ = ["steady_state_sweep", "fit_constants", "identify", "DEFAULT_RADII", "loop_operating_point"]
 
 DEFAULT_SPEED = 0.2  # m/s
 DEFAULT_RADII = tuple(round(0.1 + 0.05 * k, 2) for k in range(11))  # 0.1 .. 0.6 m

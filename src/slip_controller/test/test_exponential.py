@@ -2,7 +2,6 @@
 import math
 
 import numpy as np
-import yaml
 import pytest
 
 from slip_controller.exponential import (LOCOSIM_MU_0_1, ExponentialConstants, constants_for_friction,

@@ -35,18 +35,16 @@ from slip_common.stamps import RejectCounts, StampMatcher, is_stale, out_of_rang
 from slip_msgs.msg import LocalInformation as LocalInformationMsg
 from slip_msgs.msg import SlipModel, SlipSample, StepAck
 from slip_common.readiness import Readiness
-from slip_sim.params import terrain_from, terrain_params
-from slip_common.ros_util import (ESTIMATE_QOS, LOCKSTEP_ACK_TOPIC, MAX_SENSOR_AGE_PARAM, RELIABLE_QOS,
-                               SENSOR_QOS, WHEEL_JOINTS, Param, ParameterValidationError,
-                               declare_parameters, finite_array, from_ns, non_negative, one_of,
-                               positive, run_node)
+from slip_sim.params import terrain_from
+from slip_common.topics import ENCODERS, GPS, IMU, LOCAL_INFORMATION, MODEL_ACK, SLIP_MODEL, SLIP_SAMPLES
+from slip_common.ros_util import (LOCKSTEP_ACK_TOPIC, RELIABLE_QOS, WHEEL_JOINTS, declare_parameters, from_ns,
+                                  ParameterValidationError, qos_for, run_node)
 from slip_sim.slip import slip_from_measurements
-from slip_sim.vehicle import VehicleParams
 
 from slip_estimator.features import FeatureMap
 from slip_estimator.fleet_irls import robot_contribution
 from slip_estimator.information import LocalInformation
-from slip_estimator.irls import DEFAULT_MAX_CONDITION
+from slip_estimator.params import ESTIMATOR_PARAMS
 from slip_estimator.msg_conversions import (local_information_to_msg, msg_to_patch_models,
                                             msg_to_scales)
 from slip_estimator.schedule import UpdateSchedule
@@ -57,39 +55,7 @@ from slip_estimator.slip_map import REJECT_REASONS, SlipMap
 class EstimatorNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__("estimator", **kwargs)
-        vp = VehicleParams()
-        p = declare_parameters(self, [
-            Param("robot", 0, "Robot index (namespace /robot_<robot>)", lambda v: None if v >= 0 else "must be >= 0"),
-            Param("track_spacing", vp.track_spacing, "Track spacing B (m)", positive),
-            Param("sprocket_radius", vp.sprocket_radius, "Sprocket radius r (m)", positive),
-            Param("feature_set", "full", "Regressors: 'full' bivariate polynomial or the seed's 'seed' set",
-                  one_of("full", "seed")),
-            Param("degree", 3, "Polynomial degree of the features", lambda v: None if 1 <= v <= 6 else "must be in 1..6"),
-            Param("wheel_range", [0.0, 11.0], "Valid wheel-speed range; also fixes the feature scaling (rad/s)",
-                  lambda v: finite_array(2)(v) or (None if v[1] > v[0] else "needs max > min")),
-            Param("consensus_mode", "distributed_irls",
-                  "distributed_irls (pooled robust fit) or one_shot (seed: average of local fits)",
-                  one_of("distributed_irls", "one_shot")),
-            Param("local_mode", "robust", "Local fit for one_shot: robust, seed (Algorithm 1) or ols",
-                  one_of("robust", "seed", "ols")),
-            Param("seed_iterations", 1, "Algorithm 1 iterations in local_mode 'seed'", lambda v: None if v >= 1 else "must be >= 1"),
-            Param("irls_rounds", 8, "Ring rounds (reweightings) per update in distributed_irls",
-                  lambda v: None if 1 <= v <= 100 else "must be in 1..100"),
-            Param("max_samples_per_patch", 5000, "Samples kept per patch (bounded memory)",
-                  lambda v: None if v >= 10 else "must be >= 10"),
-            Param("buffer_policy", "recent", "Which samples a full patch keeps: recent or reservoir",
-                  one_of("recent", "reservoir")),
-            MAX_SENSOR_AGE_PARAM,
-            Param("warmup_time", 5.0, "Samples before this sim time since start are start-up transients (s)", non_negative),
-            Param("max_wheel_accel", 20.0, "Samples whose wheel speeds change faster are transients (rad/s^2)", positive),
-            Param("max_condition", DEFAULT_MAX_CONDITION, "Condition-number bound of a patch's scaled F blocks", positive),
-            Param("first_update_time", 50.0, "Sim time of the first fit, the end of lap 1 (s)", positive),
-            Param("update_period", 25.0, "Sim time between fits after the first, half a lap (s)", positive),
-            Param("update_timeout", 20.0, "Wall seconds an update may take before the clock is released (s)", positive),
-            Param("wait_for_controller", True, "Hold the clock until the controller holds the new model (irls)"),
-            Param("lockstep", True, "Hold the lockstep ack during updates (false in realtime mode)"),
-            *terrain_params(),
-        ])
+        p = declare_parameters(self, ESTIMATOR_PARAMS)
         self.robot = int(p["robot"])
         self.B, self.r = p["track_spacing"], p["sprocket_radius"]
         self.terrain = terrain_from(p)
@@ -122,15 +88,16 @@ class EstimatorNode(Node):
         self.sensors = StampMatcher(("encoders", "gps", "imu"))
         self._sample_msg = self._new_sample()
 
-        self.sample_pub = self.create_publisher(SlipSample, "slip_samples", RELIABLE_QOS)
-        self.info_pub = self.create_publisher(LocalInformationMsg, "local_information", ESTIMATE_QOS)
+        self.sample_pub = self.create_publisher(SlipSample, SLIP_SAMPLES.name, qos_for(SLIP_SAMPLES))
+        self.info_pub = self.create_publisher(LocalInformationMsg, LOCAL_INFORMATION.name,
+                                               qos_for(LOCAL_INFORMATION))
         self.ack_pub = self.create_publisher(StepAck, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS)
-        subs = [self.create_subscription(msg_type, topic, lambda d, t=topic, r=read: self._on_sensor(t, d, r),
-                                         SENSOR_QOS, raw=True)
-                for topic, msg_type, read in (("encoders", JointState, read_joint_state),
-                                              ("gps", Odometry, read_odometry), ("imu", Imu, read_imu))]
-        self.create_subscription(SlipModel, "slip_model", self._on_model, ESTIMATE_QOS)
-        self.create_subscription(StepAck, "model_ack", self._on_ack, RELIABLE_QOS)
+        subs = [self.create_subscription(msg_type, topic.name, lambda d, t=topic.name, r=read: self._on_sensor(t, d, r),
+                                         qos_for(topic), raw=True)
+                for topic, msg_type, read in ((ENCODERS, JointState, read_joint_state),
+                                              (GPS, Odometry, read_odometry), (IMU, Imu, read_imu))]
+        self.create_subscription(SlipModel, SLIP_MODEL.name, self._on_model, qos_for(SLIP_MODEL))
+        self.create_subscription(StepAck, MODEL_ACK.name, self._on_ack, qos_for(MODEL_ACK))
         self.create_timer(0.2, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.readiness = Readiness(self, self.ack_pub, self.robot, "estimator",
                                    publishers=[(self.info_pub, 1), (self.sample_pub, 1)],
@@ -203,7 +170,8 @@ class EstimatorNode(Node):
             bl = br = al = float("nan")   # the slip map counts it as non_finite
         before = dict(self.slip_map.rejected)
         accepted = self.slip_map.add_sample(t, x, y, wl, wr, bl, br, al)
-        reason = "" if accepted else next((k for k in REJECT_REASONS if self.slip_map.rejected[k] != before[k]), "unknown")
+        reason = "" if accepted else next(
+            (k for k in REJECT_REASONS if self.slip_map.rejected[k] != before[k]), "unknown")
         sample.wheel_l, sample.wheel_r, sample.beta_l, sample.beta_r, sample.alpha = wl, wr, bl, br, al
         sample.accepted, sample.reject_reason = bool(accepted), reason
 

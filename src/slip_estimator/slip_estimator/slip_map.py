@@ -421,7 +421,7 @@ class SlipMap:
     def information_against(self, thetas: dict[int, np.ndarray], scales: dict[int, np.ndarray],
                             kind: str = "huber") -> LocalInformation:
         """One round of distributed IRLS: this robot's information per patch, re-weighted
-        against the agreed global theta and scale of each patch (``consensus.distributed_irls``
+        against the agreed global theta and scale of each patch (``slip_estimator.fleet_irls``
         does the same on arrays)."""
         out: dict[int, PatchInformation] = {}
         for patch, theta in thetas.items():

@@ -1,57 +1,178 @@
 # The seed's experiment (report sections IV-V): five MAXXII robots, the 17-point loop of 50 s,
 # the Table II friction map, Table I sensor noise, IRLS compensation, 5 laps.
-# Every key can be overridden on the command line of scripts/fleet.py (see --help).
+# Every key can be overridden on the command line of scripts/fleet.py: --set estimator.irls_rounds=4.
+# GENERATED from the nodes' parameter declarations by `python -m slip_fleet.config_schema --write`:
+# to change a default, change its declaration (docs/parameters.md lists where each one lives).
+
+# Number of robots in the fleet (count)
 robots: 5
+# Seed of the run: sensor noise, start points, fault injection
 seed: 13
-laps: 5
-strategy: irls            # none | exponential | irls
-control_period: 0.02      # s, lockstep step (controller rate 50 Hz, physics sub-stepped inside)
-physics_dt: 0.01          # s
-realtime: false           # true: pace the clock to the wall clock instead of lockstep
+# Laps to drive (-)
+laps: 5.0
+# Slip compensation: none, exponential, irls
+strategy: irls
+# Lockstep step = control period; the controller runs at its inverse (s)
+control_period: 0.02
+# Physics sub-step inside a control period (s)
+physics_dt: 0.01
+# Pace the clock to the wall clock instead of lockstep (the simulator integrates on every clock tick
+# with the latest command)
+realtime: false
+
 world:
-  step_timeout: null      # wall s a silent node may take before the world goes on without it
-                          # (null: estimator.update_timeout + 15)
-  clock_period: 0.1       # sim s between /clock messages (every step goes out on /lockstep/tick)
+  # Sim seconds per wall second when realtime (-)
+  realtime_factor: 1.0
+  # Sim seconds between /clock messages, a multiple of control_period (every step goes out on
+  # /lockstep/tick); 0 = every step (s)
+  clock_period: 0.1
+  # Wall seconds to wait for every node's READY before starting anyway (s)
+  start_timeout: 120.0
+  # Wall seconds a silent node may take before the world goes on without it; null =
+  # estimator.update_timeout + 15 (s)
+  step_timeout: null
+
 trajectory:
-  lap_time: 50.0          # s, t_tot
-  ramp_time: 5.0          # s, start-up ramp from rest
-  exact_omega_dot: true   # feedforward d(omega_d)/dt from the spline (the seed's eq. 26 sets it to 0)
-  via_points: [[-4, 1], [-3.5, -0.7], [-3, -3], [-1.5, -3.5], [-0.3, -4], [1, -3.5], [2.5, -4],
-               [3.5, -2.5], [4, -1], [3.5, 0.5], [4, 2], [3.5, 3.5], [2, 4], [0, 3], [-1.5, 2.5],
-               [-2.5, 3], [-3.5, 2.5]]
-  start_gap: auto         # s, seeded gaps between the robots' start points on the loop: [min, max],
-                          # or auto = the seed's [5, 10] while the robots fit the lap, else scaled to fit
-terrain:                  # Table II; row 0 = southmost band, col 0 = westmost
+  # Time for one lap of the loop, t_tot (s)
+  lap_time: 50.0
+  # Start-up ramp from rest (s)
+  ramp_time: 5.0
+  # Feedforward d(omega_d)/dt from the spline instead of the seed's omega_dot = 0 (eq. 26)
+  exact_omega_dot: true
+  # Via points of the closed loop, [x, y] each, first not repeated (m)
+  via_points: [[-4.0, 1.0], [-3.5, -0.7], [-3.0, -3.0], [-1.5, -3.5], [-0.3, -4.0], [1.0, -3.5],
+               [2.5, -4.0], [3.5, -2.5], [4.0, -1.0], [3.5, 0.5], [4.0, 2.0], [3.5, 3.5],
+               [2.0, 4.0], [0.0, 3.0], [-1.5, 2.5], [-2.5, 3.0], [-3.5, 2.5]]
+  # Seeded gaps between the robots' start points on the loop: [min, max] (s), or auto = the seed's
+  # [5, 10] while the robots fit the lap, else scaled to fit
+  start_gap: auto
+
+terrain:
+  # South-west corner (x_min, y_min) of the patch grid in the map frame (m)
   origin: [-4.5, -4.5]
+  # Side of a square patch (m)
   patch_size: 3.0
-  friction: [[0.1, 0.13349, 0.1], [0.09041, 0.1, 0.09041], [0.13349, 0.13349, 0.15680]]
-noise:                    # Table I (position and yaw are not in Table I: RTK/IMU-grade defaults)
+  # Friction coefficient per patch, row 0 = southmost band, column 0 = westmost (seed Table II) (-)
+  friction: [[0.1, 0.13349, 0.1], [0.09041, 0.1, 0.09041], [0.13349, 0.13349, 0.1568]]
+
+vehicle:
+  # Vehicle mass (kg)
+  mass: 61.05
+  # Track spacing B, centre to centre (m)
+  track_spacing: 0.606
+  # Sprocket radius r (m)
+  sprocket_radius: 0.0856
+  # First-order lag of the sprocket speed, 0 = ideal motors (s)
+  motor_time_constant: 0.0
+
+noise:
+  # Add the Gaussian sensor noise (false: sensors report the truth)
   enabled: true
+  # Encoder noise sigma (rad/s, seed Table I)
   encoder_sigma: 0.01
+  # GPS velocity noise sigma per axis (m/s, seed Table I)
   gps_velocity_sigma: 0.02
+  # Gyro yaw-rate noise sigma (rad/s, seed Table I)
   gyro_sigma: 0.01
+  # GPS position noise sigma per axis (m; not in Table I: an RTK-grade default)
   gps_position_sigma: 0.002
+  # IMU yaw noise sigma (rad; not in Table I: an IMU-grade default)
   yaw_sigma: 0.001
+
 controller:
+  # Position gain k_p of seed eq. 9 (1/s)
   k_p: 10.0
+  # Heading gain k_theta of seed eq. 9 (1/s)
   k_theta: 1.0
-  exponential_constants: loop   # strategy exponential: loop (identified at this loop's speed and
-                                # turning radii) | seed (model.md 8: 0.2 m/s, R 0.1-0.6 m) | a YAML path
+  # Sensor messages stamped more than this before the clock are stale (replays, very late
+  # deliveries) and rejected (s, sim time)
+  max_sensor_age: 1.0
+  # Exponential-model constants per friction (strategy exponential): a shipped table (loop:
+  # identified at the loop's speed and turning radii; seed: model.md 8's protocol) or a YAML path
+  exponential_constants: loop
+
 estimator:
-  feature_set: full       # full (bivariate cubic with cross terms) | seed (Algorithm 1's set)
+  # Regressors: full (bivariate polynomial with cross terms) or seed (Algorithm 1's set)
+  feature_set: full
+  # Polynomial degree of the features
   degree: 3
-  consensus_mode: distributed_irls   # distributed_irls | one_shot (seed)
-  local_mode: robust      # local fit of one_shot: robust | seed | ols
+  # Valid wheel-speed range; also fixes the feature scaling (rad/s)
+  wheel_range: [0.0, 11.0]
+  # distributed_irls (pooled robust fit over the ring) or one_shot (seed: average of local fits)
+  consensus_mode: distributed_irls
+  # Local fit of one_shot: robust, seed (Algorithm 1) or ols
+  local_mode: robust
+  # Algorithm 1 iterations in local_mode seed
+  seed_iterations: 1
+  # Ring rounds (reweightings) per update in distributed_irls
   irls_rounds: 8
-  first_update_laps: 1.0  # first fit at the end of lap 1 (seed)
-  update_laps: 0.5        # then every half lap (seed)
-  update_timeout: 20.0    # wall s
-  max_samples_per_patch: 5000   # per robot and patch (bounded memory; the most recent are kept)
+  # Samples kept per robot and patch (bounded memory)
+  max_samples_per_patch: 5000
+  # Which samples a full patch keeps: recent or reservoir
+  buffer_policy: recent
+  # Sensor messages stamped more than this before the clock are stale (replays, very late
+  # deliveries) and rejected (s, sim time)
+  max_sensor_age: 1.0
+  # Samples before this sim time since start are start-up transients (s)
+  warmup_time: 5.0
+  # Samples whose wheel speeds change faster are transients (rad/s^2)
+  max_wheel_accel: 20.0
+  # Condition-number bound of a patch's scaled F blocks (-)
+  max_condition: 10000000000.0
+  # Wall seconds an update may take before the clock is released (s)
+  update_timeout: 20.0
+  # First fit at the end of this lap (seed: 1) (laps)
+  first_update_laps: 1.0
+  # Then a fit every this many laps (seed: 0.5) (laps)
+  update_laps: 0.5
+
 consensus:
-  weights: exact          # exact (two-pass token sum) | max_degree (eq. 17) | metropolis
-  ack_timeout: 0.5        # wall s before a ring message is re-sent
+  # Consensus on the collected set: exact (two-pass token sum), max_degree (eq. 17) or metropolis
+  weights: exact
+  # Relative tolerance of iterated consensus (max_degree, metropolis) (-)
+  consensus_tolerance: 1.0e-12
+  # Wall seconds before an unacknowledged ring message is re-sent (s)
+  ack_timeout: 0.5
+  # Re-sends before a silent peer is skipped (count)
   max_retries: 3
-  round_timeout: 10.0     # wall s
-  fault_drop: 0.0         # fault injection: fraction of ring messages dropped
-  fault_duplicate: 0.0    # fraction of ring messages sent twice
-  key_file: ""            # HMAC key file for signed tokens ('' = SLIP_FLEET_KEY or unsigned)
+  # Wall seconds before the leader restarts a round (s)
+  round_timeout: 10.0
+  # Wall seconds between heartbeat rounds started by the leader (s)
+  round_period: 2.0
+  # Wall seconds before the leader re-runs a round that mixed IRLS rounds (s)
+  resync_delay: 0.05
+  # Wall seconds after which a round missing some robots is accepted (they are taken as dead) (s)
+  partial_after: 3.0
+  # Wall seconds between protocol timer ticks (s)
+  tick_period: 0.05
+  # Largest token accepted (bytes)
+  max_token_bytes: 1048576
+  # File holding the fleet HMAC key ('' = $SLIP_FLEET_KEY, or unsigned)
+  key_file: ''
+  # Fault injection: fraction of outgoing ring messages dropped (-)
+  fault_drop: 0.0
+  # Fault injection: fraction of outgoing ring messages sent twice (-)
+  fault_duplicate: 0.0
+
+recorder:
+  # Start a new MCAP file every this much bag (sim) time; 0 = one file (s)
+  split_duration: 120.0
+  # Wall time between flushes of the open file to disk; bounds what a SIGKILL loses (s)
+  flush_period: 1.0
+  # MCAP chunk compression: zstd, lz4 or none
+  compression: zstd
+  # Bag stamps: header = header stamp of Header-first messages, else the sim clock at receipt;
+  # receive = sim clock at receipt for all
+  stamps: header
+  # Messages taken from one subscription per wake-up before the others get their turn (count)
+  max_batch: 1000
+  # Queue depth of subscriptions to reliable topics (count)
+  reliable_depth: 10000
+  # Queue depth of subscriptions to best-effort sensor topics (count)
+  best_effort_depth: 1000
+  # On SIGINT/SIGTERM, stop once no message came for this long (s)
+  drain_quiet: 1.0
+  # On SIGINT/SIGTERM, stop after at most this long (s)
+  drain_timeout: 4.0
+  # Wall time between progress log lines, 0 = none (s)
+  stats_period: 10.0

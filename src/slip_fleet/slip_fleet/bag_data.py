@@ -21,19 +21,19 @@ slip_msgs definitions of this workspace; a bag whose recorder died before writin
 from __future__ import annotations
 
 import math
-import os
 import re
 import struct
 import time
 from dataclasses import dataclass, field
-from functools import lru_cache
 from pathlib import Path
 from typing import Any, Callable, Iterator, Optional, Sequence
 
 import numpy as np
 import yaml
 
+from slip_common.rotations import yaw_from_quaternion
 from slip_fleet.fleet_config import FleetPlan, make_plan, validate_config
+from slip_fleet.typestore import fleet_typestore
 
 ROBOT_TOPICS = ("ground_truth", "slip_samples", "tracking_status", "slip_model", "consensus_status")
 _ROBOT_TOPIC_RE = re.compile(r"^/robot_(\d+)/([A-Za-z0-9_]+)$")
@@ -45,34 +45,6 @@ Progress = Optional[Callable[[str], None]]
 # ---------------------------------------------------------------------------------------------
 # Types
 # ---------------------------------------------------------------------------------------------
-def slip_msgs_dirs() -> list[Path]:
-    """Directories that may hold slip_msgs/msg/*.msg: installed share dirs, then the source tree."""
-    out = []
-    for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
-        if prefix:
-            out.append(Path(prefix) / "share" / "slip_msgs" / "msg")
-    out.append(Path(__file__).resolve().parents[2] / "slip_msgs" / "msg")
-    return out
-
-
-@lru_cache(maxsize=1)
-def typestore():
-    """rosbags typestore of ROS 2 Jazzy plus this workspace's slip_msgs."""
-    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
-
-    store = get_typestore(Stores.ROS2_JAZZY)
-    for folder in slip_msgs_dirs():
-        files = sorted(folder.glob("*.msg"))
-        if files:
-            types: dict = {}
-            for f in files:
-                types.update(get_types_from_msg(f.read_text(), f"slip_msgs/msg/{f.stem}"))
-            store.register(types)
-            return store
-    raise FileNotFoundError("slip_msgs message definitions not found (looked in "
-                            + ", ".join(str(d) for d in slip_msgs_dirs()) + ")")
-
-
 def bag_path(run_dir: str | Path) -> Path:
     """The bag of a run directory (``RUN/bag``), or ``run_dir`` itself when it is a bag."""
     run_dir = Path(run_dir)
@@ -88,7 +60,7 @@ def iter_raw(bag: str | Path, topics: Callable[[str], bool],
     bag = Path(bag)
     if not bag.is_dir():
         raise FileNotFoundError(f"no bag at {bag}")
-    ours = typestore()
+    ours = fleet_typestore()
     if (bag / "metadata.yaml").is_file():
         from rosbags.highlevel import AnyReader, AnyReaderError
 
@@ -269,10 +241,6 @@ def stamp_s(stamp) -> float:
     return int(stamp.sec) + int(stamp.nanosec) * 1e-9
 
 
-def yaw_of(q) -> float:
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
-
-
 class _Columns:
     """Rows appended as tuples, turned into sorted-by-time numpy columns at the end."""
 
@@ -374,8 +342,7 @@ _FIELDS = {
 
 
 def _truth_row(v: list) -> tuple:
-    qx, qy, qz, qw = v[4:8]
-    yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+    yaw = yaw_from_quaternion(*v[4:8])
     return (int(v[0]) + int(v[1]) * 1e-9, v[2], v[3], yaw, v[8], v[9], v[10])
 
 

@@ -34,7 +34,6 @@ import os
 import shutil
 import struct
 from dataclasses import dataclass, field
-from functools import lru_cache
 from pathlib import Path
 from typing import Iterable, Sequence
 
@@ -46,8 +45,9 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer as McapFileWriter
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2.metadata import dump_qos_v9, parse_qos
-from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
+
+from slip_fleet.typestore import fleet_typestore
 
 BAG_VERSION = 9
 ROS_DISTRO = "jazzy"
@@ -64,37 +64,6 @@ _HEADER = "std_msgs/msg/Header"
 
 
 # ---- types --------------------------------------------------------------------------------------
-
-def _slip_msgs_dir() -> Path:
-    """slip_msgs' .msg files: the installed share directory, else the source tree."""
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        installed = Path(get_package_share_directory("slip_msgs")) / "msg"
-        if any(installed.glob("*.msg")):
-            return installed
-    except (ImportError, LookupError, ValueError):
-        pass
-    return Path(__file__).resolve().parents[2] / "slip_msgs" / "msg"
-
-
-def register_msg_dir(typestore: Typestore, package: str, msg_dir: Path) -> list[str]:
-    """Register every `<msg_dir>/*.msg` as `<package>/msg/<Name>`; returns the type names."""
-    types: dict = {}
-    for path in sorted(Path(msg_dir).glob("*.msg")):
-        types.update(get_types_from_msg(path.read_text(), f"{package}/msg/{path.stem}"))
-    if not types:
-        raise ValueError(f"no .msg files for {package} in {msg_dir}")
-    typestore.register(types)
-    return sorted(types)
-
-
-@lru_cache(maxsize=1)
-def fleet_typestore() -> Typestore:
-    """The Jazzy typestore of rosbags plus slip_msgs, read from its .msg files."""
-    store = get_typestore(Stores.ROS2_JAZZY)
-    register_msg_dir(store, "slip_msgs", _slip_msgs_dir())
-    return store
-
 
 def header_first(typestore: Typestore, msgtype: str) -> bool:
     """True when the type's first field is a std_msgs/Header (its stamp sits at a fixed CDR offset)."""

@@ -14,28 +14,26 @@ analysis succeeded, else 1 (the analysis still runs on the runs that produced a 
 """
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[3]   # the checkout: src/slip_fleet/slip_fleet/ -> .
-
 import argparse
 import json
 
+from slip_controller.params import STRATEGIES
 from slip_fleet.tracking_table import format_table
 
-STRATEGIES = ("none", "exponential", "irls")
+ROOT = Path(__file__).resolve().parents[3]   # the checkout: src/slip_fleet/slip_fleet/ -> .
 
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter,
                                  epilog="Unknown arguments are passed to scripts/fleet.py unchanged.")
-    ap.add_argument("--robots", type=int, help="number of robots (default: config/fleet.yaml)")
-    ap.add_argument("--laps", type=float, help="laps to drive (default: config/fleet.yaml)")
-    ap.add_argument("--seed", type=int, help="seed shared by the three runs (default: config/fleet.yaml)")
+    ap.add_argument("--robots", type=int, help="number of robots (default: the fleet config's)")
+    ap.add_argument("--laps", type=float, help="laps to drive (default: the fleet config's)")
+    ap.add_argument("--seed", type=int, help="seed shared by the three runs (default: the fleet config's)")
     ap.add_argument("--out-root", default=str(ROOT / "runs" / "compare"),
                     help="parent of the run directories and of the comparison (default: runs/compare)")
     ap.add_argument("--strategies", nargs="+", choices=STRATEGIES, default=list(STRATEGIES),

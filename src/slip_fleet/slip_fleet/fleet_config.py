@@ -14,13 +14,17 @@ from typing import Any
 import numpy as np
 import yaml
 
+from slip_common.params import DERIVED, NODE_KINDS
+from slip_controller.params import trajectory_parameters
+from slip_controller.trajectory import Trajectory, seeded_phases
+from slip_sim.params import terrain_parameters
 from slip_sim.terrain import TerrainMap
 
-from slip_controller.exponential import DEFAULT_TABLE
-from slip_controller.trajectory import Trajectory, seeded_phases
+from slip_fleet.config_schema import NODE_PARAMS, set_dotted, validate
 
-NODE_KINDS = ("simulator", "controller", "estimator", "consensus")
-STRATEGIES = ("none", "exponential", "irls")
+__all__ = ["FleetPlan", "NODE_KINDS", "load_config", "make_plan", "node_parameters", "recorder_parameters",
+           "repo_default_config", "robot_parameters", "start_gaps", "validate_config", "world_parameters"]
+
 
 
 def repo_default_config() -> Path:
@@ -29,27 +33,26 @@ def repo_default_config() -> Path:
 
 
 def load_config(path: str | Path | None = None, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Read the fleet YAML and apply dotted overrides such as {"estimator.irls_rounds": 4}."""
-    data = yaml.safe_load(Path(path or repo_default_config()).read_text()) or {}
+    """Read a fleet YAML, apply dotted overrides such as {"estimator.irls_rounds": 4}, check every key.
+
+    Returns the complete config (keys the file leaves out at their declared defaults). A file that
+    cannot be read, an unknown key or a bad value raises a ValueError with one line that names it.
+    """
+    source = Path(path or repo_default_config())
+    try:
+        data = yaml.safe_load(source.read_text()) or {}
+    except (OSError, yaml.YAMLError) as exc:
+        raise ValueError(f"fleet config {source}: {exc}".splitlines()[0]) from None
+    if not isinstance(data, dict):
+        raise ValueError(f"fleet config {source}: must be a mapping of keys to values")
     for key, value in (overrides or {}).items():
-        node = data
-        *parents, leaf = key.split(".")
-        for part in parents:
-            node = node.setdefault(part, {})
-        node[leaf] = value
-    validate_config(data)
-    return data
+        set_dotted(data, key, value)
+    return validate(data)
 
 
-def validate_config(cfg: dict[str, Any]) -> None:
-    def need(cond: bool, what: str) -> None:
-        if not cond:
-            raise ValueError(f"fleet config: {what}")
-    need(int(cfg.get("robots", 0)) >= 1, "robots must be >= 1")
-    need(float(cfg.get("laps", 0)) > 0, "laps must be > 0")
-    need(cfg.get("strategy") in STRATEGIES, f"strategy must be one of {STRATEGIES}")
-    need(float(cfg.get("control_period", 0)) > 0, "control_period must be > 0")
-    need(0 < float(cfg.get("physics_dt", 0)) <= float(cfg["control_period"]), "physics_dt must be in (0, control_period]")
+def validate_config(cfg: dict[str, Any]) -> dict[str, Any]:
+    """The complete, checked config (see config_schema.validate)."""
+    return validate(cfg)
 
 
 @dataclass
@@ -116,38 +119,44 @@ def start_gaps(spec: Any, robots: int, lap_time: float) -> tuple[float, float]:
     return lo, hi
 
 
-def _terrain_params(terrain: TerrainMap) -> dict[str, Any]:
-    return {"terrain_friction": [float(v) for v in terrain.friction.ravel()],
-            "terrain_rows": int(terrain.rows), "terrain_cols": int(terrain.cols),
-            "terrain_patch_size": float(terrain.patch_size),
-            "terrain_origin": [float(terrain.x_min), float(terrain.y_min)]}
+def configured(kind: str, cfg: dict[str, Any]) -> dict[str, Any]:
+    """The parameters of a node kind that fleet keys set directly, from a complete config."""
+    values = {}
+    for p in NODE_PARAMS[kind]:
+        if p.config not in (None, DERIVED):
+            node: Any = cfg
+            for part in p.config.split("."):
+                node = node[part]
+            values[p.name] = node
+    return values
 
 
-def _trajectory_params(trajectory: Trajectory) -> dict[str, Any]:
-    return {"via_points_x": [float(v) for v in trajectory.via_points[:, 0]],
-            "via_points_y": [float(v) for v in trajectory.via_points[:, 1]],
-            "lap_time": float(trajectory.lap_time), "ramp_time": float(trajectory.ramp_time),
-            "exact_omega_dot": bool(trajectory.exact_omega_dot)}
+def _step_timeout(cfg: dict[str, Any]) -> float:
+    # a silent node is declared dead after this; by default longer than an update may take
+    explicit = cfg["world"]["step_timeout"]
+    return float(explicit) if explicit is not None else float(cfg["estimator"]["update_timeout"]) + 15.0
 
 
 def world_parameters(plan: FleetPlan, *, extra_ready: list[str] | None = None,
                      step_ackers: list[str] | None = None, ready_nodes: list[str] | None = None) -> dict[str, Any]:
     cfg = plan.config
     path = plan.trajectory.path_points(400)
-    est = cfg.get("estimator", {})
     return {
-        "robots": int(cfg["robots"]), "control_period": float(cfg["control_period"]),
-        "duration": float(plan.duration), "realtime": bool(cfg.get("realtime", False)),
-        "clock_period": float((cfg.get("world") or {}).get("clock_period", 0.1)),
+        **configured("world", cfg),
+        "duration": float(plan.duration),
         "step_ackers": step_ackers or ["simulator", "estimator"],
         "ready_nodes": ready_nodes or list(NODE_KINDS),
         "extra_ready": extra_ready or [""],
-        # a silent node is declared dead after this; by default longer than an update may take
-        "step_timeout": float((cfg.get("world") or {}).get("step_timeout")
-                              or float(est.get("update_timeout", 20.0)) + 15.0),
+        "step_timeout": _step_timeout(cfg),
         "reference_path": [float(v) for v in np.asarray(path)[:, :2].ravel()],
-        **_terrain_params(plan.terrain),
+        **terrain_parameters(plan.terrain),
     }
+
+
+def recorder_parameters(plan: FleetPlan, output: str | Path) -> dict[str, Any]:
+    # (it stamps with the /clock it records itself: no time-source subscription needed)
+    return {**configured("recorder", plan.config), "use_sim_time": False, "output": str(output),
+            "overwrite": True, "require_publishers": True}
 
 
 def robot_parameters(plan: FleetPlan, robot: int) -> dict[str, dict[str, Any]]:
@@ -155,49 +164,36 @@ def robot_parameters(plan: FleetPlan, robot: int) -> dict[str, dict[str, Any]]:
     cfg = plan.config
     phase = float(plan.phases[robot])
     start = plan.trajectory.sample(0.0, phase)
-    noise = cfg.get("noise", {})
-    ctl = cfg.get("controller", {})
-    est = cfg.get("estimator", {})
-    con = cfg.get("consensus", {})
-    terrain = _terrain_params(plan.terrain)
+    est = cfg["estimator"]
+    terrain = terrain_parameters(plan.terrain)
     lap = plan.trajectory.lap_time
-    realtime = bool(cfg.get("realtime", False))
+    realtime = bool(cfg["realtime"])
     strategy = cfg["strategy"]
+    seed = int(cfg["seed"]) * 1000 + int(robot)
     # Only the controller and the estimator read the node clock (sensor stamp checks) and run on
     # sim time. The simulator takes its time from its own /clock subscription (each tick starts a
     # step) and the consensus node runs on wall time (protocol timeouts; the sim clock is held
     # during updates): with use_sim_time each would also get rclpy's time-source subscription,
     # one more delivery of every tick to wake it for nothing.
-    common = {"robot": int(robot)}
-    sim_clock = {"use_sim_time": True}
+    derived = {"robot": int(robot), "wait_for_recorder": False}
     return {
-        "simulator": {**common, "use_sim_time": False, **terrain, "seed": int(cfg["seed"]) * 1000 + int(robot),
-                      "control_period": float(cfg["control_period"]), "physics_dt": float(cfg["physics_dt"]),
-                      "realtime": realtime,
-                      "initial_pose": [float(start.x), float(start.y), float(start.theta)],
-                      "noise_enabled": bool(noise.get("enabled", True)),
-                      **{k: float(v) for k, v in noise.items() if k != "enabled"}},
-        "controller": {**common, **sim_clock, **terrain, **_trajectory_params(plan.trajectory),
-                       "strategy": strategy, "phase": phase, "control_period": float(cfg["control_period"]),
-                       "exponential_constants": str(ctl.get("exponential_constants", DEFAULT_TABLE)),
-                       "k_p": float(ctl.get("k_p", 10.0)), "k_theta": float(ctl.get("k_theta", 1.0))},
-        "estimator": {**common, **sim_clock, **terrain,
-                      "feature_set": str(est.get("feature_set", "full")), "degree": int(est.get("degree", 3)),
-                      "consensus_mode": str(est.get("consensus_mode", "distributed_irls")),
-                      "local_mode": str(est.get("local_mode", "robust")),
-                      "irls_rounds": int(est.get("irls_rounds", 8)),
-                      "first_update_time": plan.trajectory.time_for_laps(float(est.get("first_update_laps", 1.0))),
-                      "update_period": float(est.get("update_laps", 0.5)) * lap,
-                      "update_timeout": float(est.get("update_timeout", 20.0)),
-                      "max_samples_per_patch": int(est.get("max_samples_per_patch", 5000)),
+        "simulator": {**configured("simulator", cfg), **derived, "use_sim_time": False, **terrain, "seed": seed,
+                      "initial_pose": [float(start.x), float(start.y), float(start.theta)]},
+        "controller": {**configured("controller", cfg), **derived, "use_sim_time": True, **terrain,
+                       **trajectory_parameters(plan.trajectory), "phase": phase},
+        "estimator": {**configured("estimator", cfg), **derived, "use_sim_time": True, **terrain,
+                      "first_update_time": plan.trajectory.time_for_laps(float(est["first_update_laps"])),
+                      "update_period": float(est["update_laps"]) * lap,
                       "wait_for_controller": strategy == "irls", "lockstep": not realtime},
-        "consensus": {**common, "use_sim_time": False, "ring": [int(r) for r in plan.robots],
-                      "weights": str(con.get("weights", "exact")),
-                      "ack_timeout": float(con.get("ack_timeout", 0.5)),
-                      "max_retries": int(con.get("max_retries", 3)),
-                      "round_timeout": float(con.get("round_timeout", 10.0)),
-                      "fault_drop": float(con.get("fault_drop", 0.0)),
-                      "fault_duplicate": float(con.get("fault_duplicate", 0.0)),
-                      "fault_seed": int(cfg["seed"]) * 1000 + int(robot),
-                      "key_file": str(con.get("key_file", ""))},
+        "consensus": {**configured("consensus", cfg), **derived, "use_sim_time": False,
+                      "ring": [int(r) for r in plan.robots], "fault_seed": seed},
     }
+
+
+def node_parameters(plan: FleetPlan, kind: str, robot: int = -1, **kw: Any) -> dict[str, Any]:
+    """The parameters of one node of the plan (world, recorder (output=...) or a robot's node)."""
+    if kind == "world":
+        return world_parameters(plan, **kw)
+    if kind == "recorder":
+        return recorder_parameters(plan, **kw)
+    return robot_parameters(plan, robot)[kind]

@@ -19,7 +19,8 @@ from slip_common.cdr import CdrReader, read_odometry
 from slip_common.rotations import yaw_from_quaternion
 from slip_msgs.msg import StepAck, TrackingStatus
 from slip_common.readiness import Readiness
-from slip_common.ros_util import CLOCK_QOS, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS, to_ns
+from slip_common.topics import CLOCK, GROUND_TRUTH, TRACKING_STATUS, WORLD_EVENTS
+from slip_common.ros_util import (LOCKSTEP_ACK_TOPIC, RELIABLE_QOS, qos_for, to_ns)
 
 from slip_fleet.tracking_table import LapErrors
 
@@ -34,19 +35,19 @@ class FleetMonitor(Node):
         self.sim_time = 0.0
         self.events: list[dict] = []
         self.finished = False
-        self.create_subscription(ClockMsg, "/clock", self._on_clock, CLOCK_QOS)
-        self.create_subscription(String, "/world/events", self._on_event, RELIABLE_QOS)
+        self.create_subscription(ClockMsg, CLOCK.name, self._on_clock, qos_for(CLOCK))
+        self.create_subscription(String, WORLD_EVENTS.name, self._on_event, qos_for(WORLD_EVENTS))
         subs = []
         for robot in plan.robots:
             subs.append(self.create_subscription(
-                Odometry, f"/robot_{robot}/ground_truth",
+                Odometry, GROUND_TRUTH.of_robot(robot),
                 lambda data, r=robot: self._on_truth(r, data), RELIABLE_QOS, raw=True))
         # realtime: how far each controller's tracking_status trails /clock, sampled at each /clock
         self.status_lags: list[float] = []
         self._newest_status_ns: dict[int, int] = {}
         if plan.config.get("realtime"):
             for robot in plan.robots:
-                self.create_subscription(TrackingStatus, f"/robot_{robot}/tracking_status",
+                self.create_subscription(TrackingStatus, TRACKING_STATUS.of_robot(robot),
                                          lambda data, r=robot: self._on_status(r, data), RELIABLE_QOS, raw=True)
         self.ack_pub = self.create_publisher(StepAck, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS)
         self.readiness = Readiness(self, self.ack_pub, 0, "monitor", subscriptions=[(s, 1) for s in subs])

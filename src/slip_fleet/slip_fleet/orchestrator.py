@@ -13,22 +13,16 @@ Exit status: 0 on success, 1 if a node died (its name and last log lines are pri
 """
 from __future__ import annotations
 
-import os
-import subprocess
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[3]   # the checkout: src/slip_fleet/slip_fleet/ -> .
-
 import argparse
-import json
-import signal
-import time
 
-import yaml
-
+from slip_controller.params import STRATEGIES
 from slip_fleet.fleet_config import repo_default_config
 from slip_fleet.runtime import FleetRun, parse_overrides
+
+ROOT = Path(__file__).resolve().parents[3]   # the checkout: src/slip_fleet/slip_fleet/ -> .
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -36,7 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", default=str(repo_default_config()),
                     help="fleet YAML (default: src/slip_fleet/config/fleet.yaml)")
-    ap.add_argument("--strategy", choices=["none", "exponential", "irls"], help="slip compensation")
+    ap.add_argument("--strategy", choices=STRATEGIES, help="slip compensation")
     ap.add_argument("--robots", type=int, help="number of robots")
     ap.add_argument("--laps", type=float, help="laps to drive")
     ap.add_argument("--seed", type=int, help="seed of the run (noise, start points)")

@@ -16,12 +16,8 @@ Exit status: 0 when done, 1 on a bad bag, 130 on Ctrl-C.
 """
 from __future__ import annotations
 
-import os
-import subprocess
 import sys
 from pathlib import Path
-
-ROOT = Path(__file__).resolve().parents[3]   # the checkout: src/slip_fleet/slip_fleet/ -> .
 
 import argparse
 import heapq
@@ -33,6 +29,8 @@ from typing import Iterator
 
 import yaml
 from mcap.reader import make_reader
+
+ROOT = Path(__file__).resolve().parents[3]   # the checkout: src/slip_fleet/slip_fleet/ -> .
 
 CLOCK_TOPIC = "/clock"
 _Loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
@@ -117,7 +115,8 @@ def play(bag: Path, *, rate: float, loop: bool, only: list[str] | None, delay: f
                              durability=DurabilityPolicy.TRANSIENT_LOCAL if t.transient_local
                              else DurabilityPolicy.VOLATILE)
             pubs[t.name] = node.create_publisher(cls, t.name, qos)
-        clock_pub = node.create_publisher(Clock, CLOCK_TOPIC, QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+        clock_pub = node.create_publisher(Clock, CLOCK_TOPIC,
+                                          QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
         files = list(info.get("relative_file_paths") or [])
         start = int(info["starting_time"]["nanoseconds_since_epoch"])
         duration = int(info["duration"]["nanoseconds"])
@@ -153,7 +152,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("bag", help="bag directory (the one holding metadata.yaml), e.g. runs/irls/bag")
-    ap.add_argument("--rate", "-r", type=float, default=1.0, help="playback rate: bag seconds per wall second (default 1)")
+    ap.add_argument("--rate", "-r", type=float, default=1.0,
+                    help="playback rate: bag seconds per wall second (default 1)")
     ap.add_argument("--loop", "-l", action="store_true", help="play again from the start when done")
     ap.add_argument("--topics", nargs="+", metavar="TOPIC", help="play only these topics")
     ap.add_argument("--delay", type=float, default=1.0, help="wall seconds to wait for discovery before playing")

@@ -19,29 +19,26 @@ closes the bag; a second signal stops it at the next drain check (the bag is sti
 """
 from __future__ import annotations
 
+import importlib
 import signal
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from nav_msgs.msg import Odometry, Path as PathMsg
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
-from rosgraph_msgs.msg import Clock as ClockMsg
-from sensor_msgs.msg import Imu, JointState
-from std_msgs.msg import String
-from visualization_msgs.msg import MarkerArray
 
-from slip_msgs.msg import ConsensusStatus, LocalInformation, SlipModel, SlipSample, StepAck, TrackingStatus
+from slip_msgs.msg import StepAck
 from slip_fleet.bag_writer import BagWriter, TopicSpec, remove_bag
+from slip_fleet.recorder_params import RECORDER_PARAMS
 from slip_common.readiness import Readiness
-from slip_common.ros_util import (CLOCK_QOS, CLOCK_TOPIC, ESTIMATE_QOS, LATCHED_QOS, LOCKSTEP_ACK_TOPIC,
-                               LOCKSTEP_TICK_TOPIC, RELIABLE_QOS, SENSOR_QOS, Param,
-                               ParameterValidationError, declare_parameters, non_negative, one_of,
-                               positive, run_node)
+from slip_common.topics import FLEET_TOPICS, RING_INBOX, ROBOT_TOPICS
+from slip_common.ros_util import (qos_for, CLOCK_TOPIC, LOCKSTEP_ACK_TOPIC,
+                                  LOCKSTEP_TICK_TOPIC, RELIABLE_QOS, ParameterValidationError,
+                                  declare_parameters, run_node)
 
 
 @dataclass(frozen=True)
@@ -57,34 +54,19 @@ class FleetTopic:
         return f"{module}/msg/{self.msg_class.__name__}"
 
 
+def message_class(msg_type: str) -> type:
+    """The Python class of a ROS 2 type name such as "sensor_msgs/msg/JointState"."""
+    package, _, name = msg_type.split("/")
+    return getattr(importlib.import_module(f"{package}.msg"), name)
+
+
 def fleet_topics(robots: int) -> list[FleetTopic]:
-    """Every topic of a fleet of `robots` robots, with the QoS its publishers use."""
-    topics = [
-        FleetTopic(CLOCK_TOPIC, ClockMsg, CLOCK_QOS),
-        FleetTopic(LOCKSTEP_TICK_TOPIC, ClockMsg, CLOCK_QOS),
-        FleetTopic(LOCKSTEP_ACK_TOPIC, StepAck, RELIABLE_QOS),
-        FleetTopic("/world/events", String, RELIABLE_QOS),
-        FleetTopic("/world/terrain_markers", MarkerArray, LATCHED_QOS),
-        FleetTopic("/world/reference_path", PathMsg, LATCHED_QOS),
-    ]
+    """Every topic of a fleet of `robots` robots (slip_common.topics), with the QoS its publishers use."""
+    topics = [FleetTopic(t.name, message_class(t.msg_type), qos_for(t)) for t in FLEET_TOPICS]
     for i in range(robots):
-        ns = f"/robot_{i}"
-        topics += [
-            FleetTopic(f"{ns}/encoders", JointState, SENSOR_QOS),
-            FleetTopic(f"{ns}/gps", Odometry, SENSOR_QOS),
-            FleetTopic(f"{ns}/imu", Imu, SENSOR_QOS),
-            FleetTopic(f"{ns}/ground_truth", Odometry, RELIABLE_QOS),
-            FleetTopic(f"{ns}/wheel_cmd", JointState, RELIABLE_QOS),
-            FleetTopic(f"{ns}/tracking_status", TrackingStatus, RELIABLE_QOS),
-            FleetTopic(f"{ns}/model_ack", StepAck, RELIABLE_QOS),
-            FleetTopic(f"{ns}/actual_path", PathMsg, LATCHED_QOS),
-            FleetTopic(f"{ns}/slip_samples", SlipSample, RELIABLE_QOS),
-            FleetTopic(f"{ns}/local_information", LocalInformation, ESTIMATE_QOS),
-            FleetTopic(f"{ns}/slip_model", SlipModel, ESTIMATE_QOS),
-            # robot i's inbox is written by the other robots' consensus nodes: none in a fleet of one
-            FleetTopic(f"{ns}/ring_inbox", String, RELIABLE_QOS, needs_publisher=robots > 1),
-            FleetTopic(f"{ns}/consensus_status", ConsensusStatus, RELIABLE_QOS),
-        ]
+        # robot i's inbox is written by the other robots' consensus nodes: none in a fleet of one
+        topics += [FleetTopic(t.of_robot(i), message_class(t.msg_type), qos_for(t),
+                              needs_publisher=t is not RING_INBOX or robots > 1) for t in ROBOT_TOPICS]
     return topics
 
 
@@ -122,10 +104,6 @@ def _clock_ns(data: bytes) -> int | None:
     return ns if ns >= 0 else None
 
 
-def _nonempty(v: Any) -> str | None:
-    return None if str(v).strip() else "must name the bag directory to create"
-
-
 class RecorderNode(Node):
     def __init__(self, drain_on_signals: bool = False, **kwargs) -> None:
         super().__init__("recorder", **kwargs)
@@ -133,36 +111,7 @@ class RecorderNode(Node):
         self._stop_now = False
         if drain_on_signals:       # first thing, so no signal finds rclpy's stop-at-once handler
             self._install_signal_handlers()
-        p = declare_parameters(self, [
-            Param("output", "", "Bag directory to create (rosbag2 layout, MCAP storage)", _nonempty),
-            Param("robots", 5, "Robots whose /robot_<i>/ topics are recorded (count)",
-                  lambda v: None if v >= 0 else "must be >= 0"),
-            Param("overwrite", True, "Replace an existing bag at output (a fleet run rewrites its run "
-                  "directory); false: refuse to start"),
-            Param("split_duration", 120.0, "Start a new MCAP file every this much bag (sim) time; "
-                  "0 = one file (s)", non_negative),
-            Param("flush_period", 1.0, "Wall time between flushes of the open file to disk; bounds "
-                  "what a SIGKILL loses (s)", positive),
-            Param("compression", "zstd", "MCAP chunk compression", one_of("zstd", "lz4", "none")),
-            Param("stamps", "header", "Bag stamps: 'header' = header stamp of Header-first messages, else "
-                  "the sim clock at receipt; 'receive' = sim clock at receipt for all",
-                  one_of("header", "receive")),
-            Param("max_batch", 1000, "Messages taken from one subscription per wake-up before the "
-                  "others get their turn (count)", lambda v: None if v >= 1 else "must be >= 1"),
-            Param("reliable_depth", 10000, "Queue depth of subscriptions to reliable topics (count)",
-                  lambda v: None if v >= 1 else "must be >= 1"),
-            Param("best_effort_depth", 1000, "Queue depth of subscriptions to best-effort sensor "
-                  "topics (count)", lambda v: None if v >= 1 else "must be >= 1"),
-            Param("require_publishers", True, "Report READY only once every fleet topic has a "
-                  "publisher; false: as soon as the subscriptions exist"),
-            # the fleet stops every process at once and sends SIGTERM 5 s after SIGINT: a 1 s
-            # quiet window lets the last messages of dying nodes (the world's "finished") arrive
-            # on a loaded machine, 4 s bounds the drain below that grace
-            Param("drain_quiet", 1.0, "On SIGINT/SIGTERM, stop once no message came for this long (s)",
-                  positive),
-            Param("drain_timeout", 4.0, "On SIGINT/SIGTERM, stop after at most this long (s)", positive),
-            Param("stats_period", 10.0, "Wall time between progress log lines, 0 = none (s)", non_negative),
-        ])
+        p = declare_parameters(self, RECORDER_PARAMS)
         self.p = p
         output = Path(str(p["output"])).expanduser()
         if output.exists():

@@ -18,7 +18,8 @@ from pathlib import Path
 
 import yaml
 
-from slip_fleet.fleet_config import NODE_KINDS, load_config, make_plan, robot_parameters, world_parameters
+from slip_fleet.fleet_config import (NODE_KINDS, load_config, make_plan, recorder_parameters, robot_parameters,
+                                    world_parameters)
 from slip_fleet.tracking_table import format_table
 
 PACKAGE_OF = {"world": "slip_sim", "simulator": "slip_sim", "controller": "slip_controller",
@@ -153,9 +154,7 @@ class FleetRun:
             extra.append("recorder")
         self._spawn("world", -1, world_parameters(self.plan, extra_ready=extra))
         if recording:
-            # (it stamps with the /clock it records itself: no time-source subscription needed)
-            self._spawn("recorder", -1, {"use_sim_time": False, "output": str(self.out / "bag"),
-                                         "robots": len(self.plan.robots)})
+            self._spawn("recorder", -1, recorder_parameters(self.plan, self.out / "bag"))
         for robot in self.plan.robots:
             params = robot_parameters(self.plan, robot)
             for kind in NODE_KINDS:

@@ -26,4 +26,5 @@ def test_ten_robots_plan_with_the_default_config():
     gaps = plan.phases[1:] - plan.phases[:-1]
     assert len(plan.phases) == 10 and gaps.min() >= 2.5 and gaps.max() <= 5.0
     five = make_plan(load_config(None, {"robots": 5}))
-    assert list(five.phases) == list(make_plan(load_config(None, {"robots": 5, "trajectory.start_gap": [5.0, 10.0]})).phases)
+    seed_gaps = make_plan(load_config(None, {"robots": 5, "trajectory.start_gap": [5.0, 10.0]}))
+    assert list(five.phases) == list(seed_gaps.phases)

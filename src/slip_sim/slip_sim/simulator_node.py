@@ -27,12 +27,13 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu, JointState
 
 from slip_msgs.msg import StepAck
-from slip_sim.params import terrain_from, terrain_params
-from slip_common.ros_util import (CLOCK_QOS, LOCKSTEP_ACK_TOPIC, LOCKSTEP_TICK_TOPIC, RELIABLE_QOS, SENSOR_QOS,
-                               WHEEL_JOINTS, Param, ParameterValidationError, all_finite, declare_parameters,
-                               finite_array, from_ns, non_negative, positive, run_node, s_to_ns)
+from slip_common.topics import ENCODERS, GPS, GROUND_TRUTH, IMU, WHEEL_CMD
+from slip_common.ros_util import (CLOCK_QOS, LOCKSTEP_ACK_TOPIC, LOCKSTEP_TICK_TOPIC, RELIABLE_QOS, WHEEL_JOINTS,
+                                  all_finite, declare_parameters, from_ns, ParameterValidationError, qos_for, run_node,
+                                  s_to_ns)
 from slip_common.cdr import read_clock, read_joint_state
 from slip_common.readiness import Readiness
+from slip_sim.params import SIMULATOR_PARAMS, terrain_from
 from slip_sim.sensors import SensorModel, SensorNoise
 from slip_sim.vehicle import TrackedVehicle, VehicleParams, VehicleState
 
@@ -44,30 +45,11 @@ def yaw_quaternion(yaw: float) -> Quaternion:
 class SimulatorNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__("simulator", **kwargs)
-        vp = VehicleParams()
-        noise = SensorNoise()
-        p = declare_parameters(self, [
-            Param("robot", 0, "Robot index (namespace /robot_<robot>)", lambda v: None if v >= 0 else "must be >= 0"),
-            Param("seed", 0, "Seed of this robot's sensor noise generator"),
-            Param("control_period", 0.02, "Simulation step = control period (s)", positive),
-            Param("physics_dt", 0.01, "Physics sub-step inside a control period (s)", positive),
-            Param("realtime", False, "Integrate on every clock tick with the latest command (no lockstep)"),
-            Param("initial_pose", [0.0, 0.0, 0.0], "Start pose x (m), y (m), yaw (rad) in the map frame", finite_array(3)),
-            Param("motor_time_constant", 0.0, "First-order lag of the sprocket speed, 0 = ideal motors (s)", non_negative),
-            Param("noise_enabled", True, "Add the Gaussian sensor noise (false: sensors report the truth)"),
-            Param("encoder_sigma", noise.encoder_sigma, "Encoder noise sigma (rad/s, seed Table I)", non_negative),
-            Param("gps_velocity_sigma", noise.gps_velocity_sigma, "GPS velocity noise sigma per axis (m/s, Table I)", non_negative),
-            Param("gyro_sigma", noise.gyro_sigma, "Gyro yaw-rate noise sigma (rad/s, Table I)", non_negative),
-            Param("gps_position_sigma", noise.gps_position_sigma, "GPS position noise sigma per axis (m)", non_negative),
-            Param("yaw_sigma", noise.yaw_sigma, "IMU yaw noise sigma (rad)", non_negative),
-            Param("mass", vp.mass, "Vehicle mass (kg)", positive),
-            Param("track_spacing", vp.track_spacing, "Track spacing B, centre to centre (m)", positive),
-            Param("sprocket_radius", vp.sprocket_radius, "Sprocket radius r (m)", positive),
-            *terrain_params(),
-        ])
+        p = declare_parameters(self, SIMULATOR_PARAMS)
         if p["physics_dt"] > p["control_period"] + 1e-12:
             raise ParameterValidationError(
-                f"{self.get_fully_qualified_name()}: parameter 'physics_dt' = {p['physics_dt']} exceeds control_period = {p['control_period']}")
+                f"{self.get_fully_qualified_name()}: parameter 'physics_dt' = {p['physics_dt']} exceeds "
+                f"control_period = {p['control_period']}")
         self.robot = int(p["robot"])
         self.dt = float(p["control_period"])
         self.realtime = bool(p["realtime"])
@@ -97,13 +79,14 @@ class SimulatorNode(Node):
         self.command_ns = -1          # stamp of the command held
         self.stale_commands = 0
         self._build_messages()
-        self.encoders_pub = self.create_publisher(JointState, "encoders", SENSOR_QOS)
-        self.gps_pub = self.create_publisher(Odometry, "gps", SENSOR_QOS)
-        self.imu_pub = self.create_publisher(Imu, "imu", SENSOR_QOS)
+        self.encoders_pub = self.create_publisher(JointState, ENCODERS.name, qos_for(ENCODERS))
+        self.gps_pub = self.create_publisher(Odometry, GPS.name, qos_for(GPS))
+        self.imu_pub = self.create_publisher(Imu, IMU.name, qos_for(IMU))
         # evaluation data, not a sensor: reliable, so recordings and the monitor miss nothing
-        self.truth_pub = self.create_publisher(Odometry, "ground_truth", RELIABLE_QOS)
+        self.truth_pub = self.create_publisher(Odometry, GROUND_TRUTH.name, qos_for(GROUND_TRUTH))
         self.ack_pub = self.create_publisher(StepAck, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS)
-        cmd_sub = self.create_subscription(JointState, "wheel_cmd", self._on_command, RELIABLE_QOS, raw=True)
+        cmd_sub = self.create_subscription(JointState, WHEEL_CMD.name, self._on_command, qos_for(WHEEL_CMD),
+                                           raw=True)
         # in READY's list too: a tick missed at the start would leave step 0 without sensors
         tick_sub = self.create_subscription(ClockMsg, LOCKSTEP_TICK_TOPIC, self._on_clock, CLOCK_QOS, raw=True)
         self.readiness = Readiness(self, self.ack_pub, self.robot, "simulator",
@@ -130,7 +113,8 @@ class SimulatorNode(Node):
             return  # an old tick delivered late: nothing to do
         if t_ns > self.state_ns:
             # The world went on without us (we were declared dead): catch up holding the command.
-            self.get_logger().warning(f"clock jumped from {self.state_ns * 1e-9:.3f} to {t_ns * 1e-9:.3f} s; catching up")
+            self.get_logger().warning(
+                f"clock jumped from {self.state_ns * 1e-9:.3f} to {t_ns * 1e-9:.3f} s; catching up")
             self.vehicle.step(*self.command, (t_ns - self.state_ns) * 1e-9)
             self.state_ns = t_ns
         if self.published_ns != t_ns:

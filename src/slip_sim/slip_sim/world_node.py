@@ -36,24 +36,24 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from slip_common.cdr import CdrReader, read_step_ack
 from slip_msgs.msg import SlipSample, StepAck
+from slip_common.params import NODE_KINDS
 from slip_sim.lockstep import LockstepBarrier
+from slip_sim.params import WORLD_PARAMS, terrain_from
 from slip_common.readiness import recorder_matched
-from slip_sim.params import terrain_from, terrain_params
-from slip_common.ros_util import (CLOCK_QOS, CLOCK_TOPIC, LATCHED_QOS, LOCKSTEP_ACK_TOPIC, LOCKSTEP_TICK_TOPIC,
-                               RELIABLE_QOS, Param, ParameterValidationError, declare_parameters,
-                               finite_array, from_ns, non_negative, positive, run_node, s_to_ns)
+from slip_common.topics import GROUND_TRUTH, REFERENCE_PATH, SLIP_SAMPLES, TERRAIN_MARKERS, WORLD_EVENTS
+from slip_common.ros_util import (CLOCK_QOS, CLOCK_TOPIC, LOCKSTEP_ACK_TOPIC, LOCKSTEP_TICK_TOPIC, RELIABLE_QOS,
+                                  declare_parameters, from_ns, ParameterValidationError, qos_for, run_node, s_to_ns)
 from slip_sim.terrain import TerrainMap
 
-NODE_KINDS = ("simulator", "controller", "estimator", "consensus")
 # What tells the world that a robot's node has finished step k: the node's own output of that
 # step, so no separate ack goes out each step (every message costs its publisher and each reader
 # a wake-up; the two per-step acks of each robot were a fifth of the fleet's messages). Topic,
 # type, and the step it finishes relative to its header stamp (in steps):
 STEP_SIGNALS = {
     # the true state at t_k+1, published as soon as step k is integrated
-    "simulator": ("ground_truth", Odometry, -1),
+    "simulator": (GROUND_TRUTH, Odometry, -1),
     # the sample of step k; at an update instant held until the controller holds the new model
-    "estimator": ("slip_samples", SlipSample, 0),
+    "estimator": (SLIP_SAMPLES, SlipSample, 0),
 }
 
 
@@ -91,28 +91,7 @@ def terrain_markers(terrain: TerrainMap, frame_id: str = "map") -> MarkerArray:
 class WorldNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__("world", **kwargs)
-        p = declare_parameters(self, [
-            Param("robots", 5, "Number of robots in the fleet (count)", lambda v: None if v >= 1 else "must be >= 1"),
-            Param("control_period", 0.02, "Simulation step = control period (s)", positive),
-            Param("duration", 0.0, "Stop advancing the clock at this sim time, 0 = never (s)", non_negative),
-            Param("realtime", False, "Pace the clock to the wall clock instead of lockstep"),
-            Param("realtime_factor", 1.0, "Sim seconds per wall second when realtime (-)", positive),
-            Param("clock_period", 0.1, "Sim seconds between /clock messages, a multiple of control_period "
-                  "(every step goes out on /lockstep/tick); 0 = every step (s)", non_negative),
-            Param("step_ackers", ["simulator", "estimator"],
-                  "Node kinds per robot each lockstep step waits for (simulator: its ground_truth of the "
-                  "next step; estimator: its slip sample; other kinds: a StepAck STEP)",
-                  lambda v: None if set(v) <= set(NODE_KINDS) else f"entries must be in {NODE_KINDS}"),
-            Param("ready_nodes", list(NODE_KINDS),
-                  "Node kinds per robot that must report READY before the first step",
-                  lambda v: None if set(v) <= set(NODE_KINDS) else f"entries must be in {NODE_KINDS}"),
-            Param("extra_ready", [""], "Fleet-wide nodes (e.g. 'recorder', 'monitor') that must report READY first; '' for none"),
-            Param("step_timeout", 30.0, "Wall seconds a node may stay silent before it is declared dead (s)", positive),
-            Param("start_timeout", 120.0, "Wall seconds to wait for every node's READY before starting anyway (s)", positive),
-            Param("reference_path", [0.0], "Reference loop as flattened x0, y0, x1, y1, ... (m); [0.0] for none",
-                  finite_array()),
-            *terrain_params(),
-        ])
+        p = declare_parameters(self, WORLD_PARAMS)
         self._p = p
         self.terrain = terrain_from(p)
         self.robots = list(range(p["robots"]))
@@ -137,7 +116,7 @@ class WorldNode(Node):
 
         self.clock_pub = self.create_publisher(ClockMsg, CLOCK_TOPIC, CLOCK_QOS)
         self.tick_pub = self.create_publisher(ClockMsg, LOCKSTEP_TICK_TOPIC, CLOCK_QOS)
-        self.events_pub = self.create_publisher(String, "/world/events", RELIABLE_QOS)
+        self.events_pub = self.create_publisher(String, WORLD_EVENTS.name, qos_for(WORLD_EVENTS))
         self.create_subscription(StepAck, LOCKSTEP_ACK_TOPIC, self._on_ack, RELIABLE_QOS, raw=True)
         # a step's work is done when the node's own output of that step arrives (STEP_SIGNALS)
         self._signal_subs = []
@@ -147,12 +126,12 @@ class WorldNode(Node):
             topic, msg_type, offset = STEP_SIGNALS[kind]
             for r in self.robots:
                 self._signal_subs.append(self.create_subscription(
-                    msg_type, f"/robot_{r}/{topic}",
+                    msg_type, topic.of_robot(r),
                     lambda data, who=(r, kind), off=offset * self.dt_ns: self._on_step_signal(who, data, off),
-                    RELIABLE_QOS, raw=True))
-        markers_pub = self.create_publisher(MarkerArray, "/world/terrain_markers", LATCHED_QOS)
+                    qos_for(topic), raw=True))
+        markers_pub = self.create_publisher(MarkerArray, TERRAIN_MARKERS.name, qos_for(TERRAIN_MARKERS))
         markers_pub.publish(terrain_markers(self.terrain))
-        path_pub = self.create_publisher(Path, "/world/reference_path", LATCHED_QOS)
+        path_pub = self.create_publisher(Path, REFERENCE_PATH.name, qos_for(REFERENCE_PATH))
         path_pub.publish(self._reference_path(p["reference_path"]))
         self._keep = (markers_pub, path_pub)
         steady = Clock(clock_type=ClockType.STEADY_TIME)

@@ -1,5 +1,4 @@
 """The world's lockstep barrier as a state machine: READY, steps, dead nodes and rejoining."""
-import pytest
 
 from slip_sim.lockstep import LockstepBarrier
 

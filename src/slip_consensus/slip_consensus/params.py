@@ -1,0 +1,55 @@
+"""Parameters of the consensus node, declared once (pure: no rclpy).
+
+The node declares CONSENSUS_PARAMS (slip_common.ros_util.declare_parameters); the fleet
+configuration (slip_fleet.config_schema) and docs/parameters.md read the same list. The ring
+protocol's timing defaults are ProtocolConfig's, so the node, the fleet and the pure protocol agree.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+from slip_common.params import (DERIVED, ROBOT_PARAM, WAIT_FOR_RECORDER_PARAM, Param, at_least, one_of, positive,
+                                probability)
+
+from slip_consensus.fleet_round import WEIGHT_SCHEMES
+from slip_consensus.token_protocol import ProtocolConfig
+
+KEY_ENV = "SLIP_FLEET_KEY"
+
+
+def _ring(v: Any) -> str | None:
+    return None if len(v) >= 1 and len(set(v)) == len(v) else "must be distinct robot ids"
+
+
+CONSENSUS_PARAMS: tuple[Param, ...] = (
+    ROBOT_PARAM,
+    Param("ring", [0, 1, 2, 3, 4], "Robot ids in ring order (neighbours are adjacent entries; the fleet: "
+          "0 .. robots - 1)", _ring, DERIVED),
+    Param("weights", "exact", "Consensus on the collected set: exact (two-pass token sum), max_degree "
+          "(eq. 17) or metropolis", one_of(*WEIGHT_SCHEMES), "consensus.weights"),
+    Param("consensus_tolerance", 1e-12, "Relative tolerance of iterated consensus (max_degree, metropolis) (-)",
+          positive, "consensus.consensus_tolerance"),
+    Param("ack_timeout", ProtocolConfig.ack_timeout, "Wall seconds before an unacknowledged ring message is "
+          "re-sent (s)", positive, "consensus.ack_timeout"),
+    Param("max_retries", ProtocolConfig.max_retries, "Re-sends before a silent peer is skipped (count)",
+          at_least(0), "consensus.max_retries"),
+    Param("round_timeout", ProtocolConfig.round_timeout, "Wall seconds before the leader restarts a round (s)",
+          positive, "consensus.round_timeout"),
+    Param("round_period", ProtocolConfig.round_period, "Wall seconds between heartbeat rounds started by the "
+          "leader (s)", positive, "consensus.round_period"),
+    Param("resync_delay", 0.05, "Wall seconds before the leader re-runs a round that mixed IRLS rounds (s)",
+          positive, "consensus.resync_delay"),
+    Param("partial_after", 3.0, "Wall seconds after which a round missing some robots is accepted (they are "
+          "taken as dead) (s)", positive, "consensus.partial_after"),
+    Param("tick_period", 0.05, "Wall seconds between protocol timer ticks (s)", positive, "consensus.tick_period"),
+    Param("max_token_bytes", ProtocolConfig.max_token_bytes, "Largest token accepted (bytes)", at_least(256),
+          "consensus.max_token_bytes"),
+    Param("key_file", "", f"File holding the fleet HMAC key ('' = ${KEY_ENV}, or unsigned)", None,
+          "consensus.key_file"),
+    Param("fault_drop", 0.0, "Fault injection: fraction of outgoing ring messages dropped (-)", probability,
+          "consensus.fault_drop"),
+    Param("fault_duplicate", 0.0, "Fault injection: fraction of outgoing ring messages sent twice (-)",
+          probability, "consensus.fault_duplicate"),
+    Param("fault_seed", 0, "Seed of the fault-injection generator (the fleet: seed x 1000 + robot)", None, DERIVED),
+    WAIT_FOR_RECORDER_PARAM,
+)

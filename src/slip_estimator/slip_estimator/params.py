@@ -1,0 +1,62 @@
+"""Parameters of the estimator node, declared once (pure: no rclpy).
+
+The node declares ESTIMATOR_PARAMS (slip_common.ros_util.declare_parameters); the fleet
+configuration (slip_fleet.config_schema) and docs/parameters.md read the same list.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+from slip_common.params import (DERIVED, ROBOT_PARAM, WAIT_FOR_RECORDER_PARAM, Param, at_least, finite_array,
+                                in_range, non_negative, one_of, positive)
+from slip_common.stamps import max_sensor_age_param
+from slip_sim.params import TERRAIN_PARAMS, VEHICLE_GEOMETRY_PARAMS
+
+from slip_estimator.irls import DEFAULT_MAX_CONDITION
+
+CONSENSUS_MODES = ("distributed_irls", "one_shot")
+LOCAL_MODES = ("robust", "seed", "ols")
+
+
+def _wheel_range(v: Any) -> str | None:
+    return finite_array(2)(v) or (None if v[1] > v[0] else "needs max > min")
+
+
+ESTIMATOR_PARAMS: tuple[Param, ...] = (
+    ROBOT_PARAM,
+    *VEHICLE_GEOMETRY_PARAMS,
+    Param("feature_set", "full", "Regressors: full (bivariate polynomial with cross terms) or seed "
+          "(Algorithm 1's set)", one_of("full", "seed"), "estimator.feature_set"),
+    Param("degree", 3, "Polynomial degree of the features", in_range(1, 6), "estimator.degree"),
+    Param("wheel_range", [0.0, 11.0], "Valid wheel-speed range; also fixes the feature scaling (rad/s)",
+          _wheel_range, "estimator.wheel_range"),
+    Param("consensus_mode", "distributed_irls", "distributed_irls (pooled robust fit over the ring) or "
+          "one_shot (seed: average of local fits)", one_of(*CONSENSUS_MODES), "estimator.consensus_mode"),
+    Param("local_mode", "robust", "Local fit of one_shot: robust, seed (Algorithm 1) or ols",
+          one_of(*LOCAL_MODES), "estimator.local_mode"),
+    Param("seed_iterations", 1, "Algorithm 1 iterations in local_mode seed", at_least(1), "estimator.seed_iterations"),
+    Param("irls_rounds", 8, "Ring rounds (reweightings) per update in distributed_irls", in_range(1, 100),
+          "estimator.irls_rounds"),
+    Param("max_samples_per_patch", 5000, "Samples kept per robot and patch (bounded memory)", at_least(10),
+          "estimator.max_samples_per_patch"),
+    Param("buffer_policy", "recent", "Which samples a full patch keeps: recent or reservoir",
+          one_of("recent", "reservoir"), "estimator.buffer_policy"),
+    max_sensor_age_param("estimator.max_sensor_age"),
+    Param("warmup_time", 5.0, "Samples before this sim time since start are start-up transients (s)",
+          non_negative, "estimator.warmup_time"),
+    Param("max_wheel_accel", 20.0, "Samples whose wheel speeds change faster are transients (rad/s^2)",
+          positive, "estimator.max_wheel_accel"),
+    Param("max_condition", DEFAULT_MAX_CONDITION, "Condition-number bound of a patch's scaled F blocks (-)",
+          positive, "estimator.max_condition"),
+    Param("first_update_time", 50.0, "Sim time of the first fit (the fleet: estimator.first_update_laps) (s)",
+          positive, DERIVED),
+    Param("update_period", 25.0, "Sim time between fits after the first (the fleet: estimator.update_laps) (s)",
+          positive, DERIVED),
+    Param("update_timeout", 20.0, "Wall seconds an update may take before the clock is released (s)", positive,
+          "estimator.update_timeout"),
+    Param("wait_for_controller", True, "Hold the clock until the controller holds the new model (the fleet: "
+          "strategy irls)", None, DERIVED),
+    Param("lockstep", True, "Hold the lockstep ack during updates (the fleet: false when realtime)", None, DERIVED),
+    *TERRAIN_PARAMS,
+    WAIT_FOR_RECORDER_PARAM,
+)

@@ -1,0 +1,40 @@
+"""The one rosbags typestore of the project: ROS 2 Jazzy's types plus slip_msgs, read from its .msg
+files (the bag writer, the bag reader and the analysis all decode with it)."""
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from rosbags.typesys.store import Typestore
+
+
+def _slip_msgs_dir() -> Path:
+    """slip_msgs' .msg files: the installed share directory, else the source tree."""
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        installed = Path(get_package_share_directory("slip_msgs")) / "msg"
+        if any(installed.glob("*.msg")):
+            return installed
+    except (ImportError, LookupError, ValueError):
+        pass
+    return Path(__file__).resolve().parents[2] / "slip_msgs" / "msg"
+
+
+def register_msg_dir(typestore: Typestore, package: str, msg_dir: Path) -> list[str]:
+    """Register every `<msg_dir>/*.msg` as `<package>/msg/<Name>`; returns the type names."""
+    types: dict = {}
+    for path in sorted(Path(msg_dir).glob("*.msg")):
+        types.update(get_types_from_msg(path.read_text(), f"{package}/msg/{path.stem}"))
+    if not types:
+        raise ValueError(f"no .msg files for {package} in {msg_dir}")
+    typestore.register(types)
+    return sorted(types)
+
+
+@lru_cache(maxsize=1)
+def fleet_typestore() -> Typestore:
+    """The Jazzy typestore of rosbags plus slip_msgs, read from its .msg files."""
+    store = get_typestore(Stores.ROS2_JAZZY)
+    register_msg_dir(store, "slip_msgs", _slip_msgs_dir())
+    return store
