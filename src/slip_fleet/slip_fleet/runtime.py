@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import signal
 import subprocess
 import sys
@@ -17,6 +16,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import yaml
+
+from slip_sim.lockstep import parse_late_steps
 
 from slip_fleet.fleet_config import (NODE_KINDS, load_config, make_plan, recorder_parameters, robot_parameters,
                                     world_parameters)
@@ -194,15 +195,13 @@ class FleetRun:
         """What a realtime run could not keep up with: the steps each simulator integrated on an
         older command than the one answering its last sensors (from the line it logs when it
         stops), and how far the controllers' tracking_status trailed /clock (the monitor)."""
-        from slip_sim.simulator_node import LATE_STEPS_LOG
-        pattern = re.compile(re.escape(LATE_STEPS_LOG).replace(r"\{late\}", r"(\d+)").replace(r"\{steps\}", r"(\d+)"))
         late = steps = 0
         for p in self.processes:
-            if p.kind == "simulator":
-                found = pattern.findall(p.log_path.read_text(errors="replace")) if p.log_path.is_file() else []
+            if p.kind == "simulator" and p.log_path.is_file():
+                found = parse_late_steps(p.log_path.read_text(errors="replace"))
                 if found:
-                    late += int(found[-1][0])
-                    steps += int(found[-1][1])
+                    late += found[0]
+                    steps += found[1]
         lags = monitor.status_lags
         return {"late_steps": late, "steps": steps,
                 "status_lag_mean_s": float(sum(lags) / len(lags)) if lags else float("nan"),

@@ -15,6 +15,8 @@ by the caller, so the machine is tested without sleeping.
 """
 from __future__ import annotations
 
+import re
+
 from dataclasses import dataclass, field
 
 Node = tuple[int, str]
@@ -76,3 +78,16 @@ class LockstepBarrier:
         self.dead.update(waiting)
         self.timeouts += 1
         return waiting
+
+
+# ---- realtime: steps that ran on a late command ---------------------------------------------------
+# the line a realtime simulator logs when it stops, and fleet.py reads back from its log
+LATE_STEPS_LOG = "realtime: {late} of {steps} steps ran on a late command"
+_LATE_STEPS = re.compile(re.escape(LATE_STEPS_LOG).replace(r"\{late\}", r"(\d+)").replace(r"\{steps\}", r"(\d+)"))
+
+
+def parse_late_steps(log_text: str) -> tuple[int, int] | None:
+    """(late, steps) from the last LATE_STEPS_LOG line of a simulator's log, None without one."""
+    found = _LATE_STEPS.findall(log_text)
+    return (int(found[-1][0]), int(found[-1][1])) if found else None
+

@@ -33,6 +33,7 @@ from slip_common.ros_util import (CLOCK_QOS, LOCKSTEP_ACK_TOPIC, LOCKSTEP_TICK_T
                                   s_to_ns)
 from slip_common.cdr import read_clock, read_joint_state
 from slip_common.readiness import Readiness
+from slip_sim.lockstep import LATE_STEPS_LOG
 from slip_sim.params import SIMULATOR_PARAMS, terrain_from
 from slip_sim.sensors import SensorModel, SensorNoise
 from slip_sim.vehicle import TrackedVehicle, VehicleParams, VehicleState
@@ -228,10 +229,6 @@ class SimulatorNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     return run_node(SimulatorNode, args)
-
-
-# the line fleet.py reads back from a realtime run's simulator logs
-LATE_STEPS_LOG = "realtime: {late} of {steps} steps ran on a late command"
 
 
 if __name__ == "__main__":

@@ -54,3 +54,11 @@ def test_nothing_expires_before_the_start_or_when_nobody_is_waited_for():
     for who in (SIM0, EST0, SIM1, EST1):
         b.finished_step(who, 0)
     assert b.expire(1e9) == [] and b.timeouts == 0
+
+
+def test_the_late_steps_line_a_simulator_logs_is_read_back():
+    from slip_sim.lockstep import LATE_STEPS_LOG, parse_late_steps
+    log = ("[INFO] [1.0] [robot_0.simulator]: READY\n"
+           f"[INFO] [2.0] [robot_0.simulator]: {LATE_STEPS_LOG.format(late=754, steps=13125)}\n")
+    assert parse_late_steps(log) == (754, 13125)
+    assert parse_late_steps("[INFO] nothing here\n") is None
