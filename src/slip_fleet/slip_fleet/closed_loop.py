@@ -94,7 +94,7 @@ def simulate_closed_loop(trajectory: Trajectory, predictor: SlipPredictor, durat
                          physics_dt: float | None = None) -> ClosedLoopResult:
     """Run one robot in closed loop for ``duration`` s (use trajectory.time_for_laps(n) for n laps).
 
-    terrain: slip_sim TerrainMap (default: the seed's map); params: VehicleParams (default MAXXII);
+    terrain: slip_sim TerrainMap or friction field (default: the seed's map); params: VehicleParams (default MAXXII);
     noise: slip_sim SensorNoise (default: seed Table I); seed: sensor noise seed;
     initial_offset: (dx, dy, dtheta) of the start pose from the reference start (at rest);
     physics_dt: vehicle step (default: the vehicle's default, sub-stepped within a period).
@@ -109,11 +109,18 @@ def simulate_fleet(trajectory: Trajectory, predictors: Sequence[SlipPredictor], 
                    control_dt: float = DEFAULT_CONTROL_DT, terrain: Any = None, params: Any = None,
                    noise: Any = None, seeds: Sequence[int] | None = None,
                    initial_offsets: Sequence[Sequence[float]] | None = None,
-                   physics_dt: float | None = None) -> list[ClosedLoopResult]:
+                   physics_dt: float | None = None, hooks: Any = None) -> list[ClosedLoopResult]:
     """Independent robots (one predictor each) run side by side for speed: the vehicles share
     one slip_sim VehicleBatch, which steps them as arrays; nothing else is shared (own phase,
     own sensor seed, own controller). Robot i's result equals simulate_closed_loop with the
     same arguments. phases default 0; seeds default 0, 1, 2, ...; offsets default none.
+
+    terrain may also be a smooth friction field (slip_sim.friction_field); the ``patch`` records
+    are then -1. hooks (optional) is an object with ``before_control(k, t, batch, measurements,
+    references)`` (called at step k after the sensors, before any controller: oracles read the
+    true state there) and ``after_control(k, t, measurements, cmd_l, cmd_r)`` (after every
+    command of step k, before the vehicles move: online learning files samples and swaps models
+    there, so a new model acts from step k + 1, as in the ROS fleet). Either may be missing.
     """
     from slip_sim.sensors import SensorModel, SensorNoise
     from slip_sim.slip import slip_from_measurements
@@ -161,23 +168,31 @@ def simulate_fleet(trajectory: Trajectory, predictors: Sequence[SlipPredictor], 
     other_rec = np.empty((len(other_names), n_rob, n))
     cmd_l = np.empty(n_rob)
     cmd_r = np.empty(n_rob)
+    before = getattr(hooks, "before_control", None)
+    after = getattr(hooks, "after_control", None)
     for k in range(n):
         for j, name in enumerate(true_names):
             true_rec[j, :, k] = getattr(batch, name)
         tk = float(t[k])
+        # each robot draws from its own generator, so measuring all robots first changes nothing
+        meas_k = [sensors[i].measure(batch.state(i), tk) for i in range(n_rob)]
+        refs_k = [ReferenceSample(float(ref.x[k]), float(ref.y[k]), float(ref.theta[k]),
+                                  float(ref.v[k]), float(ref.omega[k]), float(ref.v_dot[k]),
+                                  float(ref.omega_dot[k]), int(ref.lap[k]), float(ref.s[k]))
+                  for ref in refs]
+        if before is not None:
+            before(k, tk, batch, meas_k, refs_k)
         for i in range(n_rob):
-            m = sensors[i].measure(batch.state(i), tk)
+            m, ref_k = meas_k[i], refs_k[i]
             meas_rec[:, i, k] = (m.wheel_l, m.wheel_r, m.x, m.y, m.vx, m.vy, m.yaw, m.yaw_rate)
-            ref = refs[i]
-            ref_k = ReferenceSample(float(ref.x[k]), float(ref.y[k]), float(ref.theta[k]),
-                                    float(ref.v[k]), float(ref.omega[k]), float(ref.v_dot[k]),
-                                    float(ref.omega_dot[k]), int(ref.lap[k]), float(ref.s[k]))
             # same law as the controller node: predictor at the feedforward, seed eq. 8-9 on the
             # measured pose (GPS x, y; IMU yaw), wheel speeds and seed eq. 19 compensation
             cmd = compute_wheel_command(m.x, m.y, m.yaw, ref_k, predictors[i], gains, B, r)
             pred = cmd.prediction
             cmd_l[i], cmd_r[i] = cmd.wheel_l, cmd.wheel_r
             other_rec[:, i, k] = (cmd_l[i], cmd_r[i], pred.beta_l, pred.beta_r, pred.alpha, pred.alpha_dot)
+        if after is not None:
+            after(k, tk, meas_k, cmd_l.copy(), cmd_r.copy())
         batch.step(cmd_l, cmd_r, control_dt)
 
     results = []
@@ -199,14 +214,21 @@ def simulate_fleet(trajectory: Trajectory, predictors: Sequence[SlipPredictor], 
             omega_ref=np.asarray(ref.omega),
             e_xy=np.hypot(tr_["x"] - ref.x, tr_["y"] - ref.y),
             e_theta=np.abs(wrap_angle(tr_["theta"] - ref.theta)),
-            lap=np.asarray(ref.lap), patch=np.asarray(terrain.patch_index(tr_["x"], tr_["y"]), dtype=int),
-            meas_patch=np.asarray(terrain.patch_index(me["x"], me["y"]), dtype=int),
+            lap=np.asarray(ref.lap), patch=_patches(terrain, tr_["x"], tr_["y"]),
+            meas_patch=_patches(terrain, me["x"], me["y"]),
             ff_wheel_l=np.asarray(ffs[i][0]), ff_wheel_r=np.asarray(ffs[i][1]),
             meas_x=me["x"], meas_y=me["y"], meas_wheel_l=me["wheel_l"], meas_wheel_r=me["wheel_r"],
             beta_l=np.asarray(bl), beta_r=np.asarray(br), alpha=np.asarray(al),
             true_beta_l=np.asarray(tbl), true_beta_r=np.asarray(tbr), true_alpha=np.asarray(tal),
             control_dt=float(control_dt), phase=float(phases[i]), **ot))
     return results
+
+
+def _patches(terrain: Any, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+    """Patch index under each point; -1 on a friction field, which has no patches."""
+    if not callable(getattr(terrain, "patch_index", None)):
+        return np.full(np.shape(xs), -1, dtype=int)
+    return np.asarray(terrain.patch_index(xs, ys), dtype=int)
 
 
 def per_lap_mean_errors(result: ClosedLoopResult) -> np.ndarray:

@@ -140,3 +140,58 @@ def test_exponential_tables_loop_identification_beats_the_seed_protocol(runs, se
     assert e_loop[0] < 0.5 * e_none[0] and e_loop[1] < e_none[1]
     assert e_loop[0] < 0.5 * e_seed[0]
     assert e_seed[0] < e_none[0]          # the seed protocol's table still helps a little
+
+
+class _Recorder:
+    """Hooks that log the calls and swap robot 0's predictor at step 50."""
+
+    def __init__(self, holder):
+        self.calls, self.holder = [], holder
+
+    def before_control(self, k, t, batch, meas, refs):
+        self.calls.append(("before", k))
+        assert len(meas) == len(refs) == batch.n
+        assert meas[0].stamp == t and batch.x.shape == (batch.n,)
+
+    def after_control(self, k, t, meas, cmd_l, cmd_r):
+        self.calls.append(("after", k))
+        if k == 50:
+            self.holder.inner = self.holder.replacement
+
+
+class _Swappable:
+    def __init__(self, inner, replacement):
+        self.inner, self.replacement = inner, replacement
+
+    def predict(self, *args, **kwargs):
+        return self.inner.predict(*args, **kwargs)
+
+
+def test_hooks_order_and_a_swap_acts_from_the_next_step(seed_map, table):
+    tr = Trajectory()
+    oracle = OraclePredictor(seed_map, table)
+    holder = _Swappable(NoCompensation(), oracle)
+    hooks = _Recorder(holder)
+    swapped, = simulate_fleet(tr, [holder], 1.2, terrain=seed_map, seeds=[3], hooks=hooks)
+    assert hooks.calls[:4] == [("before", 0), ("after", 0), ("before", 1), ("after", 1)]
+    assert len(hooks.calls) == 2 * len(swapped)
+    plain_none, = simulate_fleet(tr, [NoCompensation()], 1.2, terrain=seed_map, seeds=[3])
+    plain_oracle, = simulate_fleet(tr, [oracle], 1.2, terrain=seed_map, seeds=[3])
+    # steps 0..50 were commanded without compensation, from 51 on with the oracle
+    np.testing.assert_array_equal(swapped.cmd_wheel_l[:51], plain_none.cmd_wheel_l[:51])
+    assert np.all(swapped.pred_beta_l[:51] == 0.0) and np.all(swapped.pred_beta_l[51:] != 0.0)
+    # an object without hook methods changes nothing
+    again, = simulate_fleet(tr, [NoCompensation()], 1.2, terrain=seed_map, seeds=[3], hooks=object())
+    np.testing.assert_array_equal(again.x, plain_none.x)
+    assert not np.array_equal(plain_oracle.x, plain_none.x)
+
+
+def test_closed_loop_on_a_friction_field_has_no_patches():
+    from slip_sim.friction_field import GaussianBumpField
+    tr = Trajectory()
+    field = GaussianBumpField(0.1, [[-3.5, -0.7, 1.0, 0.05]])
+    res, = simulate_fleet(tr, [NoCompensation()], 2.0, terrain=field, seeds=[1])
+    assert np.all(res.patch == -1) and np.all(res.meas_patch == -1)
+    flat, = simulate_fleet(tr, [NoCompensation()], 2.0, terrain=TerrainMap.uniform(0.1), seeds=[1])
+    # robot 0 starts at (-4, 1), 1.8 m from the bump: its friction differs from 0.1 there
+    assert not np.array_equal(res.x, flat.x)

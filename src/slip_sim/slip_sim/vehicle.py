@@ -336,13 +336,18 @@ class VehicleBatch:
         self.physics_steps = 0
 
     # ------------------------------------------------------------------ setup
-    def set_terrain(self, terrain: TerrainMap | float | None) -> None:
-        """Terrain map, a uniform friction value, or None (mu = 0.1)."""
+    def set_terrain(self, terrain: TerrainMap | Any | float | None) -> None:
+        """Terrain map, a smooth friction field (slip_sim.friction_field: anything with
+        ``friction_at(xs, ys)`` and ``is_uniform``), a uniform friction value, or None (mu = 0.1)."""
         if terrain is None:
             terrain = DEFAULT_MU
         if isinstance(terrain, TerrainMap):
             self.terrain = terrain
             self._uniform_mu = float(terrain.friction.flat[0]) if terrain.is_uniform else None
+        elif callable(getattr(terrain, "friction_at", None)):
+            # a field: every element takes mu at its own position (no patch fast path)
+            self.terrain = terrain
+            self._uniform_mu = float(terrain.friction_at(0.0, 0.0)) if terrain.is_uniform else None
         else:
             mu = float(terrain)
             if not math.isfinite(mu) or mu <= 0.0:
@@ -372,6 +377,9 @@ class VehicleBatch:
             x, y, theta = self.x, self.y, self.theta
         x = np.asarray(x, dtype=float).reshape(-1)
         y = np.asarray(y, dtype=float).reshape(-1)
+        if not isinstance(self.terrain, TerrainMap):  # smooth field: per element, no fast path
+            X, Y = self.contact.element_world_positions(x, y, theta)
+            return self.terrain.friction_at(X, Y)
         # fast path: every element lies within footprint_radius of the centre, so when the
         # square around that circle is inside one patch the whole vehicle is on that patch
         rad = self.contact.footprint_radius
@@ -526,7 +534,8 @@ class TrackedVehicle:
     Args:
         params: vehicle parameters (MAXXII defaults).
         terrain: TerrainMap (each contact element takes the friction of the patch it stands
-            on), a uniform friction value, or None for mu = 0.1.
+            on), a friction field (each element takes mu at its position), a uniform friction
+            value, or None for mu = 0.1.
         dt: physics step (s); the default 0.01 s is justified in the module docstring.
         state: initial state (default: at rest at the origin facing +x).
         integrator: "implicit" (default, backward Euler on velocities) or "euler".
