@@ -106,6 +106,20 @@ class FrictionSlipTable:
         self.mus = np.array(mus)
         self.table = SteadyStateSlipTable(mus, params)
 
+    def evaluate(self, wheel_l: Any, wheel_r: Any, mu: Any) -> np.ndarray:
+        """(3, N) at N points each with its own friction (the same interpolation, vectorised)."""
+        wl = np.atleast_1d(np.asarray(wheel_l, dtype=float))
+        wr = np.atleast_1d(np.asarray(wheel_r, dtype=float))
+        mu = np.clip(np.broadcast_to(np.asarray(mu, dtype=float), wl.shape), self.mus[0], self.mus[-1])
+        vals = np.stack([self.table(wl, wr, float(m)) for m in self.mus])      # (G, 3, N)
+        if self.mus.size == 1:
+            return vals[0]
+        j = np.clip(np.searchsorted(self.mus, mu), 1, self.mus.size - 1)
+        lo, hi = self.mus[j - 1], self.mus[j]
+        w = (1.0 / lo - 1.0 / mu) / (1.0 / lo - 1.0 / hi)
+        idx = np.arange(wl.size)
+        return (1.0 - w) * vals[j - 1, :, idx].T + w * vals[j, :, idx].T
+
     def __call__(self, wheel_l: Any, wheel_r: Any, mu: float) -> np.ndarray:
         mu = float(np.clip(float(mu), self.mus[0], self.mus[-1]))
         j = int(np.searchsorted(self.mus, mu))

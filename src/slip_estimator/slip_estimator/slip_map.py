@@ -21,7 +21,8 @@ first reason that applies:
    gap to the previous sample exceeds ``rate_max_dt`` (no meaningful rate).
 
 Buffer policy (bounded memory): per patch, preallocated numpy arrays of
-``max_samples_per_patch`` rows. ``"recent"`` (default) keeps the most recent samples (ring
+``max_samples_per_patch`` rows (time, wheel speeds, slips and the measured position, which
+position-aware models need: ``patch_positions``). ``"recent"`` (default) keeps the most recent samples (ring
 buffer, oldest overwritten) so the fit follows the current terrain and robot; ``"reservoir"``
 keeps a uniform random subset of every sample ever accepted in the patch (Vitter's
 algorithm R, seeded Generator), which keeps old wheel-speed regions represented.
@@ -213,6 +214,7 @@ class SlipMap:
         self._t = np.zeros((P, C))                     # preallocated: memory never grows
         self._w = np.zeros((P, C, 2))                  # wheel_l, wheel_r (rad/s)
         self._y = np.zeros((P, C, NUM_OUTPUTS))        # beta_l, beta_r (m/s), alpha (rad)
+        self._xy = np.zeros((P, C, 2))                 # measured position (m): position-aware models
         self._seen = np.zeros(P, dtype=np.int64)       # samples ever accepted per patch
         self._size = np.zeros(P, dtype=np.int64)       # samples held per patch (<= capacity)
         self._prev: Optional[tuple[float, float, float]] = None  # last finite (t, wl, wr)
@@ -310,10 +312,12 @@ class SlipMap:
         if np.any(acc):
             patches = np.asarray(self.terrain.patch_index(x[acc], y[acc]), dtype=np.intp)
             self._store(patches, t[acc], np.stack((wl[acc], wr[acc]), axis=1),
-                        np.stack((bl[acc], br[acc], al[acc]), axis=1))
+                        np.stack((bl[acc], br[acc], al[acc]), axis=1),
+                        np.stack((x[acc], y[acc]), axis=1))
         return acc
 
-    def _store(self, patches: np.ndarray, t: np.ndarray, w: np.ndarray, y: np.ndarray) -> None:
+    def _store(self, patches: np.ndarray, t: np.ndarray, w: np.ndarray, y: np.ndarray,
+               xy: np.ndarray) -> None:
         C = self.capacity
         for patch in np.unique(patches):
             idx = np.flatnonzero(patches == patch)
@@ -340,6 +344,7 @@ class SlipMap:
             self._t[patch, slots] = t[keep]
             self._w[patch, slots] = w[keep]
             self._y[patch, slots] = y[keep]
+            self._xy[patch, slots] = xy[keep]
             self._seen[patch] = seen + m
             self._size[patch] = min(seen + m, C)
 
@@ -365,6 +370,18 @@ class SlipMap:
             order = np.arange(n)
         return (self._t[patch, order].copy(), self._w[patch, order, 0].copy(),
                 self._w[patch, order, 1].copy(), self._y[patch, order].copy())
+
+    def patch_positions(self, patch: int) -> tuple[np.ndarray, np.ndarray]:
+        """(x, y) measured positions of the samples ``patch_data`` returns, in the same order."""
+        patch = int(patch)
+        if not 0 <= patch < self.num_patches:
+            raise ValueError(f"patch {patch} out of range [0, {self.num_patches})")
+        n = int(self._size[patch])
+        if self.buffer_policy == "recent" and self._seen[patch] > self.capacity:
+            order = (int(self._seen[patch]) + np.arange(self.capacity)) % self.capacity
+        else:
+            order = np.arange(n)
+        return self._xy[patch, order, 0].copy(), self._xy[patch, order, 1].copy()
 
     def stats(self) -> dict[str, Any]:
         return {"accepted": self.accepted, "rejected": dict(self.rejected),

@@ -161,6 +161,27 @@ def test_recent_buffer_never_exceeds_cap_and_keeps_latest():
     assert sm.samples_seen[4] == t_all.size and sm.buffer_sizes[4] == cap
 
 
+def test_positions_are_kept_with_their_samples_in_both_policies():
+    for policy in ("recent", "reservoir"):
+        sm = _map(max_samples_per_patch=30, buffer_policy=policy, rng=np.random.default_rng(3),
+                  max_wheel_accel=None)
+        n = 200
+        t = 10.0 + 0.01 * np.arange(n)
+        xs = -2.9 + 0.001 * np.arange(n)            # all inside patch 4 (centre cell)
+        ys = 0.5 - 0.002 * np.arange(n)
+        wl = 2.0 + 0.01 * np.arange(n)
+        sm.add_samples(t, xs, ys, wl, np.full(n, 5.0), np.zeros(n), np.zeros(n), np.zeros(n))
+        patch = int(sm.terrain.patch_at(xs[0], ys[0]))
+        held_t, held_wl, _, _ = sm.patch_data(patch)
+        px, py = sm.patch_positions(patch)
+        k = np.rint((held_t - 10.0) / 0.01).astype(int)   # which sample each held row is
+        np.testing.assert_allclose(px, xs[k])
+        np.testing.assert_allclose(py, ys[k])
+        np.testing.assert_allclose(held_wl, wl[k])
+    with pytest.raises(ValueError, match="out of range"):
+        sm.patch_positions(99)
+
+
 def test_reservoir_buffer_is_bounded_and_spans_history():
     cap = 50
     sm = _map(max_samples_per_patch=cap, buffer_policy="reservoir",

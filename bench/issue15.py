@@ -1,0 +1,401 @@
+#!/usr/bin/env python3
+"""Issue 15 experiments in the pure closed loop (no ROS): the tracking floor, per-patch vs
+position-aware slip maps, on the seed's map and on a smooth friction field.
+
+    bench/issue15.py OUT [--maps seed smooth] [--seeds 13 7] [--strategies ...] [--laps 5]
+                         [--robots 5] [--tables-only]
+
+Each run (map, seed, strategy) is the fleet of config/fleet.yaml (seed map) or
+config/smooth_field.yaml (smooth field) with that seed (start phases and sensor noise), simulated
+by slip_controller.closed_loop.simulate_fleet; learning strategies use
+slip_controller.learning_loop (the estimator's schedule and sample rules). A run is cached as
+OUT/runs/<map>_s<seed>_<strategy>.npz/.json and skipped when present, so the script resumes.
+At the end it prints and writes OUT/tables.md (lap 2-5 xy / theta per strategy, r^2, wall
+times) and figures OUT/*.png. It measures and prints; it asserts nothing. Run it under
+``nice -n 19``; one run of 5 robots x 5 laps takes 2-10 min depending on the machine's load.
+
+Strategies:
+  none          no compensation
+  exponential   model.md 8 with the loop table; on a field its constants interpolated by the
+                friction under the robot (a loop table identified at mu = 0.085..0.165)
+  ss_oracle     the simulator's steady-state slip at the feedforward, mu under the robot
+  replay        instantaneous true slip of the ss_oracle run fed forward (oracles.InstantaneousOracle)
+  irls_patch    the fleet's per-patch IRLS, told the layout (3 x 3 grid of the extent on a field)
+  irls_position the position-aware map, told only the extent (position_learning)
+  irls_global   one wheel-speed model for the whole map (no position at all), for reference
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+for pkg in ("slip_sim", "slip_controller", "slip_estimator", "slip_consensus"):
+    sys.path.insert(0, str(ROOT / "src" / pkg))
+
+import yaml  # noqa: E402
+
+from slip_controller.closed_loop import (SteadyStateSlipTable, per_lap_mean_errors,  # noqa: E402
+                                         simulate_fleet)
+from slip_controller.learning_loop import (PatchFleetLearner, fleet_kwargs, plan_from_config,  # noqa: E402
+                                           simulate_learning_fleet)
+from slip_controller.oracles import (FieldExponentialPredictor, FieldOraclePredictor,  # noqa: E402
+                                     FrictionSlipTable, InstantaneousOracle)
+from slip_controller.predictors import NoCompensation  # noqa: E402
+from slip_sim.friction_field import friction_image, patch_layout  # noqa: E402
+from slip_sim.terrain import TerrainMap  # noqa: E402
+
+MAPS = {"seed": ROOT / "config" / "fleet.yaml", "smooth": ROOT / "config" / "smooth_field.yaml"}
+STRATEGIES = ("none", "exponential", "ss_oracle", "replay", "irls_patch", "irls_position", "irls_global")
+FIELD_MUS = tuple(np.round(np.arange(0.085, 0.1651, 0.01), 4))   # tables for fields
+FIXED_TURN = (4.4, 7.6)   # rad/s: the loop's median left turn (wl, wr), for the slip-map figure
+KEEP = ("t", "x", "y", "theta", "e_xy", "e_theta", "lap", "meas_x", "meas_y", "meas_wheel_l",
+        "meas_wheel_r", "true_beta_l", "true_beta_r", "true_alpha", "pred_beta_l", "pred_beta_r",
+        "pred_alpha", "beta_l", "beta_r", "alpha", "cmd_wheel_l", "cmd_wheel_r")
+EXTRA_STRATEGIES: dict[str, Any] = {}   # name -> callable(ctx) -> learner (part 3 variants)
+
+
+class Context:
+    """Everything one (map, seed) needs, built once."""
+
+    def __init__(self, out: Path, map_name: str, seed: int, laps: float, robots: int) -> None:
+        from slip_controller.fleet_config import load_config
+
+        self.out, self.map_name, self.seed = out, map_name, seed
+        cfg = load_config(MAPS[map_name], {"seed": seed, "laps": laps, "robots": robots})
+        self.plan = plan_from_config(cfg)
+        self.terrain = self.plan.terrain
+        self.is_patch_map = isinstance(self.terrain, TerrainMap)
+        self.layout = self.terrain if self.is_patch_map else patch_layout(self.terrain, 3, 3)
+        self._ss_table = None
+
+    @property
+    def ss_table(self) -> Any:
+        if self._ss_table is None:
+            self._ss_table = (SteadyStateSlipTable(self.terrain.distinct_frictions()) if self.is_patch_map
+                              else FrictionSlipTable(FIELD_MUS))
+        return self._ss_table
+
+    def steady_state(self, wl: np.ndarray, wr: np.ndarray, mu: np.ndarray) -> np.ndarray:
+        """(3, N) steady-state slip at each point's wheel speeds and friction."""
+        if isinstance(self.ss_table, FrictionSlipTable):
+            return self.ss_table.evaluate(wl, wr, mu)
+        out = np.empty((3, wl.size))
+        for m in np.unique(mu):
+            sel = mu == m
+            out[:, sel] = self.ss_table(wl[sel], wr[sel], float(m))
+        return out
+
+    def exponential_table(self) -> Any:
+        from slip_controller.exponential import load_constants, save_constants
+        from slip_controller.identify_exponential import identify, loop_operating_point
+
+        if self.is_patch_map:
+            return load_constants("loop")
+        path = self.out / "exponential_loop_field.yaml"
+        if not path.exists():
+            speed, radii = loop_operating_point(self.plan.trajectory)
+            table, _ = identify(FIELD_MUS, progress=True, speed=speed, radii=radii)
+            save_constants(path, table, {"identification": {"protocol": "loop", "speed": speed,
+                                                            "radii": list(radii)}},
+                           header="loop protocol (identify_exponential) at mu = 0.085..0.165, for fields")
+        return load_constants(path)
+
+
+def _save(path: Path, results: list, meta: dict[str, Any]) -> None:
+    arrays = {f"{k}_{i}": np.asarray(getattr(r, k), dtype=np.float32 if k not in ("t", "lap") else float)
+              for i, r in enumerate(results) for k in KEEP}
+    np.savez_compressed(path.with_suffix(".npz"), **arrays)
+    path.with_suffix(".json").write_text(json.dumps(meta, indent=1))
+
+
+def _load(path: Path) -> tuple[list[dict[str, np.ndarray]], dict[str, Any]]:
+    meta = json.loads(path.with_suffix(".json").read_text())
+    with np.load(path.with_suffix(".npz")) as z:
+        runs = [{k: z[f"{k}_{i}"].astype(float) for k in KEEP} for i in range(meta["robots"])]
+    return runs, meta
+
+
+class _Rec:
+    """A saved run as closed_loop results (what the replay oracle reads)."""
+
+    def __init__(self, d: dict[str, np.ndarray], control_dt: float) -> None:
+        self.__dict__.update(d)
+        self.control_dt = control_dt
+
+
+def _laps(results: list) -> np.ndarray:
+    return np.array([per_lap_mean_errors(r) for r in results])          # (robots, laps, 2)
+
+
+def _r2(pred: np.ndarray, truth: np.ndarray) -> list[float]:
+    out = []
+    for k in range(3):
+        ss = np.sum((truth[k] - truth[k].mean()) ** 2)
+        out.append(float(1.0 - np.sum((truth[k] - pred[k]) ** 2) / ss) if ss > 0 else float("nan"))
+    return out
+
+
+def learner_for(ctx: Context, strategy: str) -> Any:
+    n = int(ctx.plan.config["robots"])
+    if strategy == "irls_patch":
+        return PatchFleetLearner(ctx.layout, n)
+    if strategy == "irls_global":
+        x0, y0, x1, y1 = ctx.layout.x_min, ctx.layout.y_min, ctx.layout.x_max, ctx.layout.y_max
+        return PatchFleetLearner(TerrainMap(x0, y0, x1 - x0, [[1.0]]), n)
+    if strategy == "irls_position":
+        from slip_controller.position_learning import PositionFleetLearner
+        return PositionFleetLearner.for_extent(ctx.layout, n)
+    if strategy in EXTRA_STRATEGIES:
+        return EXTRA_STRATEGIES[strategy](ctx)
+    raise ValueError(f"not a learning strategy: {strategy}")
+
+
+def run_one(ctx: Context, strategy: str, runs_dir: Path) -> dict[str, Any]:
+    path = runs_dir / f"{ctx.map_name}_s{ctx.seed}_{strategy}"
+    if path.with_suffix(".json").exists():
+        return _load(path)[1]
+    plan, kw = ctx.plan, fleet_kwargs(ctx.plan)
+    n = len(kw["phases"])
+    t_wall, t_cpu = time.perf_counter(), time.process_time()
+    meta: dict[str, Any] = {"map": ctx.map_name, "seed": ctx.seed, "strategy": strategy, "robots": n}
+    if strategy in ("none", "exponential", "ss_oracle", "replay"):
+        hooks = None
+        if strategy == "none":
+            preds = [NoCompensation() for _ in range(n)]
+        elif strategy == "exponential":
+            preds = [FieldExponentialPredictor(ctx.terrain, ctx.exponential_table()) for _ in range(n)]
+        elif strategy == "ss_oracle":
+            preds = [FieldOraclePredictor(ctx.terrain, ctx.ss_table) for _ in range(n)]
+        else:
+            run_one(ctx, "ss_oracle", runs_dir)
+            recs, _ = _load(runs_dir / f"{ctx.map_name}_s{ctx.seed}_ss_oracle")
+            hooks = InstantaneousOracle(n, "replay", recorded=[_Rec(r, kw["control_dt"]) for r in recs])
+            preds = hooks.predictors()
+        results = simulate_fleet(plan.trajectory, preds, plan.duration, hooks=hooks, **kw)
+        updates = []
+    else:
+        learner = learner_for(ctx, strategy)
+        run = simulate_learning_fleet(plan, learner, snapshot=lambda lr: lr.scoring_function())
+        results, updates = run.results, run.updates
+        meta["updates"] = [{"step": u.step, "t": u.t, "fit_wall_s": round(u.wall_time, 3),
+                            **{k: v for k, v in u.details.items() if k in ("samples", "kept", "bytes",
+                                                                         "parameters")}}
+                           for u in updates]
+        meta.update(getattr(learner, "describe", lambda: {})())
+        np.savez_compressed(path.parent / (path.name + ".final.npz"), **learner.blob())
+    meta["wall_s"] = round(time.perf_counter() - t_wall, 1)
+    meta["cpu_s"] = round(time.process_time() - t_cpu, 1)
+    laps = _laps(results)
+    meta["laps_per_robot"] = laps.tolist()
+    meta["laps"] = laps.mean(axis=0).tolist()
+    # closed-loop true slip: mean |alpha| per lap (the heading error any position-tracking
+    # controller must keep: its velocity, not its body, follows the path)
+    meta["mean_abs_alpha"] = [float(np.mean([np.abs(r.true_alpha[r.lap == k]).mean() for r in results]))
+                              for k in range(1, laps.shape[1] + 1)]
+    if updates:
+        meta["r2"] = score(ctx, results, updates)
+    _save(path, results, meta)
+    return meta
+
+
+def score(ctx: Context, results: list, updates: list) -> dict[str, Any]:
+    """r^2 of the model in use at each step of laps 3-5, at the step's measured wheel speeds and
+    position, against (a) the true instantaneous slip of that step and (b) the steady-state
+    slip at those wheel speeds and the friction under the robot."""
+    preds, inst, ss_in, mus = [], [], [], []
+    steps = np.array([u.step for u in updates])
+    for r in results:
+        sel = np.flatnonzero((r.lap >= 3) & (r.lap <= 5))
+        which = np.searchsorted(steps, sel, side="left") - 1     # last update strictly before
+        wl, wr, x, y = r.meas_wheel_l, r.meas_wheel_r, r.meas_x, r.meas_y
+        p = np.zeros((3, sel.size))
+        for u in np.unique(which[which >= 0]):
+            m = sel[which == u]
+            p[:, which[which >= 0] == u] = updates[u].learner_state(wl[m], wr[m], x[m], y[m])
+        preds.append(p)
+        inst.append(np.vstack([r.true_beta_l[sel], r.true_beta_r[sel], r.true_alpha[sel]]))
+        mu = np.asarray(ctx.terrain.friction_at(r.x[sel], r.y[sel]), dtype=float)
+        ss_in.append(ctx.steady_state(wl[sel], wr[sel], mu))
+        mus.append(mu)
+    P, I, S = (np.concatenate(a, axis=1) for a in (preds, inst, ss_in))
+    return {"vs_instantaneous": _r2(P, I), "vs_steady_state": _r2(P, S),
+            "steady_state_vs_instantaneous": _r2(S, I), "samples": int(P.shape[1])}
+
+
+# ------------------------------------------------------------------------------ output
+def tables(metas: dict[tuple[str, int, str], dict[str, Any]], maps, seeds, strategies) -> str:
+    lines = []
+    for m in maps:
+        for s in seeds:
+            rows = [(st, metas[(m, s, st)]) for st in strategies if (m, s, st) in metas]
+            if not rows:
+                continue
+            lines += [f"\n### {m} map, seed {s} (mean over robots of the per-lap mean true error)\n",
+                      "| strategy | " + " | ".join(f"lap {k} xy (m)" for k in range(2, 6)) + " | "
+                      + " | ".join(f"lap {k} theta (rad)" for k in range(2, 6)) + " | lap 3-5 xy | lap 3-5 theta | wall (s) |",
+                      "|---" * 12 + "|"]
+            for st, me in rows:
+                L = np.full((5, 2), np.nan)
+                got = np.array(me["laps"])[:5]
+                L[:got.shape[0]] = got
+                lines.append(f"| {st} | " + " | ".join(f"{L[k - 1, 0]:.4f}" for k in range(2, 6)) + " | "
+                             + " | ".join(f"{L[k - 1, 1]:.4f}" for k in range(2, 6))
+                             + f" | {np.mean(L[2:5, 0]):.4f} | {np.mean(L[2:5, 1]):.4f} | {me['wall_s']:.0f} |")
+            alpha = rows[0][1].get("mean_abs_alpha")
+            lines.append("\nmean |true alpha| per lap (lap 2-5), per strategy: "
+                         + "; ".join(f"{st} " + " ".join(f"{a:.4f}" for a in me["mean_abs_alpha"][1:5])
+                                     for st, me in rows if "mean_abs_alpha" in me) if alpha else "")
+            r2rows = [(st, me) for st, me in rows if "r2" in me]
+            if r2rows:
+                lines += ["\n| strategy | r2 vs instantaneous (beta_l, beta_r, alpha) | r2 vs steady state | steady state vs instantaneous |",
+                          "|---|---|---|---|"]
+                for st, me in r2rows:
+                    r = me["r2"]
+                    f = lambda v: ", ".join(f"{x:.3f}" for x in v)  # noqa: E731
+                    lines.append(f"| {st} | {f(r['vs_instantaneous'])} | {f(r['vs_steady_state'])} | "
+                                 f"{f(r['steady_state_vs_instantaneous'])} |")
+    return "\n".join(lines)
+
+
+def figures(out: Path, ctxs: dict[tuple[str, int], Context], metas, maps, seeds) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    for (m, s), ctx in ctxs.items():
+        funcs = {}
+        for st in ("irls_patch", "irls_position"):
+            f = _final_model(ctx, st)
+            if f is not None:
+                funcs[st] = f
+        if not funcs:
+            continue
+        xs, ys, mu = friction_image(ctx.terrain, 91)
+        X, Y = np.meshgrid(xs, ys)
+        wl = np.full(X.size, FIXED_TURN[0])
+        wr = np.full(X.size, FIXED_TURN[1])
+        truth = ctx.steady_state(wl, wr, np.asarray(ctx.terrain.friction_at(X.ravel(), Y.ravel())))
+        ncol = 2 + len(funcs)
+        fig, axes = plt.subplots(3, ncol, figsize=(3.6 * ncol, 10), squeeze=False)
+        ref = ctx.plan.trajectory.path_points(400)
+        ext = (xs[0], xs[-1], ys[0], ys[-1])
+        for row, (k, name) in enumerate(((2, "alpha (rad)"), (0, "beta_l (m/s)"), (1, "beta_r (m/s)"))):
+            ax = axes[row, 0]
+            im = ax.imshow(mu, origin="lower", extent=ext, cmap="viridis")
+            fig.colorbar(im, ax=ax, shrink=0.8)
+            ax.set_title("true friction mu")
+            panels = [("steady state at true mu", truth[k].reshape(X.shape))]
+            panels += [(st, f(wl, wr, X.ravel(), Y.ravel())[k].reshape(X.shape)) for st, f in funcs.items()]
+            lo = min(np.min(p) for _, p in panels)
+            hi = max(np.max(p) for _, p in panels)
+            for j, (title, img) in enumerate(panels):
+                ax = axes[row, 1 + j]
+                im = ax.imshow(img, origin="lower", extent=ext, cmap="coolwarm", vmin=lo, vmax=hi)
+                fig.colorbar(im, ax=ax, shrink=0.8)
+                ax.set_title(f"{name}\n{title}", fontsize=9)
+            for ax in axes[row]:
+                ax.plot(ref[:, 0], ref[:, 1], "k-", lw=0.6, alpha=0.6)
+        fig.suptitle(f"{m} map, seed {s}: slip at wheel speeds {FIXED_TURN} rad/s (left turn) "
+                     f"as a map over x, y; final models")
+        fig.tight_layout()
+        fig.savefig(out / f"slip_map_{m}_s{s}.png", dpi=90)
+        plt.close(fig)
+    # per-lap errors
+    for m in maps:
+        fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+        for (mm, s, st), me in sorted(metas.items()):
+            if mm != m:
+                continue
+            L = np.array(me["laps"])
+            ls = "-" if s == seeds[0] else "--"
+            axes[0].plot(range(1, L.shape[0] + 1), L[:, 0], ls, marker="o", label=f"{st} s{s}")
+            axes[1].plot(range(1, L.shape[0] + 1), L[:, 1], ls, marker="o", label=f"{st} s{s}")
+        axes[0].set_ylabel("mean xy error (m)")
+        axes[1].set_ylabel("mean heading error (rad)")
+        for ax in axes:
+            ax.set_xlabel("lap")
+            ax.set_yscale("log")
+        axes[1].legend(fontsize=7, ncol=2)
+        fig.suptitle(f"{m} map")
+        fig.tight_layout()
+        fig.savefig(out / f"laps_{m}.png", dpi=90)
+        plt.close(fig)
+
+
+def _final_model(ctx: Context, strategy: str) -> Any:
+    """The final global model of a cached learning run, rebuilt by refitting (deterministic)."""
+    path = ctx.out / "runs" / f"{ctx.map_name}_s{ctx.seed}_{strategy}.final.npz"
+    if not path.exists():
+        return None
+    with np.load(path, allow_pickle=False) as z:
+        blob = {k: z[k] for k in z.files}
+    return rebuild_model(ctx, strategy, blob)
+
+
+def rebuild_model(ctx: Context, strategy: str, blob: dict[str, np.ndarray]) -> Any:
+    if strategy == "irls_patch":
+        from slip_estimator.features import FeatureMap
+        fm = FeatureMap.full(3)
+        thetas, valid = blob["theta"], blob["valid"]
+        layout = ctx.layout
+
+        def f(wl, wr, x, y):
+            out = np.zeros((3, np.size(wl)))
+            patch = np.asarray(layout.patch_index(x, y))
+            for p in range(layout.num_patches):
+                sel = (patch == p)
+                if valid[p] and np.any(sel):
+                    rng = blob["input_range"][p]
+                    X = fm.transform(np.clip(wl[sel], *rng[0]), np.clip(wr[sel], *rng[1]))
+                    out[:, sel] = np.clip(X @ thetas[p].T, -1, 1).T
+            return out
+        return f
+    from slip_controller.position_learning import model_from_blob
+    return model_from_blob(blob)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("out", type=Path)
+    ap.add_argument("--maps", nargs="+", default=["seed", "smooth"], choices=sorted(MAPS))
+    ap.add_argument("--seeds", nargs="+", type=int, default=[13, 7])
+    ap.add_argument("--strategies", nargs="+", default=list(STRATEGIES[:6]))
+    ap.add_argument("--laps", type=float, default=5.0)
+    ap.add_argument("--robots", type=int, default=5)
+    ap.add_argument("--tables-only", action="store_true", help="use cached runs only")
+    args = ap.parse_args(argv)
+    out = args.out
+    (out / "runs").mkdir(parents=True, exist_ok=True)
+    metas, ctxs = {}, {}
+    for m in args.maps:
+        for s in args.seeds:
+            ctx = Context(out, m, s, args.laps, args.robots)
+            ctxs[(m, s)] = ctx
+            for st in args.strategies:
+                path = out / "runs" / f"{m}_s{s}_{st}.json"
+                if args.tables_only and not path.exists():
+                    continue
+                t0 = time.perf_counter()
+                me = run_one(ctx, st, out / "runs")
+                metas[(m, s, st)] = me
+                L = np.array(me["laps"])
+                print(f"{m} s{s} {st:14s} lap 2-5 xy " + " ".join(f"{v:.4f}" for v in L[1:5, 0])
+                      + "  theta " + " ".join(f"{v:.4f}" for v in L[1:5, 1])
+                      + f"  ({me['wall_s']:.0f} s wall, {me['cpu_s']:.0f} s cpu; "
+                        f"{time.perf_counter() - t0:.0f} s now)", flush=True)
+    text = tables(metas, args.maps, args.seeds, args.strategies)
+    (out / "tables.md").write_text(text + "\n")
+    print(text)
+    figures(out, ctxs, metas, args.maps, args.seeds)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
