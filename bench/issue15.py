@@ -111,13 +111,13 @@ class Context:
 def _save(path: Path, results: list, meta: dict[str, Any]) -> None:
     arrays = {f"{k}_{i}": np.asarray(getattr(r, k), dtype=np.float32 if k not in ("t", "lap") else float)
               for i, r in enumerate(results) for k in KEEP}
-    np.savez_compressed(path.with_suffix(".npz"), **arrays)
-    path.with_suffix(".json").write_text(json.dumps(meta, indent=1))
+    np.savez_compressed(f"{path}.npz", **arrays)
+    Path(f"{path}.json").write_text(json.dumps(meta, indent=1))
 
 
 def _load(path: Path) -> tuple[list[dict[str, np.ndarray]], dict[str, Any]]:
-    meta = json.loads(path.with_suffix(".json").read_text())
-    with np.load(path.with_suffix(".npz")) as z:
+    meta = json.loads(Path(f"{path}.json").read_text())   # not with_suffix: names hold dots
+    with np.load(f"{path}.npz") as z:
         runs = [{k: z[f"{k}_{i}"].astype(float) for k in KEEP} for i in range(meta["robots"])]
     return runs, meta
 
@@ -149,9 +149,15 @@ def learner_for(ctx: Context, strategy: str) -> Any:
     if strategy == "irls_global":
         x0, y0, x1, y1 = ctx.layout.x_min, ctx.layout.y_min, ctx.layout.x_max, ctx.layout.y_max
         return PatchFleetLearner(TerrainMap(x0, y0, x1 - x0, [[1.0]]), n)
-    if strategy == "irls_position":
-        from slip_controller.position_learning import PositionFleetLearner
-        return PositionFleetLearner.for_extent(ctx.layout, n)
+    if strategy == "irls_position" or strategy.startswith("irls_position:"):
+        # irls_position:nx=6,ny=6,degree=1,smoothing=0.1 overrides position_learning.DEFAULT_SPATIAL
+        from slip_controller.position_learning import PositionFleetLearner, default_features
+        over = {}
+        for item in filter(None, strategy.partition(":")[2].split(",")):
+            k, v = item.split("=")
+            over[k] = v if k == "modulated" else (float(v) if k in ("smoothing", "ridge") else int(v))
+        extent = (ctx.layout.x_min, ctx.layout.y_min, ctx.layout.x_max, ctx.layout.y_max)
+        return PositionFleetLearner.for_extent(ctx.layout, n, features=default_features(extent, **over))
     if strategy in EXTRA_STRATEGIES:
         return EXTRA_STRATEGIES[strategy](ctx)
     raise ValueError(f"not a learning strategy: {strategy}")
@@ -159,7 +165,7 @@ def learner_for(ctx: Context, strategy: str) -> Any:
 
 def run_one(ctx: Context, strategy: str, runs_dir: Path) -> dict[str, Any]:
     path = runs_dir / f"{ctx.map_name}_s{ctx.seed}_{strategy}"
-    if path.with_suffix(".json").exists():
+    if Path(f"{path}.json").exists():
         return _load(path)[1]
     plan, kw = ctx.plan, fleet_kwargs(ctx.plan)
     n = len(kw["phases"])
@@ -181,8 +187,18 @@ def run_one(ctx: Context, strategy: str, runs_dir: Path) -> dict[str, Any]:
         results = simulate_fleet(plan.trajectory, preds, plan.duration, hooks=hooks, **kw)
         updates = []
     else:
-        learner = learner_for(ctx, strategy)
-        run = simulate_learning_fleet(plan, learner, snapshot=lambda lr: lr.scoring_function())
+        base, *mods = strategy.split("+")     # part 3 variants: <learner>+comp, <learner>+ff
+        learner = learner_for(ctx, base)
+        wrap = None
+        if "comp" in mods:
+            from slip_controller.slip_variants import CompensatedInputPredictor
+            from slip_sim.vehicle import VehicleParams
+            r = (kw.get("params") or VehicleParams()).sprocket_radius
+            wrap = lambda p: CompensatedInputPredictor(p, r, 2)  # noqa: E731
+        inputs = "feedforward" if "ff" in mods else "measured"
+        meta["inputs"] = inputs
+        run = simulate_learning_fleet(plan, learner, snapshot=lambda lr: lr.scoring_function(),
+                                      inputs=inputs, wrap=wrap)
         results, updates = run.results, run.updates
         meta["updates"] = [{"step": u.step, "t": u.t, "fit_wall_s": round(u.wall_time, 3),
                             **{k: v for k, v in u.details.items() if k in ("samples", "kept", "bytes",
@@ -200,13 +216,14 @@ def run_one(ctx: Context, strategy: str, runs_dir: Path) -> dict[str, Any]:
     meta["mean_abs_alpha"] = [float(np.mean([np.abs(r.true_alpha[r.lap == k]).mean() for r in results]))
                               for k in range(1, laps.shape[1] + 1)]
     if updates:
-        meta["r2"] = score(ctx, results, updates)
+        meta["r2"] = score(ctx, results, updates, meta.get("inputs", "measured"))
     _save(path, results, meta)
     return meta
 
 
-def score(ctx: Context, results: list, updates: list) -> dict[str, Any]:
-    """r^2 of the model in use at each step of laps 3-5, at the step's measured wheel speeds and
+def score(ctx: Context, results: list, updates: list, inputs: str = "measured") -> dict[str, Any]:
+    """r^2 of the model in use at each step of laps 3-5, at the step's inputs as the model was
+    trained on them (measured wheel speeds, or the feedforward ones for +ff) and the measured
     position, against (a) the true instantaneous slip of that step and (b) the steady-state
     slip at those wheel speeds and the friction under the robot."""
     preds, inst, ss_in, mus = [], [], [], []
@@ -215,6 +232,8 @@ def score(ctx: Context, results: list, updates: list) -> dict[str, Any]:
         sel = np.flatnonzero((r.lap >= 3) & (r.lap <= 5))
         which = np.searchsorted(steps, sel, side="left") - 1     # last update strictly before
         wl, wr, x, y = r.meas_wheel_l, r.meas_wheel_r, r.meas_x, r.meas_y
+        if inputs == "feedforward":
+            wl, wr = r.ff_wheel_l, r.ff_wheel_r
         p = np.zeros((3, sel.size))
         for u in np.unique(which[which >= 0]):
             m = sel[which == u]

@@ -266,7 +266,12 @@ class OnlineLearningFleet:
     """closed_loop hooks: file each step's slip samples, fit and swap at the update steps."""
 
     def __init__(self, learner: Any, n_robots: int, update_steps: Sequence[int], *,
-                 track_spacing: float, sprocket_radius: float, snapshot: Any = None) -> None:
+                 track_spacing: float, sprocket_radius: float, snapshot: Any = None,
+                 inputs: str = "measured", wrap: Any = None) -> None:
+        if inputs not in ("measured", "feedforward"):
+            raise ValueError(f"inputs must be 'measured' or 'feedforward', got {inputs!r}")
+        self.inputs, self.wrap = inputs, wrap
+        self._ff: list[tuple[float, float]] = []
         self.learner = learner
         self.n = int(n_robots)
         self.update_steps = set(int(k) for k in update_steps)
@@ -280,16 +285,28 @@ class OnlineLearningFleet:
     def predictors(self) -> list[_Swappable]:
         return self.views
 
+    def before_control(self, k: int, t: float, batch: Any, measurements: Sequence[Any],
+                       references: Sequence[Any]) -> None:
+        if self.inputs == "feedforward":   # the reference's wheel speeds at this step
+            self._ff = [((ref.v - 0.5 * self.B * ref.omega) / self.r, (ref.v + 0.5 * self.B * ref.omega) / self.r)
+                        for ref in references]
+
     def after_control(self, k: int, t: float, measurements: Sequence[Any], cmd_l: np.ndarray,
                       cmd_r: np.ndarray) -> None:
         for i, m in enumerate(measurements):
-            self._pending[i].append((t, m.x, m.y, m.wheel_l, m.wheel_r, m.vx, m.vy, m.yaw, m.yaw_rate))
+            # the slip is always the measured one (eq. 11-16 on the encoders); the model inputs
+            # are the encoders, or the feedforward (in the last two columns)
+            ffl, ffr = self._ff[i] if self.inputs == "feedforward" else (m.wheel_l, m.wheel_r)
+            self._pending[i].append((t, m.x, m.y, m.wheel_l, m.wheel_r, m.vx, m.vy, m.yaw, m.yaw_rate,
+                                     ffl, ffr))
         if k in self.update_steps:
             self._flush()
             t0 = time.perf_counter()
             predictor, details = self.learner.update()
             wall = time.perf_counter() - t0
             if predictor is not None:
+                if self.wrap is not None:
+                    predictor = self.wrap(predictor)
                 for v in self.views:
                     v.inner = predictor
             state = self.snapshot(self.learner) if self.snapshot is not None else None
@@ -303,14 +320,14 @@ class OnlineLearningFleet:
         for i in range(self.n):
             if not self._pending[i]:
                 continue
-            t, x, y, wl, wr, vx, vy, yaw, om = np.array(self._pending[i]).T
+            t, x, y, wl, wr, vx, vy, yaw, om, ffl, ffr = np.array(self._pending[i]).T
             self._pending[i] = []
             if np.all(np.isfinite([wl, wr, vx, vy, yaw, om])):
                 bl, br, al = slip_from_measurements(wl, wr, vx, vy, yaw, om, self.B, self.r)
             else:   # the estimator marks a non-finite sample (here: all of the batch) non_finite
                 bl = br = al = np.full(t.shape, np.nan)
             self.accepted += int(np.count_nonzero(
-                self.learner.add_samples(i, t, x, y, wl, wr, bl, br, al)))
+                self.learner.add_samples(i, t, x, y, ffl, ffr, bl, br, al)))
 
 
 @dataclass
@@ -322,12 +339,17 @@ class LearningRun:
 
 def simulate_learning_fleet(plan: Any, learner: Any, *, duration: Optional[float] = None,
                             schedule: Optional[UpdateSchedule] = None, snapshot: Any = None,
+                            inputs: str = "measured", wrap: Any = None,
                             **overrides: Any) -> LearningRun:
     """Run the plan's fleet with online learning by ``learner`` (module docstring).
 
     duration: default the plan's; schedule: default the plan's estimator schedule; snapshot:
     optional callable(learner) stored with every update (e.g. the models, for scoring);
-    overrides: simulate_fleet keyword arguments replacing those of ``fleet_kwargs(plan)``.
+    inputs: the wheel speeds a sample is filed under, "measured" (encoders, as the estimator
+    node) or "feedforward" (the reference's, slip_variants docstring); wrap: optional
+    callable(predictor) -> predictor applied to every new global model (e.g.
+    slip_variants.CompensatedInputPredictor); overrides: simulate_fleet keyword arguments
+    replacing those of ``fleet_kwargs(plan)``.
     """
     from slip_sim.vehicle import VehicleParams
 
@@ -338,7 +360,8 @@ def simulate_learning_fleet(plan: Any, learner: Any, *, duration: Optional[float
     n_steps = int(round(duration / kw["control_dt"]))
     n = len(kw["phases"])
     hooks = OnlineLearningFleet(learner, n, schedule.steps(n_steps), track_spacing=params.track_spacing,
-                                sprocket_radius=params.sprocket_radius, snapshot=snapshot)
+                                sprocket_radius=params.sprocket_radius, snapshot=snapshot,
+                                inputs=inputs, wrap=wrap)
     t0 = time.perf_counter()
     results = simulate_fleet(plan.trajectory, hooks.predictors(), duration, hooks=hooks, **kw)
     return LearningRun(results, hooks.updates, time.perf_counter() - t0)
