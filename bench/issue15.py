@@ -156,6 +156,7 @@ def learner_for(ctx: Context, strategy: str) -> Any:
         for item in filter(None, strategy.partition(":")[2].split(",")):
             k, v = item.split("=")
             over[k] = v if k == "modulated" else (float(v) if k in ("smoothing", "ridge") else int(v))
+            # e.g. wheel_degree=4: the seed's second limitation, non-linear slip at the range's edges
         extent = (ctx.layout.x_min, ctx.layout.y_min, ctx.layout.x_max, ctx.layout.y_max)
         return PositionFleetLearner.for_extent(ctx.layout, n, features=default_features(extent, **over))
     if strategy in EXTRA_STRATEGIES:
@@ -171,14 +172,19 @@ def run_one(ctx: Context, strategy: str, runs_dir: Path) -> dict[str, Any]:
     n = len(kw["phases"])
     t_wall, t_cpu = time.perf_counter(), time.process_time()
     meta: dict[str, Any] = {"map": ctx.map_name, "seed": ctx.seed, "strategy": strategy, "robots": n}
-    if strategy in ("none", "exponential", "ss_oracle", "replay"):
+    base, *mods = strategy.split("+")
+    if base in ("none", "exponential", "ss_oracle", "replay"):
         hooks = None
-        if strategy == "none":
+        if base == "none":
             preds = [NoCompensation() for _ in range(n)]
-        elif strategy == "exponential":
+        elif base == "exponential":
             preds = [FieldExponentialPredictor(ctx.terrain, ctx.exponential_table()) for _ in range(n)]
-        elif strategy == "ss_oracle":
+        elif base == "ss_oracle":
             preds = [FieldOraclePredictor(ctx.terrain, ctx.ss_table) for _ in range(n)]
+            if "comp" in mods:   # the steady state where the compensated wheels will turn
+                from slip_controller.slip_variants import CompensatedInputPredictor
+                from slip_sim.vehicle import VehicleParams
+                preds = [CompensatedInputPredictor(p, VehicleParams().sprocket_radius, 2) for p in preds]
         else:
             run_one(ctx, "ss_oracle", runs_dir)
             recs, _ = _load(runs_dir / f"{ctx.map_name}_s{ctx.seed}_ss_oracle")
@@ -187,7 +193,7 @@ def run_one(ctx: Context, strategy: str, runs_dir: Path) -> dict[str, Any]:
         results = simulate_fleet(plan.trajectory, preds, plan.duration, hooks=hooks, **kw)
         updates = []
     else:
-        base, *mods = strategy.split("+")     # part 3 variants: <learner>+comp, <learner>+ff
+        # part 3 variants: <learner>+comp, <learner>+ff
         learner = learner_for(ctx, base)
         wrap = None
         if "comp" in mods:
@@ -248,6 +254,32 @@ def score(ctx: Context, results: list, updates: list, inputs: str = "measured") 
             "steady_state_vs_instantaneous": _r2(S, I), "samples": int(P.shape[1])}
 
 
+def _smooth(a: np.ndarray, n: int) -> np.ndarray:
+    """Centred moving average over n samples (edges use the samples there are)."""
+    k = np.ones(n)
+    return np.convolve(a, k, "same") / np.convolve(np.ones_like(a), k, "same")
+
+
+def compensation_r2(runs: list[dict[str, np.ndarray]], window: int = 25) -> dict[str, list[float]]:
+    """r^2 over laps 3-5 of the slip the controller compensated (its prediction at step k) against
+    the true slip that followed (beta of the state k + 1, the one command k produced; alpha at k),
+    raw and both smoothed by a centred ``window``-step mean (0.5 s at 0.02 s): the quasi-static
+    part a wheel-speed model can represent, without the jitter the feedback adds to the noise."""
+    raw_p, raw_t, sm_p, sm_t = [], [], [], []
+    for r in runs:
+        sel = np.flatnonzero((r["lap"] >= 3) & (r["lap"] <= 5))
+        sel = sel[sel < r["t"].size - 1]
+        pred = np.stack([r["pred_beta_l"], r["pred_beta_r"], r["pred_alpha"]])
+        true = np.stack([np.r_[r["true_beta_l"][1:], r["true_beta_l"][-1]],
+                         np.r_[r["true_beta_r"][1:], r["true_beta_r"][-1]], r["true_alpha"]])
+        raw_p.append(pred[:, sel])
+        raw_t.append(true[:, sel])
+        sm_p.append(np.stack([_smooth(v, window) for v in pred])[:, sel])
+        sm_t.append(np.stack([_smooth(v, window) for v in true])[:, sel])
+    cat = lambda a: np.concatenate(a, axis=1)  # noqa: E731
+    return {"raw": _r2(cat(raw_p), cat(raw_t)), "smoothed": _r2(cat(sm_p), cat(sm_t))}
+
+
 # ------------------------------------------------------------------------------ output
 def tables(metas: dict[tuple[str, int, str], dict[str, Any]], maps, seeds, strategies) -> str:
     lines = []
@@ -271,6 +303,13 @@ def tables(metas: dict[tuple[str, int, str], dict[str, Any]], maps, seeds, strat
             lines.append("\nmean |true alpha| per lap (lap 2-5), per strategy: "
                          + "; ".join(f"{st} " + " ".join(f"{a:.4f}" for a in me["mean_abs_alpha"][1:5])
                                      for st, me in rows if "mean_abs_alpha" in me) if alpha else "")
+            f3 = lambda v: ", ".join(f"{x:.3f}" for x in v)  # noqa: E731
+            lines += ["\n| strategy | r2 of the compensated slip vs the slip that followed (bl, br, alpha) | "
+                      "same, 0.5 s means |", "|---|---|---|"]
+            for st, me in rows:
+                c = me.get("compensation_r2")
+                if c:
+                    lines.append(f"| {st} | {f3(c['raw'])} | {f3(c['smoothed'])} |")
             r2rows = [(st, me) for st, me in rows if "r2" in me]
             if r2rows:
                 lines += ["\n| strategy | r2 vs instantaneous (beta_l, beta_r, alpha) | r2 vs steady state | steady state vs instantaneous |",
@@ -409,6 +448,10 @@ def main(argv: list[str] | None = None) -> int:
                       + "  theta " + " ".join(f"{v:.4f}" for v in L[1:5, 1])
                       + f"  ({me['wall_s']:.0f} s wall, {me['cpu_s']:.0f} s cpu; "
                         f"{time.perf_counter() - t0:.0f} s now)", flush=True)
+    for key, me in metas.items():
+        if "compensation_r2" not in me:
+            m, s, st = key
+            me["compensation_r2"] = compensation_r2(_load(out / "runs" / f"{m}_s{s}_{st}")[0])
     text = tables(metas, args.maps, args.seeds, args.strategies)
     (out / "tables.md").write_text(text + "\n")
     print(text)

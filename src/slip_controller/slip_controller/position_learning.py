@@ -26,18 +26,22 @@ __all__ = ["PositionAwarePredictor", "PositionFleetLearner", "model_from_blob",
            "DEFAULT_SPATIAL", "default_features"]
 
 # the spatial basis chosen for issue 15 (bench/issue15_basis.py: held-out r^2, bytes)
-DEFAULT_SPATIAL = {"nx": 4, "ny": 4, "degree": 3, "modulated": "linear", "smoothing": 1.0, "ridge": 1e-6}
+DEFAULT_SPATIAL = {"nx": 6, "ny": 6, "degree": 1, "modulated": "linear", "smoothing": 1.0, "ridge": 1e-6,
+                   "wheel_degree": 3}
 
 
 def default_features(extent: tuple[float, float, float, float], **overrides: Any) -> Any:
-    """The PositionFeatureMap of DEFAULT_SPATIAL (full cubic in the wheel speeds) over ``extent``."""
+    """The PositionFeatureMap of DEFAULT_SPATIAL (full polynomial of ``wheel_degree`` in the wheel
+    speeds, default the cubic) over ``extent``; ``modulated`` names a set of position_map.
+    MODULATION_SETS or lists indices of the wheel terms."""
     from slip_estimator.features import FeatureMap
     from slip_estimator.position_map import MODULATION_SETS, PositionFeatureMap, SpatialBasis
 
     o = {**DEFAULT_SPATIAL, **overrides}
     mod = o["modulated"]
     mod = MODULATION_SETS[mod] if isinstance(mod, str) else tuple(mod)
-    return PositionFeatureMap(FeatureMap.full(3), SpatialBasis(tuple(extent), o["nx"], o["ny"], o["degree"]),
+    return PositionFeatureMap(FeatureMap.full(int(o["wheel_degree"])),
+                              SpatialBasis(tuple(extent), o["nx"], o["ny"], o["degree"]),
                               mod, float(o["smoothing"]), float(o["ridge"]))
 
 
@@ -52,11 +56,8 @@ class PositionAwarePredictor:
                 v_dot: float = 0.0, omega_dot: float = 0.0) -> SlipPrediction:
         _check_finite(wheel_l_ff=wheel_l_ff, wheel_r_ff=wheel_r_ff, x=x, y=y,
                       wheel_l_rate=wheel_l_rate, wheel_r_rate=wheel_r_rate)
-        out = self.model.predict(wheel_l_ff, wheel_r_ff, x, y)[:, 0]
-        rate = 0.0
-        if wheel_l_rate != 0.0 or wheel_r_rate != 0.0:
-            rate = float(self.model.alpha_rate(wheel_l_ff, wheel_r_ff, x, y, wheel_l_rate, wheel_r_rate)[0])
-        return SlipPrediction(float(out[0]), float(out[1]), float(out[2]), rate)
+        out, rate = self.model.predict_with_rate(wheel_l_ff, wheel_r_ff, x, y, wheel_l_rate, wheel_r_rate)
+        return SlipPrediction(float(out[0]), float(out[1]), float(out[2]), float(rate))
 
 
 def model_from_blob(blob: dict[str, np.ndarray]) -> Any:

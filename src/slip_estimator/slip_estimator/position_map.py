@@ -92,6 +92,15 @@ class SpatialBasis:
 
     def _axis(self, v: np.ndarray, lo: float, hi: float, n: int) -> np.ndarray:
         v = np.clip(v, lo, hi)
+        if self.degree == 1:   # hats: the same values as the design matrix, without scipy's overhead
+            g = (v - lo) / ((hi - lo) / n)
+            i0 = np.clip(np.floor(g), 0, n - 1).astype(np.intp)
+            f = g - i0
+            out = np.zeros((v.size, n + 1))
+            rows = np.arange(v.size)
+            out[rows, i0] = 1.0 - f
+            out[rows, i0 + 1] = f
+            return out
         return BSpline.design_matrix(v, self._knots(lo, hi, n), self.degree).toarray()
 
     def transform(self, xs: Any, ys: Any) -> np.ndarray:
@@ -167,6 +176,15 @@ class PositionFeatureMap:
         S = self.spatial.transform(xs, ys)
         if S.shape[0] != W.shape[0]:
             raise ValueError("wheel speeds and positions differ in length")
+        mod = (W[:, list(self.modulated), None] * S[:, None, :]).reshape(W.shape[0], -1)
+        return np.hstack([W[:, list(self.global_terms)], mod])
+
+    def assemble(self, W: np.ndarray, S: np.ndarray) -> np.ndarray:
+        """Feature rows from wheel-feature rows W (N, p) (or their gradients) and basis rows S
+        (N, m) or one row (1, m) shared by all N (one position, several wheel speeds)."""
+        if not self.modulated:
+            return W
+        S = np.broadcast_to(S, (W.shape[0], S.shape[1]))
         mod = (W[:, list(self.modulated), None] * S[:, None, :]).reshape(W.shape[0], -1)
         return np.hstack([W[:, list(self.global_terms)], mod])
 
@@ -291,6 +309,25 @@ class PositionSlipModel:
         rate = (gl @ th) * np.ravel(dwl_dt) * in_l + (gr @ th) * np.ravel(dwr_dt) * in_r
         alpha = self.features.transform(cl, cr, x, y) @ th
         return np.where(np.abs(alpha) > self.output_limit, 0.0, rate)
+
+    def predict_with_rate(self, wheel_l: float, wheel_r: float, x: float, y: float, dwl_dt: float,
+                          dwr_dt: float) -> tuple[np.ndarray, float]:
+        """predict and alpha_rate at one point with the basis evaluated once (the controller's
+        call, 50 times a second): ((3,) slips, d alpha / dt)."""
+        _, cl, cr, _, _, in_l, in_r = self._inputs(wheel_l, wheel_r, x, y)
+        S = self.features.spatial.transform([float(x)], [float(y)])
+        wheel = self.features.wheel
+        X = self.features.assemble(wheel.transform(cl, cr), S)
+        out = np.clip(X @ self.theta.T, -self.output_limit, self.output_limit)[0]
+        rate = 0.0
+        if dwl_dt != 0.0 or dwr_dt != 0.0:
+            gl, gr = wheel.gradient(cl, cr)
+            th = self.theta[2]
+            alpha = float(X[0] @ th)
+            if abs(alpha) <= self.output_limit:
+                rate = float((self.features.assemble(gl, S)[0] @ th) * dwl_dt * in_l[0]
+                             + (self.features.assemble(gr, S)[0] @ th) * dwr_dt * in_r[0])
+        return out, rate
 
     def to_dict(self) -> dict[str, Any]:
         return {"theta": self.theta.tolist(), "features": self.features.to_dict(),

@@ -23,6 +23,12 @@ def test_basis_partition_of_unity_hats_and_clamping():
         assert B.shape == (300, (3 + degree) * (4 + degree))
         np.testing.assert_allclose(B.sum(axis=1), 1.0, atol=1e-12)
         assert np.all(B >= -1e-15)
+    # the hat fast path is scipy's degree-1 design matrix
+    from scipy.interpolate import BSpline
+    h1 = SpatialBasis(EXTENT, 6, 6, 1)
+    np.testing.assert_allclose(h1._axis(xs, -4.5, 4.5, 6),
+                               BSpline.design_matrix(np.clip(xs, -4.5, 4.5), h1._knots(-4.5, 4.5, 6), 1).toarray(),
+                               atol=1e-14)
     hats = SpatialBasis(EXTENT, 3, 3, 1)          # nodes every 3 m, 4 x 4 functions
     B = hats.transform([-4.5, -1.5, 0.0, 4.5], [-4.5, -4.5, 1.5, 4.5])
     assert B[0, 0] == pytest.approx(1.0) and B[1, 1] == pytest.approx(1.0)   # x fastest
@@ -175,6 +181,10 @@ def test_model_clipping_rates_and_round_trip():
     fd = (model.predict(5 + 2 * h, 6 - h, 1, 1)[2] - model.predict(5 - 2 * h, 6 + h, 1, 1)[2]) / (2 * h)
     assert rate[0] == pytest.approx(fd[0], rel=1e-5)
     assert model.alpha_rate(12.0, 6.0, 1.0, 1.0, 2.0, 0.0)[0] == 0.0   # clipped input: no rate
+    for args in ((5.0, 6.0, 1.0, 1.0, 2.0, -1.0), (12.0, 6.0, -3.0, 9.0, 2.0, 0.5), (4.0, 4.0, 0.0, 0.0, 0.0, 0.0)):
+        out, r = model.predict_with_rate(*args)
+        np.testing.assert_allclose(out, model.predict(*args[:4])[:, 0], rtol=1e-13, atol=1e-16)
+        assert r == pytest.approx(float(model.alpha_rate(*args)[0]), rel=1e-12, abs=1e-16)
     again = PositionSlipModel.from_dict(json.loads(json.dumps(model.to_dict())))
     np.testing.assert_array_equal(again.predict(4, 7, -1, 2), model.predict(4, 7, -1, 2))
     with pytest.raises(ValueError, match="theta"):
