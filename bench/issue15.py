@@ -344,6 +344,9 @@ def figures(out: Path, ctxs: dict[tuple[str, int], Context], metas, maps, seeds)
         fig, axes = plt.subplots(3, ncol, figsize=(3.6 * ncol, 10), squeeze=False)
         ref = ctx.plan.trajectory.path_points(400)
         ext = (xs[0], xs[-1], ys[0], ys[-1])
+        # models are only informed near the loop: grey out what is more than 1 m from it
+        far = (np.min(np.hypot(X.ravel()[:, None] - ref[None, :, 0], Y.ravel()[:, None] - ref[None, :, 1]),
+                      axis=1) > 1.0).reshape(X.shape)
         for row, (k, name) in enumerate(((2, "alpha (rad)"), (0, "beta_l (m/s)"), (1, "beta_r (m/s)"))):
             ax = axes[row, 0]
             im = ax.imshow(mu, origin="lower", extent=ext, cmap="viridis")
@@ -351,6 +354,7 @@ def figures(out: Path, ctxs: dict[tuple[str, int], Context], metas, maps, seeds)
             ax.set_title("true friction mu")
             panels = [("steady state at true mu", truth[k].reshape(X.shape))]
             panels += [(st, f(wl, wr, X.ravel(), Y.ravel())[k].reshape(X.shape)) for st, f in funcs.items()]
+            panels = [(t, np.ma.masked_where(far, img)) for t, img in panels]
             lo = min(np.min(p) for _, p in panels)
             hi = max(np.max(p) for _, p in panels)
             for j, (title, img) in enumerate(panels):
@@ -361,9 +365,35 @@ def figures(out: Path, ctxs: dict[tuple[str, int], Context], metas, maps, seeds)
             for ax in axes[row]:
                 ax.plot(ref[:, 0], ref[:, 1], "k-", lw=0.6, alpha=0.6)
         fig.suptitle(f"{m} map, seed {s}: slip at wheel speeds {FIXED_TURN} rad/s (left turn) "
-                     f"as a map over x, y; final models")
+                     f"as a map over x, y; final models (grey: more than 1 m from the loop)")
         fig.tight_layout()
         fig.savefig(out / f"slip_map_{m}_s{s}.png", dpi=90)
+        plt.close(fig)
+        # the same along the loop, against the friction under it
+        tr = ctx.plan.trajectory
+        tt = np.linspace(0.0, tr.lap_time, 500, endpoint=False)
+        pts = tr.path_points(tt.size)[:, :2]       # the same spline times as tt
+        arc = tr.arc_position(tt)
+        mu_l = np.asarray(ctx.terrain.friction_at(pts[:, 0], pts[:, 1]), dtype=float)
+        w1, w2 = np.full(tt.size, FIXED_TURN[0]), np.full(tt.size, FIXED_TURN[1])
+        ss_l = ctx.steady_state(w1, w2, mu_l)
+        fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
+        for row, (k, name) in enumerate(((2, "alpha (rad)"), (0, "beta_l (m/s)"), (1, "beta_r (m/s)"))):
+            ax = axes[row]
+            ax.plot(arc, ss_l[k], "k-", lw=2, label="steady state at the true mu")
+            for st, f in funcs.items():
+                v = f(w1, w2, pts[:, 0], pts[:, 1])[k]
+                c = np.corrcoef(v, ss_l[k])[0, 1]
+                ax.plot(arc, v, label=f"{st} (corr with steady state {c:.2f})")
+            ax.set_ylabel(name)
+            ax.legend(fontsize=7, loc="upper left")
+            ax2 = ax.twinx()
+            ax2.plot(arc, mu_l, color="tab:green", lw=0.8, alpha=0.5)
+            ax2.set_ylabel("mu", color="tab:green")
+        axes[-1].set_xlabel("arc length along the loop (m)")
+        fig.suptitle(f"{m} map, seed {s}: slip at {FIXED_TURN} rad/s along the loop (green: true mu)")
+        fig.tight_layout()
+        fig.savefig(out / f"slip_along_loop_{m}_s{s}.png", dpi=90)
         plt.close(fig)
     # per-lap errors
     for m in maps:

@@ -288,8 +288,8 @@ class OnlineLearningFleet:
     def before_control(self, k: int, t: float, batch: Any, measurements: Sequence[Any],
                        references: Sequence[Any]) -> None:
         if self.inputs == "feedforward":   # the reference's wheel speeds at this step
-            self._ff = [((ref.v - 0.5 * self.B * ref.omega) / self.r, (ref.v + 0.5 * self.B * ref.omega) / self.r)
-                        for ref in references]
+            from slip_controller.lyapunov import wheel_speeds
+            self._ff = [wheel_speeds(ref.v, ref.omega, self.B, self.r) for ref in references]
 
     def after_control(self, k: int, t: float, measurements: Sequence[Any], cmd_l: np.ndarray,
                       cmd_r: np.ndarray) -> None:
@@ -322,10 +322,13 @@ class OnlineLearningFleet:
                 continue
             t, x, y, wl, wr, vx, vy, yaw, om, ffl, ffr = np.array(self._pending[i]).T
             self._pending[i] = []
-            if np.all(np.isfinite([wl, wr, vx, vy, yaw, om])):
-                bl, br, al = slip_from_measurements(wl, wr, vx, vy, yaw, om, self.B, self.r)
-            else:   # the estimator marks a non-finite sample (here: all of the batch) non_finite
-                bl = br = al = np.full(t.shape, np.nan)
+            # a sample with a non-finite sensor value gets NaN slip, which the rules count as
+            # non_finite (as the estimator node does); slip_from_measurements refuses NaN input
+            ok = np.all(np.isfinite([wl, wr, vx, vy, yaw, om]), axis=0)
+            bl, br, al = (np.full(t.shape, np.nan) for _ in range(3))
+            if np.any(ok):
+                bl[ok], br[ok], al[ok] = slip_from_measurements(wl[ok], wr[ok], vx[ok], vy[ok], yaw[ok],
+                                                                 om[ok], self.B, self.r)
             self.accepted += int(np.count_nonzero(
                 self.learner.add_samples(i, t, x, y, ffl, ffr, bl, br, al)))
 

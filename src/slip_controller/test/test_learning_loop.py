@@ -158,3 +158,15 @@ def test_learning_fleet_swaps_after_the_update_step():
 def test_default_features_size():
     fm = default_features((-4.5, -4.5, 4.5, 4.5))
     assert fm.num_features == len(fm.global_terms) + len(fm.modulated) * fm.spatial.num_functions
+
+
+def test_a_non_finite_sensor_value_is_a_non_finite_sample_only():
+    from types import SimpleNamespace as M
+
+    from slip_controller.learning_loop import OnlineLearningFleet
+    learner = PatchFleetLearner(TerrainMap.seed_default(), 1, warmup_time=0.0)
+    hooks = OnlineLearningFleet(learner, 1, [2], track_spacing=0.606, sprocket_radius=0.0856)
+    for k, wl in enumerate((4.0, float("nan"), 4.1)):
+        m = M(x=0.5, y=0.5, wheel_l=wl, wheel_r=6.0, vx=0.4, vy=0.01, yaw=0.0, yaw_rate=0.3)
+        hooks.after_control(k, 1.0 + 0.02 * k, [m], None, None)
+    assert learner.maps[0].rejected["non_finite"] == 1 and learner.maps[0].accepted == 2
