@@ -7,8 +7,8 @@ position-aware slip maps, on the seed's map and on a smooth friction field.
 
 Each run (map, seed, strategy) is the fleet of config/fleet.yaml (seed map) or
 config/smooth_field.yaml (smooth field) with that seed (start phases and sensor noise), simulated
-by slip_controller.closed_loop.simulate_fleet; learning strategies use
-slip_controller.learning_loop (the estimator's schedule and sample rules). A run is cached as
+by slip_fleet.closed_loop.simulate_fleet; learning strategies use
+slip_fleet.learning_loop (the estimator's schedule and sample rules). A run is cached as
 OUT/runs/<map>_s<seed>_<strategy>.npz/.json and skipped when present, so the script resumes.
 At the end it prints and writes OUT/tables.md (lap 2-5 xy / theta per strategy, r^2, wall
 times) and figures OUT/*.png. It measures and prints; it asserts nothing. Run it under
@@ -36,16 +36,18 @@ from typing import Any
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-for pkg in ("slip_sim", "slip_controller", "slip_estimator", "slip_consensus"):
-    sys.path.insert(0, str(ROOT / "src" / pkg))
 
-import yaml  # noqa: E402
+from project_env import enter_environment  # noqa: E402  (bench/project_env.py: a link to scripts/project_env.py)
 
-from slip_controller.closed_loop import (SteadyStateSlipTable, per_lap_mean_errors,  # noqa: E402
+if __name__ == "__main__":
+    enter_environment(__file__)     # a fresh clone: ./scripts/setup.sh, then into scripts/env.sh
+
+
+from slip_fleet.closed_loop import (SteadyStateSlipTable, per_lap_mean_errors,  # noqa: E402
                                          simulate_fleet)
-from slip_controller.learning_loop import (PatchFleetLearner, fleet_kwargs, plan_from_config,  # noqa: E402
+from slip_fleet.learning_loop import (PatchFleetLearner, fleet_kwargs, plan_from_config,  # noqa: E402
                                            simulate_learning_fleet)
-from slip_controller.oracles import (FieldExponentialPredictor, FieldOraclePredictor,  # noqa: E402
+from slip_fleet.oracles import (FieldExponentialPredictor, FieldOraclePredictor,  # noqa: E402
                                      FrictionSlipTable, InstantaneousOracle)
 from slip_controller.predictors import NoCompensation  # noqa: E402
 from slip_sim.friction_field import friction_image, patch_layout  # noqa: E402
@@ -65,7 +67,7 @@ class Context:
     """Everything one (map, seed) needs, built once."""
 
     def __init__(self, out: Path, map_name: str, seed: int, laps: float, robots: int) -> None:
-        from slip_controller.fleet_config import load_config
+        from slip_fleet.fleet_config import load_config
 
         self.out, self.map_name, self.seed = out, map_name, seed
         cfg = load_config(MAPS[map_name], {"seed": seed, "laps": laps, "robots": robots})
@@ -147,11 +149,11 @@ def learner_for(ctx: Context, strategy: str) -> Any:
     if strategy == "irls_patch":
         return PatchFleetLearner(ctx.layout, n)
     if strategy == "irls_global":
-        x0, y0, x1, y1 = ctx.layout.x_min, ctx.layout.y_min, ctx.layout.x_max, ctx.layout.y_max
+        x0, y0, x1 = ctx.layout.x_min, ctx.layout.y_min, ctx.layout.x_max
         return PatchFleetLearner(TerrainMap(x0, y0, x1 - x0, [[1.0]]), n)
     if strategy == "irls_position" or strategy.startswith("irls_position:"):
         # irls_position:nx=6,ny=6,degree=1,smoothing=0.1 overrides position_learning.DEFAULT_SPATIAL
-        from slip_controller.position_learning import PositionFleetLearner, default_features
+        from slip_fleet.position_learning import PositionFleetLearner, default_features
         over = {}
         for item in filter(None, strategy.partition(":")[2].split(",")):
             k, v = item.split("=")
@@ -249,9 +251,9 @@ def score(ctx: Context, results: list, updates: list, inputs: str = "measured") 
         mu = np.asarray(ctx.terrain.friction_at(r.x[sel], r.y[sel]), dtype=float)
         ss_in.append(ctx.steady_state(wl[sel], wr[sel], mu))
         mus.append(mu)
-    P, I, S = (np.concatenate(a, axis=1) for a in (preds, inst, ss_in))
-    return {"vs_instantaneous": _r2(P, I), "vs_steady_state": _r2(P, S),
-            "steady_state_vs_instantaneous": _r2(S, I), "samples": int(P.shape[1])}
+    P, Inst, S = (np.concatenate(a, axis=1) for a in (preds, inst, ss_in))
+    return {"vs_instantaneous": _r2(P, Inst), "vs_steady_state": _r2(P, S),
+            "steady_state_vs_instantaneous": _r2(S, Inst), "samples": int(P.shape[1])}
 
 
 def _smooth(a: np.ndarray, n: int) -> np.ndarray:
@@ -290,7 +292,7 @@ def tables(metas: dict[tuple[str, int, str], dict[str, Any]], maps, seeds, strat
                 continue
             lines += [f"\n### {m} map, seed {s} (mean over robots of the per-lap mean true error)\n",
                       "| strategy | " + " | ".join(f"lap {k} xy (m)" for k in range(2, 6)) + " | "
-                      + " | ".join(f"lap {k} theta (rad)" for k in range(2, 6)) + " | lap 3-5 xy | lap 3-5 theta | wall (s) |",
+                      + " | ".join(f"lap {k} theta (rad)" for k in range(2, 6)) + " | lap 3-5 xy | lap 3-5 theta | wall (s) |",  # noqa: E501
                       "|---" * 12 + "|"]
             for st, me in rows:
                 L = np.full((5, 2), np.nan)
@@ -312,7 +314,8 @@ def tables(metas: dict[tuple[str, int, str], dict[str, Any]], maps, seeds, strat
                     lines.append(f"| {st} | {f3(c['raw'])} | {f3(c['smoothed'])} |")
             r2rows = [(st, me) for st, me in rows if "r2" in me]
             if r2rows:
-                lines += ["\n| strategy | r2 vs instantaneous (beta_l, beta_r, alpha) | r2 vs steady state | steady state vs instantaneous |",
+                lines += ["\n| strategy | r2 vs instantaneous (beta_l, beta_r, alpha) | r2 vs steady state | "
+                          "steady state vs instantaneous |",
                           "|---|---|---|---|"]
                 for st, me in r2rows:
                     r = me["r2"]
@@ -445,7 +448,7 @@ def rebuild_model(ctx: Context, strategy: str, blob: dict[str, np.ndarray]) -> A
                     out[:, sel] = np.clip(X @ thetas[p].T, -1, 1).T
             return out
         return f
-    from slip_controller.position_learning import model_from_blob
+    from slip_fleet.position_learning import model_from_blob
     return model_from_blob(blob)
 
 

@@ -21,14 +21,16 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-for pkg in ("slip_sim", "slip_controller", "slip_estimator", "slip_consensus"):
-    sys.path.insert(0, str(ROOT / "src" / pkg))
-sys.path.insert(0, str(ROOT / "bench"))
+
+from project_env import enter_environment  # noqa: E402  (bench/project_env.py: a link to scripts/project_env.py)
+
+if __name__ == "__main__":
+    enter_environment(__file__)     # a fresh clone: ./scripts/setup.sh, then into scripts/env.sh
 
 from issue15 import Context, _load  # noqa: E402
 
-from slip_controller.learning_loop import information_bytes  # noqa: E402
-from slip_controller.position_learning import default_features  # noqa: E402
+from slip_fleet.learning_loop import information_bytes  # noqa: E402
+from slip_fleet.position_learning import default_features  # noqa: E402
 from slip_estimator.features import FeatureMap  # noqa: E402
 from slip_estimator.fleet_irls import centralised_fleet_irls, robot_contribution  # noqa: E402
 from slip_estimator.position_map import centralised_position_irls  # noqa: E402
@@ -133,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
                 nbytes = information_bytes({0: robot_contribution(X[::5], tr["Y"][::5], rounds[-2].theta,
                                                                   rounds[-2].scale,
                                                                   input_range=np.array([[0, 11.0], [0, 11.0]]))})
-                print(f"| {name} | {f.num_features} | {lam:g} | {', '.join(f'{v:.3f}' for v in _r2(pred, te['inst']))} | "
+                print(f"| {name} | {f.num_features} | {lam:g} | {', '.join(f'{v:.3f}' for v in _r2(pred, te['inst']))} | "  # noqa: E501
                       f"{', '.join(f'{v:.3f}' for v in _r2(pred, te['ss']))} | {nbytes} | "
                       f"{time.perf_counter() - t0:.1f} |", flush=True)
     return 0

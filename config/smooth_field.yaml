@@ -1,7 +1,6 @@
 # Issue 15: the seed's experiment (five MAXXII robots, the 17-point loop of 50 s, Table I noise,
 # 5 laps) on a smooth friction field instead of the Table II patches (same range of mu along the loop).
-# Read by bench/issue15.py (pure simulation); scripts/fleet.py does not read this terrain spelling yet
-# (fleet_config.make_plan knows patches only: the node integration of issue 15 is still to come).
+# Read by scripts/fleet.py (the nodes) and bench/issue15.py (pure simulation).
 robots: 5
 seed: 13
 laps: 5

@@ -211,3 +211,22 @@ class OraclePredictor:
         return _wheel_space_prediction(
             lambda a, b: _as_three_by_n(self.slip_fn(a, b, mu), a.shape[0]),
             wheel_l_ff, wheel_r_ff, wheel_l_rate, wheel_r_rate)
+
+
+class PositionAwarePredictor:
+    """Slip from the fleet's global position-aware model (slip_estimator.position_map.PositionSlipModel,
+    issue 15) at (feedforward wheel speeds, measured x, y); alpha_dot along the feedforward
+    wheel-speed rates at that position (the robot's own motion across the map is not
+    differentiated: like the per-patch predictor, which ignores a patch boundary ahead, it stays
+    stateless)."""
+
+    def __init__(self, model: Any) -> None:
+        self.model = model
+
+    def predict(self, wheel_l_ff: float, wheel_r_ff: float, v_d: float, omega_d: float,
+                x: float, y: float, *, wheel_l_rate: float = 0.0, wheel_r_rate: float = 0.0,
+                v_dot: float = 0.0, omega_dot: float = 0.0) -> SlipPrediction:
+        _check_finite(wheel_l_ff=wheel_l_ff, wheel_r_ff=wheel_r_ff, x=x, y=y,
+                      wheel_l_rate=wheel_l_rate, wheel_r_rate=wheel_r_rate)
+        out, rate = self.model.predict_with_rate(wheel_l_ff, wheel_r_ff, x, y, wheel_l_rate, wheel_r_rate)
+        return SlipPrediction(float(out[0]), float(out[1]), float(out[2]), float(rate))

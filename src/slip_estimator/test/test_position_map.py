@@ -41,11 +41,11 @@ def test_basis_partition_of_unity_hats_and_clamping():
 def test_roughness_null_space_is_bilinear_and_by_hand_otherwise():
     b = SpatialBasis(EXTENT, 2, 3, 3)              # 6 x 5 coefficient grid (rows y, columns x)
     ry, rx = b.shape
-    J, I = np.meshgrid(np.arange(ry), np.arange(rx), indexing="ij")
+    J, K = np.meshgrid(np.arange(ry), np.arange(rx), indexing="ij")
     R = b.roughness(2)
-    for c in (np.ones_like(I), I, J, I * J):
+    for c in (np.ones_like(K), K, J, K * J):
         assert np.abs(R @ c.ravel().astype(float)).max() < 1e-12
-    c = (I ** 2 + 3 * J ** 2).ravel().astype(float)
+    c = (K ** 2 + 3 * J ** 2).ravel().astype(float)
     # second differences: 2 along x in each row, 6 along y in each column
     expected = (rx - 2) * ry * 2 ** 2 + (ry - 2) * rx * 6 ** 2
     assert c @ R @ c == pytest.approx(expected)

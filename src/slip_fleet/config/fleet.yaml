@@ -48,12 +48,25 @@ trajectory:
   start_gap: auto
 
 terrain:
-  # South-west corner (x_min, y_min) of the patch grid in the map frame (m)
+  # patches (the seed's map: origin, patch_size, friction), gaussian_bumps (extent, base, bumps) or
+  # bilinear_grid (origin, spacing, friction per node): slip_sim.friction_field
+  kind: patches
+  # South-west corner (x_min, y_min) of the patch grid (or of the bilinear grid's nodes) in the map
+  # frame (m)
   origin: [-4.5, -4.5]
   # Side of a square patch (m)
   patch_size: 3.0
-  # Friction coefficient per patch, row 0 = southmost band, column 0 = westmost (seed Table II) (-)
+  # Friction coefficient per patch (or per bilinear_grid node), row 0 = southmost band, column 0 =
+  # westmost (seed Table II) (-)
   friction: [[0.1, 0.13349, 0.1], [0.09041, 0.1, 0.09041], [0.13349, 0.13349, 0.1568]]
+  # gaussian_bumps: [x_min, y_min, x_max, y_max], what the robots are told (m)
+  extent: null
+  # gaussian_bumps: friction away from the bumps (-)
+  base: null
+  # gaussian_bumps: [x (m), y (m), sigma (m), amplitude (-)] per bump
+  bumps: null
+  # bilinear_grid: node spacing (m)
+  spacing: null
 
 vehicle:
   # Vehicle mass (kg)

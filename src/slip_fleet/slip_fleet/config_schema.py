@@ -79,6 +79,30 @@ def _optional_positive(v: Any) -> str | None:
     return None if ok else "must be null or a number > 0"
 
 
+def _terrain_kind(v: Any) -> str | None:
+    from slip_sim.friction_field import TERRAIN_KINDS
+    return None if v in TERRAIN_KINDS else f"must be one of {', '.join(TERRAIN_KINDS)}"
+
+
+def _optional_array(n: int):
+    def check(v: Any) -> str | None:
+        return None if v is None else finite_array(n)(v)
+    return check
+
+
+def _optional_rows(n: int):
+    def check(v: Any) -> str | None:
+        if v is None:
+            return None
+        try:
+            arr = np.asarray(v, dtype=float)
+        except (TypeError, ValueError):
+            return f"must be null or a list of rows of {n} numbers"
+        ok = arr.ndim == 2 and arr.shape[1] == n and np.all(np.isfinite(arr))
+        return None if ok else f"must be null or a list of rows of {n} finite numbers"
+    return check
+
+
 def _integer(v: Any) -> str | None:
     return None if isinstance(v, int) and not isinstance(v, bool) else "must be an integer"
 
@@ -95,14 +119,24 @@ FLEET_KEYS: tuple[Param, ...] = (
     Param("trajectory.start_gap", "auto", "Seeded gaps between the robots' start points on the loop: [min, max] "
           "(s), or auto = the seed's [5, 10] while the robots fit the lap, else scaled to fit", _start_gap,
           "trajectory.start_gap"),
+    Param("terrain.kind", "patches", "patches (the seed's map: origin, patch_size, friction), gaussian_bumps "
+          "(extent, base, bumps) or bilinear_grid (origin, spacing, friction per node): slip_sim.friction_field",
+          _terrain_kind, "terrain.kind"),
     Param("terrain.origin", [float(_TERRAIN.x_min), float(_TERRAIN.y_min)],
-          "South-west corner (x_min, y_min) of the patch grid in the map frame (m)", finite_array(2),
-          "terrain.origin"),
+          "South-west corner (x_min, y_min) of the patch grid (or of the bilinear grid's nodes) in the map "
+          "frame (m)", finite_array(2), "terrain.origin"),
     Param("terrain.patch_size", float(_TERRAIN.patch_size), "Side of a square patch (m)", positive,
           "terrain.patch_size"),
     Param("terrain.friction", [list(row) for row in SEED_FRICTION],
-          "Friction coefficient per patch, row 0 = southmost band, column 0 = westmost (seed Table II) (-)",
-          _friction, "terrain.friction"),
+          "Friction coefficient per patch (or per bilinear_grid node), row 0 = southmost band, column 0 = "
+          "westmost (seed Table II) (-)", _friction, "terrain.friction"),
+    Param("terrain.extent", None, "gaussian_bumps: [x_min, y_min, x_max, y_max], what the robots are told (m)",
+          _optional_array(4), "terrain.extent"),
+    Param("terrain.base", None, "gaussian_bumps: friction away from the bumps (-)", _optional_positive,
+          "terrain.base"),
+    Param("terrain.bumps", None, "gaussian_bumps: [x (m), y (m), sigma (m), amplitude (-)] per bump",
+          _optional_rows(4), "terrain.bumps"),
+    Param("terrain.spacing", None, "bilinear_grid: node spacing (m)", _optional_positive, "terrain.spacing"),
     Param("estimator.first_update_laps", 1.0, "First fit at the end of this lap (seed: 1) (laps)", positive,
           "estimator.first_update_laps"),
     Param("estimator.update_laps", 0.5, "Then a fit every this many laps (seed: 0.5) (laps)", positive,

@@ -18,7 +18,7 @@ from slip_common.params import DERIVED, NODE_KINDS
 from slip_controller.params import trajectory_parameters
 from slip_controller.trajectory import Trajectory, seeded_phases
 from slip_sim.params import terrain_parameters
-from slip_sim.terrain import TerrainMap
+from slip_sim.friction_field import terrain_from_config
 
 from slip_fleet.config_schema import NODE_PARAMS, set_dotted, validate
 
@@ -61,7 +61,7 @@ class FleetPlan:
 
     config: dict[str, Any]
     trajectory: Trajectory
-    terrain: TerrainMap
+    terrain: Any                 # a slip_sim TerrainMap or a smooth friction field (issue 15)
     phases: np.ndarray
     duration: float
 
@@ -70,15 +70,30 @@ class FleetPlan:
         return list(range(int(self.config["robots"])))
 
 
+TERRAIN_KEYS = {"patches": ("origin", "patch_size", "friction"), "gaussian_bumps": ("extent", "base", "bumps"),
+                "bilinear_grid": ("origin", "spacing", "friction")}
+
+
+def terrain_of(cfg: dict[str, Any]) -> Any:
+    """The terrain of a complete config: a TerrainMap, or a smooth field (issue 15) of the keys its
+    kind reads (slip_sim.friction_field.terrain_from_config; the patch spelling is unchanged)."""
+    te = cfg["terrain"]
+    kind = te.get("kind", "patches")
+    if kind not in TERRAIN_KEYS:
+        raise ValueError(f"terrain.kind must be one of {sorted(TERRAIN_KEYS)}, got {kind!r}")
+    missing = [k for k in TERRAIN_KEYS[kind] if te.get(k) is None]
+    if missing:
+        raise ValueError(f"terrain.kind {kind} needs terrain.{', terrain.'.join(missing)}")
+    return terrain_from_config({"kind": kind, **{k: te[k] for k in TERRAIN_KEYS[kind]}})
+
+
 def make_plan(cfg: dict[str, Any]) -> FleetPlan:
     cfg = copy.deepcopy(cfg)
     tr = cfg["trajectory"]
     trajectory = Trajectory([tuple(p) for p in tr["via_points"]], lap_time=float(tr["lap_time"]),
                             ramp_time=float(tr["ramp_time"]),
                             exact_omega_dot=bool(tr.get("exact_omega_dot", True)))
-    te = cfg["terrain"]
-    terrain = TerrainMap(x_min=float(te["origin"][0]), y_min=float(te["origin"][1]),
-                         patch_size=float(te["patch_size"]), friction=np.asarray(te["friction"], dtype=float))
+    terrain = terrain_of(cfg)
     n = int(cfg["robots"])
     gap = start_gaps(tr.get("start_gap", "auto"), n, trajectory.lap_time)
     phases = seeded_phases(n, int(cfg["seed"]), gap[0], gap[1], lap_time=trajectory.lap_time) \

@@ -233,6 +233,8 @@ class BilinearGridField:
 
 # ------------------------------------------------------------------------------------ config
 def _need(cfg: Mapping[str, Any], keys: Sequence[str], kind: str) -> None:
+    # a key set to null counts as absent (the generated fleet.yaml lists every kind's keys)
+    cfg = {k: v for k, v in cfg.items() if v is not None}
     missing = [k for k in keys if k not in cfg]
     if missing:
         raise ValueError(f"terrain kind {kind!r} is missing keys: {', '.join(missing)}")

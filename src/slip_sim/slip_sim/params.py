@@ -31,6 +31,10 @@ TERRAIN_PARAMS: tuple[Param, ...] = (
     Param("terrain_patch_size", float(_TERRAIN.patch_size), "Side of a square patch (m)", positive, DERIVED),
     Param("terrain_origin", [float(_TERRAIN.x_min), float(_TERRAIN.y_min)],
           "South-west corner (x_min, y_min) of the map in the map frame (m)", finite_array(2), DERIVED),
+    # issue 15: a smooth friction field has no patches; the patch parameters above then describe
+    # the 3 x 3 layout of its extent (what a per-patch estimator is told), this one the field itself
+    Param("terrain_field", "", "A smooth friction field as JSON (slip_sim.friction_field.terrain_to_config); "
+          "empty: the patch map above is the terrain", None, DERIVED),
 )
 
 # ---- vehicle geometry: simulator, controller and estimator must agree ------------------------------
@@ -120,9 +124,34 @@ def terrain_from(values: dict[str, Any]) -> TerrainMap:
         raise ParameterValidationError(f"terrain parameters: {exc}") from exc
 
 
-def terrain_parameters(terrain: TerrainMap) -> dict[str, Any]:
-    """The terrain parameters of a TerrainMap (what the fleet gives every node that needs them)."""
-    return {"terrain_friction": [float(v) for v in terrain.friction.ravel()],
+def world_terrain_from(values: dict[str, Any]) -> Any:
+    """The terrain the robots drive on: the field of ``terrain_field`` if set, else the patch map
+    (``terrain_from``). The simulator and the world's markers use this one; nodes that need a patch
+    layout (per-patch estimator, exponential constants) use ``terrain_from``."""
+    import json
+
+    from slip_sim.friction_field import terrain_from_config
+
+    spec = str(values.get("terrain_field", "") or "")
+    if not spec:
+        return terrain_from(values)
+    try:
+        return terrain_from_config(json.loads(spec))
+    except (ValueError, TypeError) as exc:   # json.JSONDecodeError is a ValueError
+        raise ParameterValidationError(f"parameter 'terrain_field': {exc}".splitlines()[0]) from exc
+
+
+def terrain_parameters(terrain: Any) -> dict[str, Any]:
+    """The terrain parameters of a TerrainMap or a smooth field (what the fleet gives every node that
+    needs them): a field's patch parameters are its 3 x 3 layout (friction_field.patch_layout)."""
+    import json
+
+    from slip_sim.friction_field import patch_layout, terrain_to_config
+
+    field = "" if isinstance(terrain, TerrainMap) else json.dumps(terrain_to_config(terrain), sort_keys=True)
+    terrain = patch_layout(terrain)
+    return {"terrain_field": field,
+            "terrain_friction": [float(v) for v in terrain.friction.ravel()],
             "terrain_rows": int(terrain.rows), "terrain_cols": int(terrain.cols),
             "terrain_patch_size": float(terrain.patch_size),
             "terrain_origin": [float(terrain.x_min), float(terrain.y_min)]}

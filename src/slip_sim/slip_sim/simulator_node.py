@@ -33,7 +33,7 @@ from slip_common.ros_util import (CLOCK_QOS, LOCKSTEP_ACK_TOPIC, LOCKSTEP_TICK_T
                                   s_to_ns)
 from slip_common.cdr import read_clock, read_joint_state
 from slip_common.readiness import Readiness
-from slip_sim.params import SIMULATOR_PARAMS, terrain_from
+from slip_sim.params import SIMULATOR_PARAMS, world_terrain_from
 from slip_sim.sensors import SensorModel, SensorNoise
 from slip_sim.vehicle import TrackedVehicle, VehicleParams, VehicleState
 
@@ -63,7 +63,7 @@ class SimulatorNode(Node):
         except (TypeError, ValueError) as exc:
             raise ParameterValidationError(f"{self.get_fully_qualified_name()}: {exc}") from exc
         x0, y0, th0 = p["initial_pose"]
-        self.vehicle = TrackedVehicle(params, terrain_from(p), dt=p["physics_dt"],
+        self.vehicle = TrackedVehicle(params, world_terrain_from(p), dt=p["physics_dt"],
                                       state=VehicleState(x=x0, y=y0, theta=th0))
         self.sensors = SensorModel(self.noise, int(p["seed"]))
         self.cov = self.noise.covariances()

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import time
+from typing import Any
 
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry, Path
@@ -38,12 +39,12 @@ from slip_common.cdr import CdrReader, read_step_ack
 from slip_msgs.msg import SlipSample, StepAck
 from slip_common.params import NODE_KINDS
 from slip_sim.lockstep import LockstepBarrier
-from slip_sim.params import WORLD_PARAMS, terrain_from
+from slip_sim.params import WORLD_PARAMS, world_terrain_from
 from slip_common.readiness import recorder_matched
 from slip_common.topics import GROUND_TRUTH, REFERENCE_PATH, SLIP_SAMPLES, TERRAIN_MARKERS, WORLD_EVENTS
 from slip_common.ros_util import (CLOCK_QOS, CLOCK_TOPIC, LOCKSTEP_ACK_TOPIC, LOCKSTEP_TICK_TOPIC, RELIABLE_QOS,
                                   declare_parameters, from_ns, ParameterValidationError, qos_for, run_node, s_to_ns)
-from slip_sim.terrain import TerrainMap
+from slip_sim.friction_field import marker_cells
 
 # What tells the world that a robot's node has finished step k: the node's own output of that
 # step, so no separate ack goes out each step (every message costs its publisher and each reader
@@ -63,28 +64,31 @@ def friction_colour(mu: float, lo: float, hi: float) -> ColorRGBA:
     return ColorRGBA(r=0.2 + 0.5 * s, g=0.4 + 0.1 * s - 0.2 * s * s, b=0.9 - 0.7 * s, a=0.6)
 
 
-def terrain_markers(terrain: TerrainMap, frame_id: str = "map") -> MarkerArray:
-    lo, hi = float(terrain.friction.min()), float(terrain.friction.max())
+def terrain_markers(terrain: Any, frame_id: str = "map") -> MarkerArray:
+    """One flat cube per patch (labelled with its friction), or for a smooth field a grid of cells
+    coloured by mu at their centres (friction_field.marker_cells; a field has no patches to label)."""
+    cells, lo, hi = marker_cells(terrain)
     out = MarkerArray()
-    for i in range(terrain.num_patches):
-        x0, y0, x1, y1 = terrain.patch_bounds(i)
-        mu = terrain.patch_friction(i)
+    for i, c in enumerate(cells):
         cube = Marker()
         cube.header.frame_id = frame_id
         cube.ns, cube.id, cube.type, cube.action = "patches", i, Marker.CUBE, Marker.ADD
-        cube.pose.position.x, cube.pose.position.y, cube.pose.position.z = (x0 + x1) / 2, (y0 + y1) / 2, -0.01
+        cube.pose.position.x, cube.pose.position.y, cube.pose.position.z = c.x, c.y, -0.01
         cube.pose.orientation.w = 1.0
-        cube.scale.x, cube.scale.y, cube.scale.z = x1 - x0, y1 - y0, 0.01
-        cube.color = friction_colour(mu, lo, hi)
+        cube.scale.x, cube.scale.y, cube.scale.z = c.size_x, c.size_y, 0.01
+        cube.color = friction_colour(c.mu, lo, hi)
+        out.markers.append(cube)
+        if not c.label:
+            continue
         text = Marker()
         text.header.frame_id = frame_id
         text.ns, text.id, text.type, text.action = "friction", i, Marker.TEXT_VIEW_FACING, Marker.ADD
-        text.pose.position.x, text.pose.position.y, text.pose.position.z = (x0 + x1) / 2, (y0 + y1) / 2, 0.3
+        text.pose.position.x, text.pose.position.y, text.pose.position.z = c.x, c.y, 0.3
         text.pose.orientation.w = 1.0
         text.scale.z = 0.35
         text.color = ColorRGBA(r=1.0, g=1.0, b=1.0, a=0.9)
-        text.text = f"patch {i}\nmu = {mu:.4g}"
-        out.markers += [cube, text]
+        text.text = f"{c.label}\nmu = {c.mu:.4g}"
+        out.markers.append(text)
     return out
 
 
@@ -93,7 +97,7 @@ class WorldNode(Node):
         super().__init__("world", **kwargs)
         p = declare_parameters(self, WORLD_PARAMS)
         self._p = p
-        self.terrain = terrain_from(p)
+        self.terrain = world_terrain_from(p)
         self.robots = list(range(p["robots"]))
         self.dt_ns = s_to_ns(p["control_period"])
         every = p["clock_period"] / p["control_period"]

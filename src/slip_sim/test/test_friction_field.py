@@ -67,7 +67,7 @@ def test_bilinear_grid_nodes_midpoints_linear_fields_and_clamping():
 
 
 def test_config_patch_spelling_unchanged_and_new_kinds(tmp_path):
-    fleet = yaml.safe_load(open(__file__.rsplit("/src/", 1)[0] + "/config/fleet.yaml"))
+    fleet = yaml.safe_load(open(__file__.rsplit("/src/", 1)[0] + "/src/slip_fleet/config/fleet.yaml"))
     t = terrain_from_config(fleet["terrain"])
     assert isinstance(t, TerrainMap)
     ref = TerrainMap.seed_default()

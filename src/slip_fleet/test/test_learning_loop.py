@@ -6,11 +6,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from slip_controller.fleet_config import load_config, make_plan
-from slip_controller.learning_loop import (PatchFleetLearner, UpdateSchedule, fleet_kwargs,
+from slip_fleet.fleet_config import load_config, make_plan
+from slip_fleet.learning_loop import (PatchFleetLearner, UpdateSchedule, fleet_kwargs,
                                            information_bytes, plan_from_config,
                                            simulate_learning_fleet)
-from slip_controller.position_learning import (PositionAwarePredictor, PositionFleetLearner,
+from slip_fleet.position_learning import (PositionFleetLearner,
                                                default_features)
 from slip_estimator.features import FeatureMap
 from slip_estimator.fleet_irls import centralised_fleet_irls
@@ -163,7 +163,7 @@ def test_default_features_size():
 def test_a_non_finite_sensor_value_is_a_non_finite_sample_only():
     from types import SimpleNamespace as M
 
-    from slip_controller.learning_loop import OnlineLearningFleet
+    from slip_fleet.learning_loop import OnlineLearningFleet
     learner = PatchFleetLearner(TerrainMap.seed_default(), 1, warmup_time=0.0)
     hooks = OnlineLearningFleet(learner, 1, [2], track_spacing=0.606, sprocket_radius=0.0856)
     for k, wl in enumerate((4.0, float("nan"), 4.1)):

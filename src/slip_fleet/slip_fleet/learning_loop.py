@@ -18,7 +18,7 @@ A *learner* (``FleetLearner``) owns the robots' buffers and the global fit:
   (the ROS fleet sums the robots' contributions in robot order instead, so the two differ only
   by rounding). A patch whose fit is ill-conditioned keeps its previous model, as the controller
   node does with a patch marked not valid.
-- ``slip_controller.position_learning.PositionFleetLearner``: the position-aware map.
+- ``slip_fleet.position_learning.PositionFleetLearner``: the position-aware map.
 
 Differences from the ROS fleet, all deliberate: no message passing, no wall-clock timeouts, the
 pooled sums are formed once instead of in robot order (rounding), and everything runs in one
@@ -27,15 +27,14 @@ spelling of ``slip_sim.friction_field.terrain_from_config``.
 """
 from __future__ import annotations
 
-import copy
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any, Optional, Protocol, Sequence
 
 import numpy as np
 
-from slip_controller.closed_loop import ClosedLoopResult, simulate_fleet
+from slip_fleet.closed_loop import ClosedLoopResult, simulate_fleet
 from slip_controller.predictors import LearnedPredictor, NoCompensation, SlipPrediction
 
 __all__ = ["UpdateSchedule", "FleetLearner", "PatchFleetLearner", "OnlineLearningFleet",
@@ -45,23 +44,11 @@ __all__ = ["UpdateSchedule", "FleetLearner", "PatchFleetLearner", "OnlineLearnin
 
 # ------------------------------------------------------------------------------ plan
 def plan_from_config(cfg: dict[str, Any]) -> Any:
-    """``fleet_config.make_plan`` for a config whose ``terrain`` may be any spelling of
-    ``friction_field.terrain_from_config`` (make_plan itself reads the patch spelling only: it
-    gets the seed's map in its place, and the parsed terrain is put into the plan)."""
-    from slip_sim.friction_field import terrain_from_config
-    from slip_sim.terrain import TerrainMap
+    """``fleet_config.make_plan`` (which reads every terrain spelling of
+    ``friction_field.terrain_from_config``); kept as the pure fleet's entry point."""
+    from slip_fleet.fleet_config import make_plan
 
-    from slip_controller.fleet_config import make_plan
-
-    terrain = terrain_from_config(cfg["terrain"])
-    stand_in = copy.deepcopy(cfg)
-    seed_map = TerrainMap.seed_default()
-    stand_in["terrain"] = {"origin": [seed_map.x_min, seed_map.y_min],
-                           "patch_size": seed_map.patch_size, "friction": seed_map.friction.tolist()}
-    plan = make_plan(stand_in)
-    plan = replace(plan, terrain=terrain)
-    plan.config["terrain"] = copy.deepcopy(cfg["terrain"])
-    return plan
+    return make_plan(cfg)
 
 
 def fleet_kwargs(plan: Any) -> dict[str, Any]:

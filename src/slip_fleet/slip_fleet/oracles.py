@@ -98,7 +98,7 @@ class FrictionSlipTable:
     friction of ``mus`` it is that table exactly."""
 
     def __init__(self, mus: Sequence[float], params: Any = None) -> None:
-        from slip_controller.closed_loop import SteadyStateSlipTable
+        from slip_fleet.closed_loop import SteadyStateSlipTable
 
         mus = sorted({float(m) for m in mus})
         if not mus or any(not (math.isfinite(m) and m > 0) for m in mus):

@@ -19,8 +19,8 @@ from typing import Any, Optional
 
 import numpy as np
 
-from slip_controller.learning_loop import information_bytes
-from slip_controller.predictors import SlipPrediction, _check_finite
+from slip_controller.predictors import PositionAwarePredictor
+from slip_fleet.learning_loop import information_bytes
 
 __all__ = ["PositionAwarePredictor", "PositionFleetLearner", "model_from_blob",
            "DEFAULT_SPATIAL", "default_features"]
@@ -43,21 +43,6 @@ def default_features(extent: tuple[float, float, float, float], **overrides: Any
     return PositionFeatureMap(FeatureMap.full(int(o["wheel_degree"])),
                               SpatialBasis(tuple(extent), o["nx"], o["ny"], o["degree"]),
                               mod, float(o["smoothing"]), float(o["ridge"]))
-
-
-class PositionAwarePredictor:
-    """Slip from the global position-aware model at (feedforward wheel speeds, measured x, y)."""
-
-    def __init__(self, model: Any) -> None:
-        self.model = model
-
-    def predict(self, wheel_l_ff: float, wheel_r_ff: float, v_d: float, omega_d: float,
-                x: float, y: float, *, wheel_l_rate: float = 0.0, wheel_r_rate: float = 0.0,
-                v_dot: float = 0.0, omega_dot: float = 0.0) -> SlipPrediction:
-        _check_finite(wheel_l_ff=wheel_l_ff, wheel_r_ff=wheel_r_ff, x=x, y=y,
-                      wheel_l_rate=wheel_l_rate, wheel_r_rate=wheel_r_rate)
-        out, rate = self.model.predict_with_rate(wheel_l_ff, wheel_r_ff, x, y, wheel_l_rate, wheel_r_rate)
-        return SlipPrediction(float(out[0]), float(out[1]), float(out[2]), float(rate))
 
 
 def model_from_blob(blob: dict[str, np.ndarray]) -> Any:

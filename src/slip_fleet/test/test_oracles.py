@@ -5,10 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from slip_controller.closed_loop import (SteadyStateSlipTable, per_lap_mean_errors, simulate_fleet,
+from slip_fleet.closed_loop import (SteadyStateSlipTable, simulate_fleet,
                                          steady_state_slips)
 from slip_controller.exponential import load_constants
-from slip_controller.oracles import (FieldExponentialPredictor, FieldOraclePredictor,
+from slip_fleet.oracles import (FieldExponentialPredictor, FieldOraclePredictor,
                                      FrictionSlipTable, InstantaneousOracle, interpolate_constants,
                                      true_slip)
 from slip_controller.predictors import ExponentialPredictor, NoCompensation, OraclePredictor

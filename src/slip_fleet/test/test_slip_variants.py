@@ -3,8 +3,8 @@ feedforward wheel speeds."""
 import numpy as np
 import pytest
 
-from slip_controller.fleet_config import load_config
-from slip_controller.learning_loop import PatchFleetLearner, UpdateSchedule, plan_from_config, simulate_learning_fleet
+from slip_fleet.fleet_config import load_config
+from slip_fleet.learning_loop import PatchFleetLearner, UpdateSchedule, plan_from_config, simulate_learning_fleet
 from slip_controller.predictors import SlipPrediction
 from slip_controller.slip_variants import CompensatedInputPredictor
 
