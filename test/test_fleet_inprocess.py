@@ -162,3 +162,50 @@ def test_same_seed_gives_byte_identical_tracking_status_streams(ros_context):
             diff_at = [i for i, (u, w) in enumerate(zip(a[r][k], b[r][k])) if u != w]
             raise AssertionError(f"robot {r}: {len(differing)} of {len(common)} status messages differ; "
                                  f"first at {k}, bytes {diff_at[:8]}: {fa} != {fb}")
+
+
+def test_position_aware_update_equals_centralised_penalised_fit(ros_context):
+    """Issue 15: strategy irls_position on a smooth field. The estimators are told only the extent;
+    the consensus adds the smoothness prior once at the solve, so both robots' global model equals
+    the centralised penalised fit on the pooled samples (to 1e-9), and the controllers use it."""
+    from slip_estimator.params import ESTIMATOR_PARAMS, position_features
+    from slip_estimator.position_map import centralised_position_irls
+
+    rounds = 3
+    cfg = load_config(None, {"robots": 2, "laps": 1.15, "seed": 5, "strategy": "irls_position",
+                             "trajectory.via_points": [list(p) for p in CIRCLE],
+                             "trajectory.lap_time": 18.0, "trajectory.ramp_time": 2.0, "estimator.degree": 2,
+                             "trajectory.start_gap": [3.0, 4.0], "estimator.irls_rounds": rounds,
+                             "estimator.spatial_nx": 3, "estimator.spatial_ny": 3,
+                             "terrain.kind": "gaussian_bumps", "terrain.extent": [-4.5, -4.5, 4.5, 4.5],
+                             "terrain.base": 0.1, "terrain.bumps": [[1.0, 0.0, 1.5, 0.04]]})
+    plan = make_plan(cfg)
+    with InProcessFleet(plan, ros_context) as fleet:
+        models = record_messages(fleet, SlipModel, "slip_model")
+        status = record_messages(fleet, TrackingStatus, "tracking_status")
+        updates = capture_update_snapshots(fleet)
+        assert fleet.run_until(lambda: fleet.world.started, 60), "fleet never became READY"
+        assert fleet.run_until(lambda: fleet.world.finished, 900), f"stuck at t = {fleet.sim_time}"
+
+    assert list(updates) == [1], list(updates)
+    finals = {r: [m for m in models[r] if m.irls_iteration == rounds - 1] for r in plan.robots}
+    assert all(len(f) == 1 for f in finals.values()), {r: len(f) for r, f in finals.items()}
+    m0, m1 = finals[0][0], finals[1][0]
+    assert m0.spatial_map and [p.patch for p in m0.patches] == [0]
+    assert list(m0.patches[0].coefficients) == list(m1.patches[0].coefficients)   # bit-identical
+    # the features an estimator builds from these parameters: 3 x 3 hats over the field's extent
+    values = {p.name: p.default for p in ESTIMATOR_PARAMS}
+    values.update({"degree": 2, "spatial_nx": 3, "spatial_ny": 3})
+    features = position_features(values, (-4.5, -4.5, 4.5, 4.5))
+    assert features.num_features == len(features.global_terms) + 3 * 16
+    X = np.vstack([updates[1][r][0][0] for r in plan.robots])
+    Y = np.vstack([updates[1][r][0][1] for r in plan.robots])
+    assert X.shape[1] == features.num_features
+    ref = centralised_position_irls(X, Y, rounds, features.penalty())[-1].theta
+    got = np.asarray(m0.patches[0].coefficients).reshape(ref.shape)
+    rel = np.max(np.abs(got - ref)) / np.max(np.abs(ref))
+    assert rel < 1e-9, f"relative difference {rel}"
+    for r in plan.robots:
+        used = [s for s in status[r] if s.model_round == m0.round]
+        assert used and any(abs(s.beta_l_compensation) > 1e-4 for s in used), "controller never used the map"
+        assert all(s.strategy == "irls_position" for s in status[r])

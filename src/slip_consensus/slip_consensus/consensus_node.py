@@ -36,6 +36,7 @@ from rclpy.node import Node
 from std_msgs.msg import String
 
 from slip_estimator.msg_conversions import msg_to_local_information, patch_models_to_msg
+from slip_estimator.position_map import PositionFeatureMap
 from slip_estimator.slip_map import PatchModel
 from slip_msgs.msg import ConsensusStatus
 from slip_msgs.msg import LocalInformation as LocalInformationMsg
@@ -218,8 +219,10 @@ class ConsensusNode(Node):
 
     def _publish_model(self, result, key: int) -> None:
         update, iteration = divmod(key, 1000)
+        # a position-aware map (issue 15): its smoothness prior is added once, here, at the solve
+        penalty = self.features.penalty() if isinstance(self.features, PositionFeatureMap) else None
         rounds, its = combine_round(result.estimates, self.robot, self.p["weights"], self.ring_order,
-                                    self.p["consensus_tolerance"])
+                                    self.p["consensus_tolerance"], penalty=penalty)
         models, scales = {}, {}
         for patch, g in rounds.items():
             if g.theta is None or g.info.input_range is None:

@@ -15,6 +15,7 @@ import numpy as np
 from slip_estimator.fleet_irls import NUM_BINS, GlobalRound, combine_contributions, histogram_scale
 from slip_estimator.information import NUM_OUTPUTS, LocalInformation, PatchInformation
 from slip_estimator.irls import DEFAULT_MAX_CONDITION, solve_information
+from slip_estimator.position_map import combine_penalised
 
 from slip_consensus.consensus import make_sum_agreement, ring_adjacency
 
@@ -37,8 +38,13 @@ def is_consistent(estimates: dict[int, LocalInformation], key: int) -> bool:
 
 def combine_round(estimates: dict[int, LocalInformation], me: int, scheme: str = "exact",
                   ring_order: Optional[list[int]] = None, tol: float = 1e-12,
-                  max_condition: float = DEFAULT_MAX_CONDITION) -> tuple[dict[int, GlobalRound], int]:
-    """Global round per patch from every robot's contribution; returns (rounds, consensus iterations)."""
+                  max_condition: float = DEFAULT_MAX_CONDITION,
+                  penalty: Optional[np.ndarray] = None) -> tuple[dict[int, GlobalRound], int]:
+    """Global round per patch from every robot's contribution; returns (rounds, consensus iterations).
+
+    penalty: the position-aware map's smoothness prior (issue 15, position_map.PositionFeatureMap.
+    penalty), added ONCE to the summed information at the solve (position_map.combine_penalised),
+    so the global model is the centralised penalised fit whoever contributed."""
     if scheme not in WEIGHT_SCHEMES:
         raise ValueError(f"weights must be one of {WEIGHT_SCHEMES}, got {scheme!r}")
     robots = sorted(estimates)
@@ -47,7 +53,8 @@ def combine_round(estimates: dict[int, LocalInformation], me: int, scheme: str =
     if scheme == "exact":
         for patch in patches:
             contribs = [estimates[r].patches[patch] for r in robots if patch in estimates[r].patches]
-            out[patch] = combine_contributions(contribs, max_condition)
+            out[patch] = (combine_contributions(contribs, max_condition) if penalty is None
+                          else combine_penalised(contribs, penalty, max_condition))
         return out, 0
     order = [r for r in (ring_order or robots) if r in estimates]
     n = len(order)
@@ -71,7 +78,9 @@ def combine_round(estimates: dict[int, LocalInformation], me: int, scheme: str =
                                                 np.max([r[:, 1] for r in ranges], axis=0)], axis=1)
         hist = np.rint(np.maximum(h[mine], 0)).astype(np.int64) if with_hist else None
         info = PatchInformation(Fm, a[mine], int(round(c[mine])), hist, rng)
-        theta = solve_information(info, max_condition) if info.num_samples > 0 else None
+        solved = info if penalty is None else PatchInformation(Fm + np.asarray(penalty)[None], a[mine],
+                                                                info.num_samples)
+        theta = solve_information(solved, max_condition) if info.num_samples > 0 else None
         scale = histogram_scale(hist) if hist is not None and hist.sum() > 0 else None
         out[patch] = GlobalRound(info, theta, scale)
     return out, worst

@@ -82,7 +82,9 @@ DATA_KINDS = ("collect", "distribute")  # kinds that carry a round's payload and
 ERROR_KINDS = ("too_large", "bad_json", "duplicate", "non_finite", "schema", "version",
                "unsigned", "bad_signature", "unknown_robot", "out_of_bounds", "stale_round",
                "protocol")
-DEFAULT_MAX_BYTES = 1 << 20  # 1 MiB: 5 robots x 9 patches x full cubic is about 0.2 MiB
+# 2 MiB: 5 robots x 9 patches x full cubic is about 0.2 MiB; the position-aware map of issue 15
+# (one block of P = 154) about 1.24 MB for 5 robots
+DEFAULT_MAX_BYTES = 2 << 20
 MAX_INT = (1 << 53) - 1      # ids, rounds, counts stay exact in any JSON reader (IEEE double)
 
 _REQUIRED = frozenset({"schema", "version", "kind", "round", "origin", "hop", "to", "sender",
@@ -117,7 +119,7 @@ class PhysicalBounds:
     """Limits a decoded token must respect (see the module docstring for the inequalities)."""
 
     max_samples: int = 10_000_000     # n per patch per robot (about 28 h at 100 Hz)
-    max_features: int = 32            # p per block (full cubic: 10)
+    max_features: int = 256           # p per block (full cubic: 10; position-aware map, issue 15: 154)
     max_patches: int = 4096           # patch ids 0 .. max_patches - 1
     max_robots: int = 256             # ring length and estimates per token
     max_bins: int = 1024              # residual-histogram bins per output

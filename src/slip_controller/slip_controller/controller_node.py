@@ -4,7 +4,10 @@ For every GPS + IMU pair with the same stamp t it samples the robot's reference 
 phase offset), computes the compensated wheel command (control_law, seed eq. 7-10 and 19) and
 publishes it stamped t, with a tracking status. Strategies: `none` (unicycle baseline),
 `exponential` (constants of the patch the robot is on, model.md 8), `irls` (the latest global
-slip model from the consensus node; before the first one arrives it behaves as `none`).
+slip model from the consensus node; before the first one arrives it behaves as `none`),
+`irls_position` (the same with issue 15's position-aware map: one model over wheel speeds and the
+measured position). With `compensated_inputs` a learned model is evaluated at the wheel speeds
+the compensated command will turn (slip_variants.CompensatedInputPredictor).
 
 Topics (robot namespace): gps, imu in (sensor QoS, taken raw: slip_common.cdr); slip_model in
 (reliable, transient local); model_ack out (StepAck MODEL: the round of the model now in use);
@@ -23,6 +26,7 @@ from slip_common.cdr import ImuFields, OdometryFields, read_imu, read_odometry
 from slip_common.rotations import yaw_from_quaternion
 from slip_common.stamps import RejectCounts, StampMatcher, is_stale, out_of_range
 from slip_estimator.msg_conversions import msg_to_patch_models
+from slip_estimator.position_map import PositionSlipModel
 from slip_msgs.msg import SlipModel, StepAck, TrackingStatus
 from slip_common.readiness import Readiness
 from slip_sim.params import terrain_from
@@ -33,8 +37,9 @@ from slip_common.ros_util import (LOCKSTEP_ACK_TOPIC, RELIABLE_QOS, WHEEL_JOINTS
 from slip_controller.control_law import compute_wheel_command
 from slip_controller.exponential import load_constants
 from slip_controller.lyapunov import ControllerGains, wrap_angle
-from slip_controller.predictors import ExponentialPredictor, LearnedPredictor, NoCompensation
-from slip_controller.params import CONTROLLER_PARAMS, trajectory_from
+from slip_controller.predictors import ExponentialPredictor, LearnedPredictor, NoCompensation, PositionAwarePredictor
+from slip_controller.params import CONTROLLER_PARAMS, LEARNED_STRATEGIES, trajectory_from
+from slip_controller.slip_variants import CompensatedInputPredictor
 from slip_controller.trajectory import ReferenceSampler
 
 PATH_EVERY = 50           # steps between actual_path updates
@@ -56,6 +61,7 @@ class ControllerNode(Node):
         self.reference = ReferenceSampler(self.trajectory, self.phase, int(round(p["control_period"] * 1e9)))
         self.terrain = terrain_from(p)
         self.predictor = NoCompensation()
+        self.compensated_inputs = bool(p["compensated_inputs"])
         if self.strategy == "exponential":
             try:
                 table = load_constants(p["exponential_constants"])
@@ -86,7 +92,7 @@ class ControllerNode(Node):
         imu_sub = self.create_subscription(Imu, IMU.name, lambda d: self._on_sensor("imu", d, read_imu),
                                            qos_for(IMU), raw=True)
         subs = [(gps_sub, 1), (imu_sub, 1)]
-        if self.strategy == "irls":
+        if self.strategy in LEARNED_STRATEGIES:
             subs.append((self.create_subscription(SlipModel, SLIP_MODEL.name, self._on_model, qos_for(SLIP_MODEL)), 1))
         self.readiness = Readiness(self, self.ack_pub, self.robot, "controller",
                                    publishers=[(self.cmd_pub, 1)], subscriptions=subs)
@@ -178,10 +184,24 @@ class ControllerNode(Node):
     def _on_model(self, msg: SlipModel) -> None:
         try:
             models = msg_to_patch_models(msg)
-            # A patch the new model lacks or marks not valid (too few samples, ill-conditioned)
-            # keeps the model this controller already holds for it.
-            merged = {**self.patch_models, **models}
-            predictor = LearnedPredictor(self.terrain, merged)
+            if msg.spatial_map:
+                # the position-aware map: one model (patch 0) of the whole map; a round without a
+                # valid one keeps the model in use
+                if 0 not in models:
+                    merged = self.patch_models
+                    predictor = self.predictor
+                else:
+                    m = models[0]
+                    merged = {0: m}
+                    predictor = PositionAwarePredictor(PositionSlipModel(m.theta, m.feature_map, m.input_range,
+                                                                         m.num_samples))
+            else:
+                # A patch the new model lacks or marks not valid (too few samples, ill-conditioned)
+                # keeps the model this controller already holds for it.
+                merged = {**self.patch_models, **models}
+                predictor = LearnedPredictor(self.terrain, merged)
+            if self.compensated_inputs and predictor is not self.predictor:
+                predictor = CompensatedInputPredictor(predictor, self.r, 2)
         except ValueError as exc:
             self._reject("slip_model", f"round {msg.round}: {exc}")
             return

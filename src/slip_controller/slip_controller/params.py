@@ -15,8 +15,10 @@ from slip_sim.params import CONTROL_PERIOD_PARAM, TERRAIN_PARAMS, VEHICLE_GEOMET
 from slip_controller.exponential import DEFAULT_TABLE
 from slip_controller.trajectory import DEFAULT_LAP_TIME, DEFAULT_RAMP_TIME, SEED_VIA_POINTS, Trajectory
 
-# the slip compensation strategies of the seed's comparison (section V), in its order
-STRATEGIES = ("none", "exponential", "irls")
+# the slip compensation strategies of the seed's comparison (section V), in its order, and issue 15's
+# position-aware map (the fleet's IRLS over wheel speeds and position, told only the map's extent)
+STRATEGIES = ("none", "exponential", "irls", "irls_position")
+LEARNED_STRATEGIES = ("irls", "irls_position")     # compensate with the consensus node's global model
 
 TRAJECTORY_PARAMS: tuple[Param, ...] = (
     Param("via_points_x", [float(p[0]) for p in SEED_VIA_POINTS],
@@ -39,6 +41,9 @@ CONTROLLER_PARAMS: tuple[Param, ...] = (
     max_sensor_age_param("controller.max_sensor_age"),
     CONTROL_PERIOD_PARAM,
     *VEHICLE_GEOMETRY_PARAMS,
+    Param("compensated_inputs", False, "Learned models: evaluate the slip at the wheel speeds the compensated "
+          "command will turn, w = w_ff + beta(w)/r (2 fixed-point steps, issue 15 part 3) instead of at w_ff",
+          None, "controller.compensated_inputs"),
     Param("exponential_constants", DEFAULT_TABLE, "Exponential-model constants per friction (strategy "
           "exponential): a shipped table (loop: identified at the loop's speed and turning radii; seed: "
           "model.md 8's protocol) or a YAML path", None, "controller.exponential_constants"),

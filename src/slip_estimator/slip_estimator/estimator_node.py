@@ -40,11 +40,12 @@ from slip_common.topics import ENCODERS, GPS, IMU, LOCAL_INFORMATION, MODEL_ACK,
 from slip_common.ros_util import (LOCKSTEP_ACK_TOPIC, RELIABLE_QOS, WHEEL_JOINTS, declare_parameters, from_ns,
                                   ParameterValidationError, qos_for, run_node)
 from slip_sim.slip import slip_from_measurements
+from slip_sim.terrain import TerrainMap
 
 from slip_estimator.features import FeatureMap
 from slip_estimator.fleet_irls import robot_contribution
 from slip_estimator.information import LocalInformation
-from slip_estimator.params import ESTIMATOR_PARAMS
+from slip_estimator.params import ESTIMATOR_PARAMS, position_features
 from slip_estimator.msg_conversions import (local_information_to_msg, msg_to_patch_models,
                                             msg_to_scales)
 from slip_estimator.schedule import UpdateSchedule
@@ -53,6 +54,10 @@ from slip_estimator.slip_map import REJECT_REASONS, SlipMap
 
 
 class EstimatorNode(Node):
+    @property
+    def _wheel_features(self) -> FeatureMap:
+        return self.features.wheel if self.position else self.features
+
     def __init__(self, **kwargs) -> None:
         super().__init__("estimator", **kwargs)
         p = declare_parameters(self, ESTIMATOR_PARAMS)
@@ -62,9 +67,23 @@ class EstimatorNode(Node):
         lo, hi = p["wheel_range"]
         self.features = (FeatureMap.seed(p["degree"]) if p["feature_set"] == "seed"
                          else FeatureMap.full(p["degree"], (lo, hi)))
+        self.position = p["map_model"] == "position"
+        storage, capacity = self.terrain, p["max_samples_per_patch"]
         try:
-            self.slip_map = SlipMap(self.terrain, self.features, p["local_mode"], robot=self.robot,
-                                    max_samples_per_patch=p["max_samples_per_patch"],
+            if self.position:
+                # issue 15: told the map's extent, not its patches; the samples (with their
+                # positions) go into one storage cell over the extent, the fit is one model
+                if p["consensus_mode"] == "one_shot":
+                    raise ValueError("map_model position needs consensus_mode distributed_irls")
+                ext = [float(v) for v in p["map_extent"]]
+                if all(v == 0.0 for v in ext):
+                    t = self.terrain
+                    ext = [float(t.x_min), float(t.y_min), float(t.x_max), float(t.y_max)]
+                self.features = position_features(p, tuple(ext))
+                storage = TerrainMap(ext[0], ext[1], ext[2] - ext[0], [[1.0]])
+                capacity = p["max_samples"]
+            self.slip_map = SlipMap(storage, self._wheel_features, p["local_mode"], robot=self.robot,
+                                    max_samples_per_patch=capacity,
                                     buffer_policy=p["buffer_policy"], rng=np.random.default_rng(self.robot),
                                     wheel_range=(lo, hi), warmup_time=p["warmup_time"], start_time=0.0,
                                     max_wheel_accel=p["max_wheel_accel"],
@@ -152,7 +171,8 @@ class EstimatorNode(Node):
         t = t_ns * 1e-9
         sample.header.stamp = from_ns(t_ns)
         x, y = gps.x, gps.y
-        sample.patch = self.terrain.patch_at(x, y) if math.isfinite(x) and math.isfinite(y) else -1
+        # (position-aware: the one storage cell, 0 inside the extent; no patch is known)
+        sample.patch = self.slip_map.terrain.patch_at(x, y) if math.isfinite(x) and math.isfinite(y) else -1
         if len(enc.velocity) != 2:
             self._reject_input("encoders", f"expected 2 velocities, got {len(enc.velocity)}")
             nan = float("nan")
@@ -184,11 +204,13 @@ class EstimatorNode(Node):
         self.update_started_wall = time.monotonic()
         self.update_stamp = from_ns(t_ns)
         self.snapshot = {}
-        for patch in range(self.terrain.num_patches):
+        for patch in range(self.slip_map.num_patches):
             _, wl, wr, Y = self.slip_map.patch_data(patch)
             if Y.shape[0]:
                 rng = np.array([[wl.min(), wl.max()], [wr.min(), wr.max()]])
-                self.snapshot[patch] = (self.features.transform(wl, wr), Y, rng)
+                X = (self.features.transform(wl, wr, *self.slip_map.patch_positions(patch)) if self.position
+                     else self.features.transform(wl, wr))
+                self.snapshot[patch] = (X, Y, rng)
         counts = {k: v[1].shape[0] for k, v in self.snapshot.items()}
         self.get_logger().info(f"update {self.update} at t = {t_ns * 1e-9:.2f} s: samples per patch {counts}")
         if self.p["consensus_mode"] == "one_shot":

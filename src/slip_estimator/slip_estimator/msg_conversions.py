@@ -5,6 +5,9 @@ block travel), {patch: PatchModel} <-> slip_msgs/SlipModel.
 """
 from __future__ import annotations
 
+import json
+from typing import Any
+
 import numpy as np
 
 from slip_msgs.msg import LocalInformation as LocalInformationMsg
@@ -15,6 +18,7 @@ from slip_msgs.msg import SlipModel as SlipModelMsg
 from slip_estimator.features import FeatureMap
 from slip_estimator.fleet_irls import NUM_BINS
 from slip_estimator.information import NUM_OUTPUTS, LocalInformation, PatchInformation
+from slip_estimator.position_map import PositionFeatureMap
 from slip_estimator.slip_map import PatchModel
 
 
@@ -38,13 +42,22 @@ def unpack_upper(flat: np.ndarray, p: int) -> np.ndarray:
     return F
 
 
-def local_information_to_msg(info: LocalInformation, features: FeatureMap,
+def _put_features(msg: Any, features: Any) -> None:
+    """The feature fields of LocalInformation / SlipModel: the wheel FeatureMap, and for a
+    position-aware map (issue 15) the whole PositionFeatureMap as JSON in spatial_map."""
+    wheel = features.wheel if isinstance(features, PositionFeatureMap) else features
+    msg.feature_set, msg.degree = wheel.kind, int(wheel.degree)
+    msg.input_offset = [float(v) for v in wheel.offset]
+    msg.input_scale = [float(v) for v in wheel.scale]
+    msg.spatial_map = (json.dumps(features.to_dict(), sort_keys=True)
+                       if isinstance(features, PositionFeatureMap) else "")
+
+
+def local_information_to_msg(info: LocalInformation, features: Any,
                              irls_iteration: int = 0) -> LocalInformationMsg:
     msg = LocalInformationMsg()
     msg.robot, msg.fit_index, msg.irls_iteration = int(info.robot), int(info.fit_index), int(irls_iteration)
-    msg.feature_set, msg.degree = features.kind, int(features.degree)
-    msg.input_offset = [float(v) for v in features.offset]
-    msg.input_scale = [float(v) for v in features.scale]
+    _put_features(msg, features)
     for patch in sorted(info.patches):
         pi = info.patches[patch]
         m = PatchInformationMsg()
@@ -60,12 +73,29 @@ def local_information_to_msg(info: LocalInformation, features: FeatureMap,
 
 
 MAX_DEGREE = 6   # the estimator's 'degree' range; p grows as degree^2, so bound it before use
+# a position-aware map's P (issue 15: 154 for the default 6 x 6 hats); bounded before any (3, P, P)
+# block is allocated, as the token codec's PhysicalBounds.max_features
+MAX_POSITION_FEATURES = 256
 
 
-def msg_to_features(msg) -> FeatureMap:
+def msg_to_features(msg) -> Any:
+    """The FeatureMap of a message, or its PositionFeatureMap when spatial_map is set; ValueError
+    when malformed or out of bounds."""
     if not 1 <= int(msg.degree) <= MAX_DEGREE:
         raise ValueError(f"degree {msg.degree} outside 1..{MAX_DEGREE}")
-    return FeatureMap(msg.feature_set, int(msg.degree), tuple(msg.input_offset), tuple(msg.input_scale))
+    wheel = FeatureMap(msg.feature_set, int(msg.degree), tuple(msg.input_offset), tuple(msg.input_scale))
+    spec = getattr(msg, "spatial_map", "")
+    if not spec:
+        return wheel
+    try:
+        features = PositionFeatureMap.from_dict(json.loads(spec))
+    except (ValueError, TypeError, AttributeError) as exc:
+        raise ValueError(f"spatial_map: {exc}".splitlines()[0]) from None
+    if features.wheel.to_dict() != wheel.to_dict():
+        raise ValueError("spatial_map's wheel features differ from the message's feature fields")
+    if features.num_features > MAX_POSITION_FEATURES:
+        raise ValueError(f"spatial_map has P = {features.num_features} > {MAX_POSITION_FEATURES}")
+    return features
 
 
 def msg_to_local_information(msg: LocalInformationMsg) -> tuple[LocalInformation, FeatureMap, int]:
@@ -75,7 +105,7 @@ def msg_to_local_information(msg: LocalInformationMsg) -> tuple[LocalInformation
     patches: dict[int, PatchInformation] = {}
     for m in msg.patches:
         if int(m.num_features) != p:
-            raise ValueError(f"patch {m.patch}: num_features {m.num_features} != {p} of {features.kind}")
+            raise ValueError(f"patch {m.patch}: num_features {m.num_features} != {p}")
         a = np.asarray(m.information_vector, dtype=float)
         if a.size != NUM_OUTPUTS * p:
             raise ValueError(f"patch {m.patch}: information_vector has {a.size} entries, expected {NUM_OUTPUTS * p}")
@@ -98,16 +128,14 @@ def msg_to_local_information(msg: LocalInformationMsg) -> tuple[LocalInformation
     return LocalInformation(int(msg.robot), int(msg.fit_index), patches), features, int(msg.irls_iteration)
 
 
-def patch_models_to_msg(models: dict[int, PatchModel], features: FeatureMap, *, robot: int,
+def patch_models_to_msg(models: dict[int, PatchModel], features: Any, *, robot: int,
                         round_id: int, update: int, irls_iteration: int, contributors, skipped,
                         scales: dict[int, np.ndarray] | None = None,
                         condition: dict[int, float] | None = None) -> SlipModelMsg:
     msg = SlipModelMsg()
     msg.robot, msg.round, msg.irls_iteration = int(robot), int(round_id), int(irls_iteration)
     msg.update = int(update)
-    msg.feature_set, msg.degree = features.kind, int(features.degree)
-    msg.input_offset = [float(v) for v in features.offset]
-    msg.input_scale = [float(v) for v in features.scale]
+    _put_features(msg, features)
     msg.contributors = [int(c) for c in contributors]
     msg.skipped = [int(s) for s in skipped]
     for patch in sorted(models):

@@ -15,11 +15,27 @@ from slip_sim.params import TERRAIN_PARAMS, VEHICLE_GEOMETRY_PARAMS
 from slip_estimator.irls import DEFAULT_MAX_CONDITION
 
 CONSENSUS_MODES = ("distributed_irls", "one_shot")
+MAP_MODELS = ("per_patch", "position")     # issue 15: one model per announced patch, or one position-aware map
 LOCAL_MODES = ("robust", "seed", "ols")
 
 
 def _wheel_range(v: Any) -> str | None:
     return finite_array(2)(v) or (None if v[1] > v[0] else "needs max > min")
+
+
+def _map_extent(v: Any) -> str | None:
+    bad = finite_array(4)(v)
+    if bad:
+        return bad
+    if all(x == 0 for x in v):
+        return None          # the terrain's extent
+    return None if v[2] > v[0] and v[3] > v[1] and abs((v[2] - v[0]) - (v[3] - v[1])) < 1e-9 else \
+        "needs x_max > x_min, y_max > y_min and a square extent (or all 0: the terrain's extent)"
+
+
+def _modulated(v: Any) -> str | None:
+    from slip_estimator.position_map import MODULATION_SETS
+    return None if v in MODULATION_SETS else f"must be one of {', '.join(MODULATION_SETS)}"
 
 
 ESTIMATOR_PARAMS: tuple[Param, ...] = (
@@ -57,6 +73,39 @@ ESTIMATOR_PARAMS: tuple[Param, ...] = (
     Param("wait_for_controller", True, "Hold the clock until the controller holds the new model (the fleet: "
           "strategy irls)", None, DERIVED),
     Param("lockstep", True, "Hold the lockstep ack during updates (the fleet: false when realtime)", None, DERIVED),
+    # ---- the position-aware map (issue 15, slip_estimator.position_map; defaults: docs/issue15.md) ----
+    Param("map_model", "per_patch", "per_patch (one model per announced patch) or position (one map over wheel "
+          "speeds and position, told only the extent; the fleet: strategy irls_position)", one_of(*MAP_MODELS),
+          DERIVED),
+    Param("map_extent", [0.0, 0.0, 0.0, 0.0], "position: the map's square extent x_min, y_min, x_max, y_max; "
+          "all 0 = the terrain's extent (m)", _map_extent, "estimator.map_extent"),
+    Param("spatial_nx", 6, "position: spline intervals along x over the extent (count)", in_range(1, 20),
+          "estimator.spatial_nx"),
+    Param("spatial_ny", 6, "position: spline intervals along y (count)", in_range(1, 20), "estimator.spatial_ny"),
+    Param("spatial_degree", 1, "position: B-spline degree of the spatial basis (1 = hats)", in_range(0, 3),
+          "estimator.spatial_degree"),
+    Param("modulated_terms", "linear", "position: wheel terms whose coefficients vary in space: none, linear "
+          "(1, zl, zr), quadratic or all", _modulated, "estimator.modulated_terms"),
+    Param("smoothing", 1.0, "position: lambda of the second-difference penalty, added once at the solve (-)",
+          non_negative, "estimator.smoothing"),
+    Param("ridge", 1e-6, "position: ridge on the spatial coefficients (-)", non_negative, "estimator.ridge"),
+    Param("max_samples", 45000, "position: samples kept per robot over the whole map (9 patches x 5000)",
+          at_least(10), "estimator.max_samples"),
     *TERRAIN_PARAMS,
     WAIT_FOR_RECORDER_PARAM,
 )
+
+
+def position_features(values: dict[str, Any], extent: tuple[float, float, float, float]) -> Any:
+    """The PositionFeatureMap the estimator parameters describe over ``extent`` (wheel part: the
+    estimator's feature_set / degree / wheel_range)."""
+    from slip_estimator.features import FeatureMap
+    from slip_estimator.position_map import MODULATION_SETS, PositionFeatureMap, SpatialBasis
+
+    lo, hi = values["wheel_range"]
+    wheel = (FeatureMap.seed(values["degree"]) if values["feature_set"] == "seed"
+             else FeatureMap.full(values["degree"], (lo, hi)))
+    mod = tuple(j for j in MODULATION_SETS[values["modulated_terms"]] if j < wheel.num_features)
+    return PositionFeatureMap(wheel, SpatialBasis(tuple(float(v) for v in extent), int(values["spatial_nx"]),
+                                                  int(values["spatial_ny"]), int(values["spatial_degree"])),
+                              mod, float(values["smoothing"]), float(values["ridge"]))

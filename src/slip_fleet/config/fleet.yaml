@@ -10,7 +10,7 @@ robots: 5
 seed: 13
 # Laps to drive (-)
 laps: 5.0
-# Slip compensation: none, exponential, irls
+# Slip compensation: none, exponential, irls, irls_position
 strategy: irls
 # Lockstep step = control period; the controller runs at its inverse (s)
 control_period: 0.02
@@ -100,6 +100,9 @@ controller:
   # Sensor messages stamped more than this before the clock are stale (replays, very late
   # deliveries) and rejected (s, sim time)
   max_sensor_age: 1.0
+  # Learned models: evaluate the slip at the wheel speeds the compensated command will turn, w =
+  # w_ff + beta(w)/r (2 fixed-point steps, issue 15 part 3) instead of at w_ff
+  compensated_inputs: false
   # Exponential-model constants per friction (strategy exponential): a shipped table (loop:
   # identified at the loop's speed and turning radii; seed: model.md 8's protocol) or a YAML path
   exponential_constants: loop
@@ -134,6 +137,23 @@ estimator:
   max_condition: 10000000000.0
   # Wall seconds an update may take before the clock is released (s)
   update_timeout: 20.0
+  # position: the map's square extent x_min, y_min, x_max, y_max; all 0 = the terrain's extent (m)
+  map_extent: [0.0, 0.0, 0.0, 0.0]
+  # position: spline intervals along x over the extent (count)
+  spatial_nx: 6
+  # position: spline intervals along y (count)
+  spatial_ny: 6
+  # position: B-spline degree of the spatial basis (1 = hats)
+  spatial_degree: 1
+  # position: wheel terms whose coefficients vary in space: none, linear (1, zl, zr), quadratic or
+  # all
+  modulated_terms: linear
+  # position: lambda of the second-difference penalty, added once at the solve (-)
+  smoothing: 1.0
+  # position: ridge on the spatial coefficients (-)
+  ridge: 1.0e-06
+  # position: samples kept per robot over the whole map (9 patches x 5000)
+  max_samples: 45000
   # First fit at the end of this lap (seed: 1) (laps)
   first_update_laps: 1.0
   # Then a fit every this many laps (seed: 0.5) (laps)
@@ -159,7 +179,7 @@ consensus:
   # Wall seconds between protocol timer ticks (s)
   tick_period: 0.05
   # Largest token accepted (bytes)
-  max_token_bytes: 1048576
+  max_token_bytes: 2097152
   # File holding the fleet HMAC key ('' = $SLIP_FLEET_KEY, or unsigned)
   key_file: ''
   # Fault injection: fraction of outgoing ring messages dropped (-)

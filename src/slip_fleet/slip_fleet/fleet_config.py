@@ -15,7 +15,7 @@ import numpy as np
 import yaml
 
 from slip_common.params import DERIVED, NODE_KINDS
-from slip_controller.params import trajectory_parameters
+from slip_controller.params import LEARNED_STRATEGIES, trajectory_parameters
 from slip_controller.trajectory import Trajectory, seeded_phases
 from slip_sim.params import terrain_parameters
 from slip_sim.friction_field import terrain_from_config
@@ -199,7 +199,8 @@ def robot_parameters(plan: FleetPlan, robot: int) -> dict[str, dict[str, Any]]:
         "estimator": {**configured("estimator", cfg), **derived, "use_sim_time": True, **terrain,
                       "first_update_time": plan.trajectory.time_for_laps(float(est["first_update_laps"])),
                       "update_period": float(est["update_laps"]) * lap,
-                      "wait_for_controller": strategy == "irls", "lockstep": not realtime},
+                      "wait_for_controller": strategy in LEARNED_STRATEGIES, "lockstep": not realtime,
+                      "map_model": "position" if strategy == "irls_position" else "per_patch"},
         "consensus": {**configured("consensus", cfg), **derived, "use_sim_time": False,
                       "ring": [int(r) for r in plan.robots], "fault_seed": seed},
     }

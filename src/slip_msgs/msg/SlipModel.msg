@@ -11,3 +11,5 @@ float64[2] input_scale          # feature scaling divisors for (wheel_l, wheel_r
 uint32[] contributors           # robots whose information is in this model
 uint32[] skipped                # robots skipped in this round (dead or not answering)
 PatchModel[] patches
+string spatial_map              # issue 15: as LocalInformation.spatial_map; non-empty: patches holds one
+                                # model (patch 0) of the whole map over (wheel speeds, x, y)
