@@ -37,18 +37,20 @@ from rosbags.highlevel import AnyReaderError  # noqa: E402
 from rosbags.rosbag2 import ReaderError  # noqa: E402
 from rosbags.serde import SerdeError  # noqa: E402
 
-from slip_controller.params import STRATEGIES  # noqa: E402
 from slip_fleet import run_analysis as ra  # noqa: E402
 from slip_fleet.bag_data import RunData, bag_path, load_run  # noqa: E402
 from slip_fleet.tracking_table import format_table  # noqa: E402
+from slip_sim.friction_field import friction_image  # noqa: E402
+from slip_sim.terrain import TerrainMap  # noqa: E402
 
 DPI = 110                      # set from --dpi in main
 
 ROOT = Path(__file__).resolve().parents[3]   # the checkout: src/slip_fleet/slip_fleet/ -> .
 
-COLOURS = {"none": "tab:red", "exponential": "tab:orange", "irls": "tab:blue"}
+COLOURS = {"none": "tab:red", "exponential": "tab:orange", "irls": "tab:blue", "irls_position": "tab:green"}
 EXTRA_COLOURS = ["tab:green", "tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan"]
-SEED_NAMES = {"none": "baseline", "exponential": "EXP", "irls": "IRLS"}
+SEED_NAMES = {"none": "baseline", "exponential": "EXP", "irls": "IRLS", "irls_position": "IRLS position"}
+SEED_STRATEGIES = ("none", "exponential", "irls")   # the seed's comparison (SEED_FIG5)
 # model.md section 10: the seed's Fig. 5 (5 robots, 50 s laps), laps 1..5
 SEED_FIG5 = {"none": ([0.064, 0.081, 0.081, 0.081, 0.081], [0.0154, 0.0155, 0.0155, 0.0155, 0.0155]),
              "exponential": ([0.036, 0.042, 0.042, 0.042, 0.042], [0.0189, 0.0177, 0.0177, 0.0177, 0.0177]),
@@ -121,14 +123,15 @@ def fig_trajectories(runs, labels, colours, laps_shown, path: Path) -> None:
                              gridspec_kw={"height_ratios": [2.3, 1.0]})
     ref = plan.trajectory.path_points(600)
     via = plan.trajectory.via_points
-    fr = terrain.friction
+    patches = isinstance(terrain, TerrainMap)
+    fr = terrain.friction if patches else friction_image(terrain)[2]    # a smooth field (issue 15): its image
     span = float(np.ptp(fr)) + 0.02
     for col, lap in enumerate(laps_shown):
         ax, ax_e = axes[0, col], axes[1, col]
         im = ax.imshow(fr, origin="lower", extent=(terrain.x_min, terrain.x_max, terrain.y_min, terrain.y_max),
                        cmap="YlGn", alpha=0.55, vmin=fr.min() - 0.3 * span, vmax=fr.max() + 0.1 * span,
-                       interpolation="nearest", zorder=0)
-        for i in range(terrain.num_patches):
+                       interpolation="nearest" if patches else "bilinear", zorder=0)
+        for i in range(terrain.num_patches if patches else 0):
             cx, cy = terrain.patch_center(i)
             ax.text(cx, cy + 0.42 * terrain.patch_size, f"mu = {terrain.patch_friction(i):.3f}",
                     ha="center", va="top", fontsize=8, color="0.2", zorder=1)
@@ -205,6 +208,43 @@ def fig_tracking(tables, labels, colours, strategies, laps_run, path: Path) -> N
     plt.close(fig)
 
 
+TURN = (4.4, 7.6)   # a fixed turn (wheel_l, wheel_r) (rad/s) for the slip-map figure (bench/issue15.py)
+
+
+def fig_position_map(run, path: Path, n: int = 91) -> bool:
+    """Issue 15: the learned slip at a fixed turn as a map over x, y (the last final global model
+    of a position-aware run) next to the true friction map. False when the run has no such model."""
+    from slip_estimator.position_map import PositionSlipModel
+
+    final = [m for d in run.robots.values() for m in d.models
+             if m.spatial_map and 0 in m.patches and m.patches[0].valid]
+    if not final:
+        return False
+    msg = max(final, key=lambda m: (m.update, m.irls_iteration, -m.robot))
+    mp = msg.patches[0]
+    model = PositionSlipModel(mp.theta, msg.position_features(),
+                              np.stack([mp.input_min, mp.input_max], axis=1), mp.num_samples)
+    xs, ys, mu = friction_image(run.plan.terrain, n)
+    X, Y = np.meshgrid(xs, ys)
+    slips = model.predict(np.full(X.size, TURN[0]), np.full(X.size, TURN[1]), X.ravel(), Y.ravel())
+    ref = run.plan.trajectory.path_points(400)
+    ext = (xs[0], xs[-1], ys[0], ys[-1])
+    fig, axes = plt.subplots(1, 4, figsize=(20, 4.8))
+    panels = [("true friction mu (-)", mu)] + [(f"learned {OUT_LABELS[k]} at wheels {TURN}", slips[k].reshape(X.shape))
+                                               for k in range(3)]
+    for ax, (title, img) in zip(axes, panels):
+        im = ax.imshow(img, origin="lower", extent=ext, cmap="viridis", interpolation="bilinear")
+        ax.plot(ref[:, 0], ref[:, 1], "w--", lw=1.0)
+        ax.set_title(title, fontsize=10)
+        ax.set_aspect("equal")
+        fig.colorbar(im, ax=ax, shrink=0.8)
+    fig.suptitle(f"position-aware slip map, update {msg.update} (robot {msg.robot}'s copy), "
+                 f"{mp.num_samples} samples; loop dashed")
+    fig.savefig(path, dpi=DPI, bbox_inches="tight")
+    plt.close(fig)
+    return True
+
+
 def moving_average(y: np.ndarray, n: int) -> np.ndarray:
     if y.size < n or n < 2:
         return y
@@ -247,7 +287,7 @@ def fig_slip_series(runs, labels, colours, robot: int, path: Path) -> list[dict]
                 # on the samples the estimator accepted (no start-up or transient kicks)
                 common, i_s, i_p = np.intersect1d(np.round(s["t"], 6), np.round(st["t"], 6), return_indices=True)
                 use = acc[i_s].copy()
-                if run.strategy == "irls":
+                if run.strategy in ("irls", "irls_position"):
                     use &= st["model_round"][i_p] > 0
                 if np.count_nonzero(use) > 2:
                     m = s[name][i_s][use]
@@ -495,9 +535,16 @@ def main(argv: list[str] | None = None) -> int:
                "| lap | baseline xy | EXP xy | IRLS xy | baseline theta | EXP theta | IRLS theta |",
                "|---|---|---|---|---|---|---|"]
     for k in range(5):
-        report.append(f"| {k + 1} | " + " | ".join(f"{SEED_FIG5[s][0][k]:.3f}" for s in STRATEGIES)
-                      + " | " + " | ".join(f"{SEED_FIG5[s][1][k]:.4f}" for s in STRATEGIES) + " |")
+        report.append(f"| {k + 1} | " + " | ".join(f"{SEED_FIG5[s][0][k]:.3f}" for s in SEED_STRATEGIES)
+                      + " | " + " | ".join(f"{SEED_FIG5[s][1][k]:.4f}" for s in SEED_STRATEGIES) + " |")
     report += ["", "![Fig. 5](fig5_tracking_error.png)", ""]
+
+    # ---- issue 15: the position-aware map over x, y next to the true friction ----------------------
+    for run, label in zip(runs, labels):
+        name = f"position_map_{label}.png".replace("/", "_").replace(" ", "_")
+        if fig_position_map(run, out / name):
+            report += [f"Position-aware slip map of {label} (slip at wheels {TURN} rad/s over x, y, next to the "
+                       "true friction):", "", f"![position map]({name})", ""]
 
     # ---- Fig. 4: trajectories --------------------------------------------------------------------
     max_laps = max(r.laps for r in runs)

@@ -293,12 +293,26 @@ class ModelMessage:
     contributors: tuple[int, ...]
     skipped: tuple[int, ...]
     patches: dict[int, ModelPatch]
+    spatial_map: str = ""        # issue 15: PositionFeatureMap JSON of a position-aware map, else ""
 
     def feature_map(self):
-        """The message's features as slip_estimator.features.FeatureMap (ValueError if malformed)."""
+        """The message's features as slip_estimator.features.FeatureMap (ValueError if malformed, or
+        for a position-aware map, whose features are ``position_features``)."""
         from slip_estimator.features import FeatureMap
 
+        if self.spatial_map:
+            raise ValueError("a position-aware map has no per-patch features")
         return FeatureMap(self.feature_set, int(self.degree), self.input_offset, self.input_scale)
+
+    def position_features(self):
+        """The PositionFeatureMap of a position-aware map (ValueError if malformed or per patch)."""
+        import json
+
+        from slip_estimator.position_map import PositionFeatureMap
+
+        if not self.spatial_map:
+            raise ValueError("not a position-aware map")
+        return PositionFeatureMap.from_dict(json.loads(self.spatial_map))
 
 
 @dataclass
@@ -325,7 +339,7 @@ def _model_message(robot: int, msg) -> ModelMessage:
                         tuple(float(v) for v in msg.input_offset),
                         tuple(float(v) for v in msg.input_scale),
                         tuple(int(c) for c in msg.contributors), tuple(int(s) for s in msg.skipped),
-                        patches)
+                        patches, str(getattr(msg, "spatial_map", "")))
 
 
 # Leaf fields read from the high-rate topics (FlatDecoder, or attribute access after full decoding)
