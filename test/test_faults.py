@@ -31,7 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 from slip_fleet.inprocess import InProcessFleet  # noqa: E402
 from slip_consensus.consensus_node import ConsensusNode  # noqa: E402
-from slip_consensus.token_codec import Token, encode_token  # noqa: E402
+from slip_consensus.token_codec import DEFAULT_MAX_BYTES, Token, encode_token  # noqa: E402
 from slip_consensus.token_protocol import ProtocolConfig, RingNode  # noqa: E402
 from slip_controller.controller_node import ControllerNode  # noqa: E402
 from slip_fleet.fleet_config import load_config, make_plan  # noqa: E402
@@ -330,7 +330,7 @@ def _bad_tokens() -> list[tuple[str, str]]:
         (good[: len(good) // 2], "bad_json"),
         ("definitely { not json", "bad_json"),
         (good.replace('"version":1', '"version":2'), "version"),
-        ("[" + "1," * 600_000 + "1]", "too_large"),
+        ("[" + "1," * (DEFAULT_MAX_BYTES // 2 + 50_000) + "1]", "too_large"),   # over the limit
         (good.replace('"hop":1', '"hop":NaN'), "non_finite"),
         (good.replace('"hop":1', '"hop":Infinity'), "non_finite"),
         (good.replace('"sender":1', '"sender":7'), "unknown_robot"),
