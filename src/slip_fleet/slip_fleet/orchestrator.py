@@ -28,11 +28,29 @@ import time
 import yaml
 
 from slip_fleet.fleet_config import repo_default_config
+from slip_fleet.parts import DEFAULT_PEER_TIMEOUT, PART_HELP, parse_part
 from slip_fleet.runtime import FleetRun, parse_overrides
 
 
+PARTS_EPILOG = """\
+several hosts (--part; README "Running on several machines"):
+  start one part per host, each with the same config, flags and fleet key, e.g.
+    host A:  fleet.py --part world       world + recorder + monitor: progress and the table
+    host B:  fleet.py --part robots=0,1  the four nodes of robots 0 and 1
+    host C:  fleet.py --part robots=2-4
+  in any order: a part waits for the others (and names the nodes it still waits for every
+  10 s); one that waits longer than --peer-timeout gives up with exit status 1. Every part
+  exits when the world announces the end (0). Ctrl-C on a host stops that host's nodes
+  (130); the world's part then stops the run (1), or with --keep-going has the world declare
+  them dead and lets the other robots finish. Discovery: multicast on the subnet by default,
+  or ROS_STATIC_PEERS / ROS_DISCOVERY_SERVER (see the README).
+
+exit status: 0 done, 1 a node died, a part gave up waiting or the run was stopped by
+another part, 2 bad input (before any process starts), 130 Ctrl-C, 143 SIGTERM."""
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=PARTS_EPILOG,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", default=str(repo_default_config()),
                     help="fleet YAML (default: src/slip_fleet/config/fleet.yaml)")
@@ -48,6 +66,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="when a robot's node dies, report it and let the rest finish the run")
     ap.add_argument("--no-record", action="store_true", help="do not record a bag")
     ap.add_argument("--quiet", action="store_true", help="no progress lines")
+    ap.add_argument("--part", metavar="PART", help=f"start only part of the fleet on this host: {PART_HELP}")
+    ap.add_argument("--peer-timeout", type=float, default=DEFAULT_PEER_TIMEOUT, metavar="S",
+                    help="with --part: wall seconds to wait for the other parts before giving up, and "
+                         f"(robots parts) for a silent world once running (default {DEFAULT_PEER_TIMEOUT:g})")
     return ap
 
 
@@ -62,7 +84,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         run = FleetRun.from_config(args.config, overrides, out=args.out, root=ROOT,
                                    record=not args.no_record, keep_going=args.keep_going,
-                                   progress=not args.quiet)
+                                   progress=not args.quiet, peer_timeout=args.peer_timeout)
+        run.part = parse_part(args.part, len(run.plan.robots))
+        if not args.peer_timeout > 0:
+            raise ValueError(f"--peer-timeout must be > 0, got {args.peer_timeout:g}")
     except ValueError as exc:           # a config that cannot work: one line, before any process starts
         print(f"fleet.py: {exc}", file=sys.stderr)
         return 2

@@ -19,6 +19,7 @@ from pathlib import Path
 import yaml
 
 from slip_fleet.fleet_config import NODE_KINDS, load_config, make_plan, robot_parameters, world_parameters
+from slip_fleet.parts import Part, parse_part
 from slip_fleet.tracking_table import format_table
 
 PACKAGE_OF = {"world": "slip_sim", "simulator": "slip_sim", "controller": "slip_controller",
@@ -112,7 +113,19 @@ class FleetRun:
     record: bool = True
     keep_going: bool = False
     progress: bool = True
+    part: Part | None = None         # fleet.py --part (slip_fleet.parts); None: the whole fleet
+    peer_timeout: float = 120.0      # split runs: wall s to wait for the other parts
     processes: list[NodeProcess] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        if self.part is None:
+            self.part = parse_part(None, len(self.plan.robots))
+
+    @property
+    def recording(self) -> bool:
+        """The run is recorded: by the recorder here, or (a robots part) by the world's part, which
+        must then be started without --no-record too (its nodes wait for the recorder's READY)."""
+        return self.record and (self.recorder_available() if self.part.world else True)
 
     @classmethod
     def from_config(cls, config: str, overrides: dict, *, out: str | None, root: Path, **kw) -> "FleetRun":
@@ -148,15 +161,21 @@ class FleetRun:
         (self.out / "logs").mkdir(parents=True, exist_ok=True)
         (self.out / "fleet.yaml").write_text(yaml.safe_dump(self.plan.config, sort_keys=False))
         extra = ["monitor"]
-        recording = self.record and self.recorder_available()
+        recording = self.recording
         if recording:
             extra.append("recorder")
-        self._spawn("world", -1, world_parameters(self.plan, extra_ready=extra))
-        if recording:
+        if self.part.world:
+            world = world_parameters(self.plan, extra_ready=extra)
+            if self.part.split:
+                # the world part gives up (naming who is missing) before the world would start
+                # the clock without them
+                world["start_timeout"] = self.peer_timeout + 60.0
+            self._spawn("world", -1, world)
+        if recording and self.part.world:
             # (it stamps with the /clock it records itself: no time-source subscription needed)
             self._spawn("recorder", -1, {"use_sim_time": False, "output": str(self.out / "bag"),
                                          "robots": len(self.plan.robots)})
-        for robot in self.plan.robots:
+        for robot in self.part.robots:
             params = robot_parameters(self.plan, robot)
             for kind in NODE_KINDS:
                 # recorded: READY waits until the recorder has matched the node's publishers
@@ -204,7 +223,7 @@ class FleetRun:
                 if found:
                     late += int(found[-1][0])
                     steps += int(found[-1][1])
-        lags = monitor.status_lags
+        lags = monitor.status_lags if monitor is not None else []
         return {"late_steps": late, "steps": steps,
                 "status_lag_mean_s": float(sum(lags) / len(lags)) if lags else float("nan"),
                 "status_lag_max_s": float(max(lags)) if lags else float("nan")}
@@ -213,6 +232,9 @@ class FleetRun:
         return [p for p in self.processes if p.popen.poll() is not None and not p.reported]
 
     def execute(self) -> int:
+        if not self.part.world:
+            from slip_fleet.part_run import run_robots_part
+            return run_robots_part(self)
         import rclpy
 
         from slip_fleet.monitor_node import FleetMonitor
@@ -257,7 +279,11 @@ class FleetRun:
             monitor.destroy_node()
             rclpy.try_shutdown()
             return 2
+        guard = None
         try:
+            if self.part.split:
+                from slip_fleet.part_run import WorldPartGuard
+                guard = WorldPartGuard(self, executor)
             self.start()
             next_check = 0.0
             while not monitor.finished:
@@ -278,9 +304,11 @@ class FleetRun:
                           f"{p.tail()}", file=sys.stderr, flush=True)
                     if not self.keep_going or p.robot < 0:
                         status = 1
+                if not status and guard is not None:
+                    status = guard.check()
                 if status:
                     break
-                if not any(p.popen.poll() is None for p in self.processes if p.robot >= 0):
+                if self.part.robots and not any(p.popen.poll() is None for p in self.processes if p.robot >= 0):
                     print("fleet: no robot left running", file=sys.stderr)
                     status = 1
                     break
@@ -308,6 +336,9 @@ class FleetRun:
         finally:
             if first_clock_wall is not None:
                 cpu.stop()
+            if guard is not None:
+                guard.close(monitor.finished and not interrupted and not status,
+                            "interrupted" if interrupted else guard.reason or "a node of the world's part died")
             self.stop()
             executor.remove_node(monitor)
             monitor.destroy_node()
@@ -317,7 +348,7 @@ class FleetRun:
         end_wall = time.monotonic()
         wall = end_wall - wall0
         run_end = finish_wall or end_wall
-        for event in monitor.events:
+        for event in monitor.events if guard is None else []:     # (a split run printed them live)
             if event.get("event") in ("dead", "rejoined"):
                 print(f"fleet: world reported robot {event.get('robot')} {event.get('node')} "
                       f"{event['event']} at t = {event.get('stamp_ns', 0) * 1e-9:.2f} s", flush=True)
@@ -347,8 +378,9 @@ class FleetRun:
               f"real-time factor {summary['real_time_factor']:.2f}; results in {self.out}", flush=True)
         if "realtime" in summary:
             rt = summary["realtime"]
-            print(f"realtime: {rt['late_steps']} of {rt['steps']} robot steps ran on a late command; "
-                  f"tracking_status lagged /clock by {rt['status_lag_mean_s']:.3f} s on average, "
+            late = (f"{rt['late_steps']} of {rt['steps']} robot steps ran on a late command" if rt["steps"]
+                    else "late commands: see each robots part's output")
+            print(f"realtime: {late}; tracking_status lagged /clock by {rt['status_lag_mean_s']:.3f} s on average, "
                   f"{rt['status_lag_max_s']:.3f} s at most", flush=True)
         per_kind = summary["cpu_ms_per_robot_step"]
         if per_kind:
