@@ -24,9 +24,15 @@ fi
 export RMW_IMPLEMENTATION="${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}"
 # Participants announce themselves every 0.5 s instead of 3 s, so a new one (a `ros2` call, a
 # test's node) finds the graph quickly (config/fastdds.xml says why). A profile of your own wins.
+# With ROS_STATIC_PEERS (no multicast between hosts), the same with a UDP transport that looks for
+# 32 processes per peer host instead of 4 (config/fastdds_static_peers.xml says why).
 if [ "$RMW_IMPLEMENTATION" = rmw_fastrtps_cpp ] && [ -z "${FASTRTPS_DEFAULT_PROFILES_FILE:-}" ] \
    && [ -z "${FASTDDS_DEFAULT_PROFILES_FILE:-}" ]; then
-  export FASTRTPS_DEFAULT_PROFILES_FILE="$SLIP_ROOT/config/fastdds.xml"
+  if [ -n "${ROS_STATIC_PEERS:-}" ]; then
+    export FASTRTPS_DEFAULT_PROFILES_FILE="$SLIP_ROOT/config/fastdds_static_peers.xml"
+  else
+    export FASTRTPS_DEFAULT_PROFILES_FILE="$SLIP_ROOT/config/fastdds.xml"
+  fi
 fi
 # One BLAS thread per process: the fleet runs ~20 processes on 2 cores, and threaded OpenBLAS
 # made the small X'WX products ~20x slower there (bench/bench_irls.py).

@@ -46,7 +46,7 @@ from slip_common.ros_util import (ESTIMATE_QOS, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS
                                probability, run_node)
 
 from slip_consensus.fleet_round import WEIGHT_SCHEMES, combine_round, is_consistent, round_key
-from slip_consensus.token_codec import ERROR_KINDS
+from slip_consensus.token_codec import ERROR_KINDS, REJECTION_HINTS
 from slip_consensus.token_protocol import ProtocolConfig, RingNode
 
 KEY_ENV = "SLIP_FLEET_KEY"
@@ -186,7 +186,8 @@ class ConsensusNode(Node):
             name = kind if kind == "internal_errors" else f"rejected_{kind}"
             if st[name] and kind not in self.logged_kinds:
                 self.logged_kinds.add(kind)
-                self.get_logger().error(f"rejected a ring token: {kind} (further ones counted, not logged)")
+                hint = f" ({REJECTION_HINTS[kind]})" if kind in REJECTION_HINTS else ""
+                self.get_logger().error(f"rejected a ring token: {kind}{hint} (further ones counted, not logged)")
 
     def _on_tracking(self, msg: TrackingStatus) -> None:
         if not self._status_seen:

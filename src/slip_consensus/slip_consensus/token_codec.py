@@ -82,6 +82,12 @@ DATA_KINDS = ("collect", "distribute")  # kinds that carry a round's payload and
 ERROR_KINDS = ("too_large", "bad_json", "duplicate", "non_finite", "schema", "version",
                "unsigned", "bad_signature", "unknown_robot", "out_of_bounds", "stale_round",
                "protocol")
+# What a rejection most likely means, for the one log line a node writes per kind: a host whose
+# fleet key differs (or is missing) is refused by the ring, and should say why (issue 13).
+REJECTION_HINTS = {
+    "bad_signature": "a peer signs with another fleet key: every host needs the same key file",
+    "unsigned": "a peer runs without the fleet key: every host needs the same key file",
+}
 DEFAULT_MAX_BYTES = 1 << 20  # 1 MiB: 5 robots x 9 patches x full cubic is about 0.2 MiB
 MAX_INT = (1 << 53) - 1      # ids, rounds, counts stay exact in any JSON reader (IEEE double)
 

@@ -8,8 +8,10 @@ the multi-host tests (test/netns_hosts.py) and bench/bench_multihost.py.
         hosts.cut("B"); hosts.restore("B")          # unplug / replug B's cable at the switch
 
 Each host is a network namespace with one interface `eth0` (its own address on 10.77.0.0/24,
-plus a multicast route unless multicast=False) whose other end is a port of a bridge in a
-namespace of its own (the "switch"), so nothing is added to the machine's own network. Each host
+and a multicast route) whose other end is a port of a bridge in a namespace of its own (the
+"switch"), so nothing is added to the machine's own network. With multicast=False the hosts have
+no multicast route and the switch forwards no multicast (a network where DDS's default discovery
+cannot work: static peers or a discovery server must do it). Each host
 also gets its own /dev/shm: a tmpfs in a mount namespace held open by a small holder process,
 and every command of that host is entered into both namespaces (nsenter). So two processes on one
 host can use Fast DDS shared memory as on a real machine, and processes on different hosts
@@ -139,6 +141,11 @@ class Hosts:
                 _ip("-n", ns, "link", "set", tmp_host, "name", "eth0")
                 _ip("-n", self.switch, "link", "set", tmp_port, "name", f"port{name}")
                 _ip("-n", self.switch, "link", "set", f"port{name}", "master", "br0")
+                if not self.multicast:
+                    # A network without multicast: the switch forwards none between its ports. (No
+                    # multicast route on the host is not enough: Fast DDS picks the interface of
+                    # each send itself, IP_MULTICAST_IF, and the kernel needs no route then.)
+                    _ip("-n", self.switch, "link", "set", f"port{name}", "type", "bridge_slave", "mcast_flood", "off")
                 _ip("-n", self.switch, "link", "set", f"port{name}", "up")
                 _ip("-n", ns, "link", "set", "lo", "up")
                 _ip("-n", ns, "addr", "add", f"{self.address(name)}/24", "dev", "eth0")

@@ -1,0 +1,317 @@
+"""Robots on separate hosts (issue 13), on hosts emulated with network namespaces: A runs the
+world part (world, recorder, monitor), B robots 0-1, C robots 2-4; each host has its own address
+and its own /dev/shm, so the parts can only talk UDP (test/netns_hosts.py).
+
+Runs use the small ellipse of test_fleet_orchestrator (18 s laps, quadratic features) with an
+early first model update, so the ring crosses hosts within a few seconds of sim time. Every wait
+is on a condition (a line a part prints, a log line, an exit) with a generous timeout."""
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+from conftest import wait_until
+from netns_hosts import (FLEET, FleetParts, host_env, three_hosts,  # noqa: F401 (fixtures)
+                         three_hosts_no_multicast)
+
+ROOT = Path(__file__).resolve().parents[1]
+ELLIPSE = [[round(2.0 * math.cos(2 * math.pi * k / 8), 4), round(1.2 * math.sin(2 * math.pi * k / 8), 4)]
+           for k in range(8)]
+SMALL = ["--seed", "3", "--set", f"trajectory.via_points={json.dumps(ELLIPSE)}",
+         "--set", "trajectory.lap_time=18.0", "--set", "trajectory.ramp_time=2.0", "--set", "estimator.degree=2",
+         "--set", "trajectory.start_gap=[3.0, 3.5]", "--set", "estimator.irls_rounds=2"]
+# first model update at 11 s of sim time (half a lap after the 2 s ramp), then every 3.6 s
+IRLS = ["--strategy", "irls", "--set", "estimator.first_update_laps=0.5", "--set", "estimator.update_laps=0.2"]
+FIVE = ["--robots", "5", *SMALL]
+TWO = ["--robots", "2", *SMALL]
+PARTS = (("A", "world"), ("B", "robots=0,1"), ("C", "robots=2-4"))
+PARTS_OF_TWO = (("A", "world"), ("B", "robots=0"), ("C", "robots=1"))
+ROBOT_TOPICS = ("encoders", "gps", "imu", "ground_truth", "wheel_cmd", "tracking_status", "actual_path",
+                "model_ack", "slip_samples", "local_information", "ring_inbox", "slip_model", "consensus_status")
+
+
+def printed_table(output: str) -> list[str]:
+    """The per-lap table lines a world part (or a single-host fleet.py) printed."""
+    return [line for line in output.splitlines() if re.match(r"^\| \d+ \|", line)]
+
+
+def start_all(parts: FleetParts, layout=PARTS, extra: dict[str, list[str]] | None = None) -> None:
+    for host, part in layout:
+        parts.start(host, part, *(extra or {}).get(host, []))
+
+
+def assert_no_node_left(hosts) -> None:
+    for name in hosts.names:
+        wait_until(lambda name=name: hosts.pids(name) == [], 30, f"no process left on host {name}")
+
+
+# ------------------------------------------------------------------------------------------------
+# the split run equals the single-host run; the bag on A holds every robot's topics
+# ------------------------------------------------------------------------------------------------
+@pytest.mark.slow
+def test_split_run_equals_the_single_host_run_and_records_every_robot(tmp_path, three_hosts):
+    from rosbags.highlevel import AnyReader
+    from slip_fleet.bag_writer import fleet_typestore
+    args = [*FIVE, *IRLS, "--laps", "0.8"]
+    # the same run on one host (this suite's localhost discovery and domain)
+    single = subprocess.run([FLEET, "--out", str(tmp_path / "single"), "--quiet", *args],
+                            capture_output=True, text=True, timeout=600,
+                            env={k: v for k, v in os.environ.items() if k != "SLIP_FLEET_KEY"})
+    assert single.returncode == 0, single.stdout[-3000:] + single.stderr[-3000:]
+    parts = FleetParts(three_hosts, tmp_path / "split", [*args, "--quiet"], host_env(three_hosts, 7))
+    try:
+        before = {h: three_hosts.link_bytes(h) for h in "ABC"}
+        start_all(parts)
+        codes = parts.wait_exit(600)
+        after = {h: three_hosts.link_bytes(h) for h in "ABC"}
+    finally:
+        parts.stop()
+    assert codes == {"A": 0, "B": 0, "C": 0}, parts.outputs()
+    ref, got = printed_table(single.stdout), printed_table(parts.output("A"))
+    print("\nsingle host:\n" + "\n".join(ref) + "\nthree hosts:\n" + "\n".join(got))
+    assert ref and got == ref
+    # (the numbers behind the table: the monitor sums poses in batches whose boundaries depend on
+    # the order messages arrive in, so the last bits may differ)
+    ref_laps = json.loads((tmp_path / "single" / "tracking_errors.json").read_text())["laps"]
+    got_laps = json.loads((tmp_path / "split" / "A" / "tracking_errors.json").read_text())["laps"]
+    for a, b in zip(ref_laps, got_laps, strict=True):
+        for key in ("xy_error_m", "theta_error_rad"):
+            assert math.isclose(a[key], b[key], rel_tol=1e-9), (key, a, b)
+    # the ring crossed the hosts: every robot's model has all five contributors
+    for host, robots in (("B", (0, 1)), ("C", (2, 3, 4))):
+        for r in robots:
+            assert "contributors [0, 1, 2, 3, 4]" in parts.log(host, f"robot_{r}_controller")
+    # B and C spoke over their links (UDP: they share no /dev/shm with A or each other)
+    traffic = {h: (after[h]["tx_bytes"] - before[h]["tx_bytes"]) for h in "ABC"}
+    print(f"bytes sent per host: {traffic}")
+    assert all(v > 100_000 for v in traffic.values()), traffic
+    # the bag on A holds every topic of every robot, each with messages
+    counts: dict[str, int] = {}
+    with AnyReader([tmp_path / "split" / "A" / "bag"], default_typestore=fleet_typestore()) as reader:
+        for conn in reader.connections:
+            counts[conn.topic] = counts.get(conn.topic, 0) + conn.msgcount
+    wanted = {f"/robot_{r}/{t}" for r in range(5) for t in ROBOT_TOPICS} | {"/clock", "/lockstep/tick", "/world/events"}
+    assert wanted <= set(counts), sorted(wanted - set(counts))
+    assert all(counts[t] > 0 for t in wanted), {t: counts[t] for t in wanted if not counts[t]}
+    assert_no_node_left(three_hosts)
+
+
+# ------------------------------------------------------------------------------------------------
+# B's link is cut mid-run and comes back
+# ------------------------------------------------------------------------------------------------
+@pytest.mark.slow
+def test_cut_link_dead_nodes_ring_closes_and_rejoins(tmp_path, three_hosts):
+    # step_timeout 10 s: B is declared dead 10 s after the cut. Robot 2 takes the ring's lead from
+    # the silent robot 0 after 2 x (round_period 2 s + round_timeout 2 s) = 8 s, before that, so
+    # the updates of C's robots are not held long enough to have them declared dead too.
+    args = [*FIVE, *IRLS, "--laps", "1.6", "--no-record", "--keep-going",
+            "--set", "world.step_timeout=10.0", "--set", "consensus.round_timeout=2.0"]
+    parts = FleetParts(three_hosts, tmp_path, args, host_env(three_hosts, 8))
+    try:
+        start_all(parts)
+        parts.wait_output("A", "the world starts the clock", 180, "READY of every node")
+        parts.wait_sim_time(1.0)
+        three_hosts.cut("B")
+        t_cut = time.monotonic()
+        b_nodes = [f"robot_{r}/{k}" for r in (0, 1) for k in ("simulator", "estimator")]
+        for node in b_nodes:
+            parts.wait_output("A", rf"world reported {node} dead", 120, f"{node} declared dead")
+        dead_after = time.monotonic() - t_cut
+        # the ring closes around robots 0 and 1: C's robots agree on models of their own
+        for r in (2, 3, 4):
+            wait_until(lambda r=r: "contributors [2, 3, 4]" in parts.log("C", f"robot_{r}_controller"), 180,
+                       f"robot {r} adopting a model of robots 2-4 only")
+        three_hosts.restore("B")
+        t_back = time.monotonic()
+        for node in b_nodes:
+            parts.wait_output("A", rf"world reported {node} rejoined", 120, f"{node} rejoining")
+        rejoined_after = time.monotonic() - t_back
+        codes = parts.wait_exit(600)
+    finally:
+        parts.stop()
+    print(f"\ncut B: its nodes declared dead {dead_after:.1f} s later; rejoined {rejoined_after:.1f} s after "
+          f"the link came back\n{parts.output('A')[-1500:]}")
+    assert codes == {"A": 0, "B": 0, "C": 0}, parts.outputs()
+    dead = re.findall(r"world reported (\S+) dead", parts.output("A"))
+    assert sorted(dead) == sorted(b_nodes), dead
+    run = json.loads((tmp_path / "A" / "run.json").read_text())
+    assert run["completed"]
+    # back in the ring: after the rejoin a model of all five robots again, on both hosts
+    for host, r in (("B", 0), ("C", 2)):
+        log = parts.log(host, f"robot_{r}_controller")
+        closed = log.rfind("contributors [2, 3, 4]") if host == "C" else log.find("contributors [0, 1]")
+        assert "contributors [0, 1, 2, 3, 4]" in log[max(closed, 0):], log[-2000:]
+    assert_no_node_left(three_hosts)
+
+
+# ------------------------------------------------------------------------------------------------
+# Ctrl-C on one host; a host with the wrong fleet key
+# ------------------------------------------------------------------------------------------------
+@pytest.mark.slow
+def test_wrong_key_is_refused_and_ctrl_c_on_a_host_stops_the_run(tmp_path, three_hosts):
+    """A and B hold the fleet key, C another one: the ring refuses C's tokens and C refuses
+    B's, both say so. Then Ctrl-C on B: B stops its nodes (130), the world's part stops the run
+    (1, without --keep-going) and tells C, which stops too (1)."""
+    good, bad = tmp_path / "fleet.key", tmp_path / "other.key"
+    good.write_text("c2xpcC1mbGVldC10ZXN0LWtleS1vbmU=\n")
+    bad.write_text("c2xpcC1mbGVldC10ZXN0LWtleS10d28=\n")
+    args = [*TWO, "--strategy", "none", "--laps", "3", "--no-record"]
+    parts = FleetParts(three_hosts, tmp_path, args, host_env(three_hosts, 9))
+    try:
+        start_all(parts, PARTS_OF_TWO, {"A": ["--set", f"consensus.key_file={good}"],
+                                        "B": ["--set", f"consensus.key_file={good}"],
+                                        "C": ["--set", f"consensus.key_file={bad}"]})
+        parts.wait_output("A", "the world starts the clock", 180, "READY of every node")
+        for host, r in (("B", 0), ("C", 1)):
+            wait_until(lambda host=host, r=r: "rejected a ring token: bad_signature" in parts.log(host, f"robot_{r}_consensus"),
+                       60, f"robot {r}'s consensus node on {host} refusing the other host's tokens")
+        parts.procs["B"].send_signal(signal.SIGINT)
+        codes = parts.wait_exit(120)
+    finally:
+        parts.stop()
+    print("\n" + parts.outputs())
+    assert codes == {"A": 1, "B": 130, "C": 1}, parts.outputs()
+    assert "part robots=0 stopped (interrupted)" in parts.output("A")
+    assert "the world's part stopped the run" in parts.output("C")
+    assert "did not stop" not in parts.outputs()
+    for host, r in (("B", 0), ("C", 1)):
+        log = parts.log(host, f"robot_{r}_consensus")
+        assert "another fleet key" in log, log
+        assert "signed with the fleet key" in log
+    for host in "ABC":
+        for path in (tmp_path / host / "logs").iterdir():
+            text = path.read_text(errors="replace")
+            assert "c2xpcC1mbGVldC10ZXN0LWtleS" not in text, f"a key in {path}"
+    assert_no_node_left(three_hosts)
+
+
+# ------------------------------------------------------------------------------------------------
+# discovery without multicast: parts that cannot find each other give up; static peers; a server
+# ------------------------------------------------------------------------------------------------
+@pytest.mark.slow
+def test_without_multicast_parts_give_up_naming_what_they_wait_for(tmp_path, three_hosts_no_multicast):
+    hosts = three_hosts_no_multicast
+    parts = FleetParts(hosts, tmp_path, [*TWO, "--strategy", "none", "--laps", "0.2", "--no-record",
+                                         "--peer-timeout", "12"], host_env(hosts, 10))
+    try:
+        start_all(parts, PARTS_OF_TWO)
+        codes = parts.wait_exit(180)
+    finally:
+        parts.stop()
+    assert codes == {"A": 1, "B": 1, "C": 1}, parts.outputs()
+    a = parts.output("A")
+    # (the monitor waits for the robots' ground truth before it reports READY itself)
+    assert "waiting for READY from monitor, robot_0 (all 4 nodes), robot_1 (all 4 nodes)" in a, a
+    assert "gave up after 12 s waiting for READY from monitor, robot_0 (all 4 nodes), robot_1 (all 4 nodes)" in a, a
+    b = [line for line in parts.output("B").splitlines() if "gave up" in line]
+    assert len(b) == 1 and "waiting for world, monitor" in b[0] and "robot_1 (all 4 nodes)" in b[0], b
+
+
+def _run_small_split(hosts, out: Path, env: dict[str, str], extra: list[str] | None = None) -> str:
+    """5 robots, 0.2 laps, unrecorded; returns the world part's output (asserts all exit 0)."""
+    parts = FleetParts(hosts, out, [*FIVE, "--strategy", "none", "--laps", "0.2", "--no-record", "--peer-timeout", "90",
+                                    *(extra or [])], env)
+    try:
+        start_all(parts)
+        codes = parts.wait_exit(300)
+    finally:
+        parts.stop()
+    assert codes == {"A": 0, "B": 0, "C": 0}, parts.outputs()
+    return parts.output("A")
+
+
+@pytest.mark.slow
+def test_static_peers_without_multicast(tmp_path, three_hosts_no_multicast):
+    """ROS_STATIC_PEERS on a network without multicast; fleet.py enters the environment itself
+    and scripts/env.sh picks the static-peers profile (C runs 13 processes: more than the 4
+    that Fast DDS's default transport looks for per peer)."""
+    hosts = three_hosts_no_multicast
+    env = host_env(hosts, 11, ROS_STATIC_PEERS=";".join(hosts.address(h) for h in "ABC"))
+    for key in ("FASTRTPS_DEFAULT_PROFILES_FILE", "SLIP_FLEET_ENV"):
+        env.pop(key, None)
+    out = _run_small_split(hosts, tmp_path, env)
+    assert "all 21 nodes READY" in out, out
+    assert printed_table(out), out
+
+
+@pytest.mark.slow
+def test_discovery_server_without_multicast(tmp_path, three_hosts_no_multicast):
+    hosts = three_hosts_no_multicast
+    server = f"{hosts.address('A')}:11811"
+    env = host_env(hosts, 12, ROS_DISCOVERY_SERVER=server)
+    with open(tmp_path / "server.out", "w") as log:
+        # the `fastdds` tool of the Fast DDS install (the Python wheels ship it too)
+        srv = hosts.popen("A", ["fastdds", "discovery", "--server-id", "0", "--udp-address", hosts.address("A"),
+                                "--udp-port", "11811"], stdout=log, stderr=subprocess.STDOUT, env=env)
+    try:
+        wait_until(lambda: "Server is running" in (tmp_path / "server.out").read_text(), 60,
+                   "the discovery server to start")
+        out = _run_small_split(hosts, tmp_path / "run", env)
+    finally:
+        srv.send_signal(signal.SIGINT)
+        try:
+            srv.wait(15)
+        except subprocess.TimeoutExpired:
+            srv.kill()
+    assert "all 21 nodes READY" in out, out
+
+
+# ------------------------------------------------------------------------------------------------
+# two fleets on one network, different domains; realtime across hosts
+# ------------------------------------------------------------------------------------------------
+@pytest.mark.slow
+def test_two_fleets_in_different_domains_never_meet(tmp_path, three_hosts):
+    """Fleet 2 starts on the same hosts while fleet 1 runs. Had they met, fleet 2's world part
+    would refuse to start (another /clock on its domain) and fleet 1's world would have been
+    given READY and step signals of fleet 2's robots."""
+    first = FleetParts(three_hosts, tmp_path / "one", [*TWO, "--strategy", "none", "--laps", "1.5", "--no-record"],
+                       host_env(three_hosts, 21))
+    second = FleetParts(three_hosts, tmp_path / "two", [*TWO, "--strategy", "none", "--laps", "0.2", "--no-record",
+                                                       "--seed", "4"], host_env(three_hosts, 22))
+    try:
+        start_all(first, PARTS_OF_TWO)
+        first.wait_output("A", "the world starts the clock", 180, "fleet 1's clock")
+        start_all(second, PARTS_OF_TWO)
+        second.wait_output("A", "the world starts the clock", 180, "fleet 2's clock")
+        overlapped = first.procs["A"].poll() is None
+        codes2 = second.wait_exit(300)
+        codes1 = first.wait_exit(300)
+    finally:
+        second.stop()
+        first.stop()
+    assert overlapped, "fleet 1 ended before fleet 2 started: nothing was tested"
+    assert codes1 == codes2 == {"A": 0, "B": 0, "C": 0}, first.outputs() + second.outputs()
+    for parts in (first, second):
+        assert "all 10 nodes READY" in parts.output("A")
+        run = json.loads((parts.out / "A" / "run.json").read_text())
+        starts = [e for e in run["events"] if e.get("event") == "started"]
+        assert len(starts) == 1 and starts[0]["missing"] == [], run["events"]
+
+
+@pytest.mark.slow
+def test_realtime_across_hosts(tmp_path, three_hosts):
+    parts = FleetParts(three_hosts, tmp_path, [*FIVE, "--strategy", "none", "--laps", "0.3", "--no-record",
+                                               "--realtime", "--quiet"], host_env(three_hosts, 13))
+    try:
+        start_all(parts)
+        codes = parts.wait_exit(300)
+    finally:
+        parts.stop()
+    assert codes == {"A": 0, "B": 0, "C": 0}, parts.outputs()
+    out = parts.output("A")
+    rows = printed_table(out)
+    assert len(rows) == 1, out
+    xy = float(rows[0].split("|")[2])
+    assert 0.0 < xy < 0.5, rows
+    assert "real-time factor" in out and "tracking_status lagged /clock" in out
+    for host in "BC":
+        assert re.search(r"realtime: \d+ of [1-9]\d* robot steps of this part ran on a late command",
+                         parts.output(host)), parts.output(host)
