@@ -110,10 +110,12 @@ def test_split_run_equals_the_single_host_run_and_records_every_robot(tmp_path, 
 @pytest.mark.slow
 def test_cut_link_dead_nodes_ring_closes_and_rejoins(tmp_path, three_hosts):
     # step_timeout 10 s: B is declared dead 10 s after the cut. Robot 2 takes the ring's lead from
-    # the silent robot 0 after 2 x (round_period 2 s + round_timeout 2 s) = 8 s, before that, so
-    # the updates of C's robots are not held long enough to have them declared dead too.
-    args = [*FIVE, *IRLS, "--laps", "1.6", "--no-record", "--keep-going",
-            "--set", "world.step_timeout=10.0", "--set", "consensus.round_timeout=2.0"]
+    # the silent robot 0 after 2 x (round_period 2 s + round_timeout 2 s) = 8 s, before that, and
+    # an update gives up after 8 s (update_timeout), so no estimator holds the clock long enough
+    # to be declared dead itself (the first update after the link is back may wait for the two
+    # halves of the ring to merge).
+    args = [*FIVE, *IRLS, "--laps", "1.6", "--no-record", "--keep-going", "--set", "world.step_timeout=10.0",
+            "--set", "consensus.round_timeout=2.0", "--set", "estimator.update_timeout=8.0"]
     parts = FleetParts(three_hosts, tmp_path, args, host_env(three_hosts, 8))
     try:
         start_all(parts)
@@ -131,6 +133,7 @@ def test_cut_link_dead_nodes_ring_closes_and_rejoins(tmp_path, three_hosts):
                        f"robot {r} adopting a model of robots 2-4 only")
         three_hosts.restore("B")
         t_back = time.monotonic()
+        before_restore = parts.output("A")
         for node in b_nodes:
             parts.wait_output("A", rf"world reported {node} rejoined", 120, f"{node} rejoining")
         rejoined_after = time.monotonic() - t_back
@@ -140,15 +143,21 @@ def test_cut_link_dead_nodes_ring_closes_and_rejoins(tmp_path, three_hosts):
     print(f"\ncut B: its nodes declared dead {dead_after:.1f} s later; rejoined {rejoined_after:.1f} s after "
           f"the link came back\n{parts.output('A')[-1500:]}")
     assert codes == {"A": 0, "B": 0, "C": 0}, parts.outputs()
-    dead = re.findall(r"world reported (\S+) dead", parts.output("A"))
+    dead = re.findall(r"world reported (\S+) dead", before_restore)
     assert sorted(dead) == sorted(b_nodes), dead
+    events = re.findall(r"world reported (\S+) (dead|rejoined)", parts.output("A"))
+    last = {node: kind for node, kind in events}
+    assert all(kind == "rejoined" for kind in last.values()), events
     run = json.loads((tmp_path / "A" / "run.json").read_text())
     assert run["completed"]
-    # back in the ring: after the rejoin a model of all five robots again, on both hosts
+    # back in the ring: after the rejoin, models of all five robots again on both hosts (B was
+    # cut before the first update, at 11 s of sim time, so each of its models is from after it)
+    dead_at = [float(t) for t in re.findall(r"dead at t = ([\d.]+) s", before_restore)]
+    assert max(dead_at) < 11.0, dead_at
     for host, r in (("B", 0), ("C", 2)):
         log = parts.log(host, f"robot_{r}_controller")
-        closed = log.rfind("contributors [2, 3, 4]") if host == "C" else log.find("contributors [0, 1]")
-        assert "contributors [0, 1, 2, 3, 4]" in log[max(closed, 0):], log[-2000:]
+        after = log[log.rfind("contributors [2, 3, 4]"):] if host == "C" else log
+        assert "contributors [0, 1, 2, 3, 4]" in after, log[-2000:]
     assert_no_node_left(three_hosts)
 
 
@@ -272,8 +281,9 @@ def test_two_fleets_in_different_domains_never_meet(tmp_path, three_hosts):
     """Fleet 2 starts on the same hosts while fleet 1 runs. Had they met, fleet 2's world part
     would refuse to start (another /clock on its domain) and fleet 1's world would have been
     given READY and step signals of fleet 2's robots."""
-    first = FleetParts(three_hosts, tmp_path / "one", [*TWO, "--strategy", "none", "--laps", "1.5", "--no-record"],
-                       host_env(three_hosts, 21))
+    # fleet 1 in realtime: it lasts its 24 s of sim time in wall time too, whatever the machine
+    first = FleetParts(three_hosts, tmp_path / "one", [*TWO, "--strategy", "none", "--laps", "1.2", "--no-record",
+                                                      "--realtime"], host_env(three_hosts, 21))
     second = FleetParts(three_hosts, tmp_path / "two", [*TWO, "--strategy", "none", "--laps", "0.2", "--no-record",
                                                        "--seed", "4"], host_env(three_hosts, 22))
     try:
@@ -290,7 +300,7 @@ def test_two_fleets_in_different_domains_never_meet(tmp_path, three_hosts):
     assert overlapped, "fleet 1 ended before fleet 2 started: nothing was tested"
     assert codes1 == codes2 == {"A": 0, "B": 0, "C": 0}, first.outputs() + second.outputs()
     for parts in (first, second):
-        assert "all 10 nodes READY" in parts.output("A")
+        assert "all 9 nodes READY" in parts.output("A")      # 2 x 4 robot nodes and the monitor
         run = json.loads((parts.out / "A" / "run.json").read_text())
         starts = [e for e in run["events"] if e.get("event") == "started"]
         assert len(starts) == 1 and starts[0]["missing"] == [], run["events"]

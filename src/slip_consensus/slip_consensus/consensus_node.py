@@ -122,6 +122,7 @@ class ConsensusNode(Node):
         self.key_since_wall = time.monotonic()
         self.t0 = time.monotonic()
         self.resync_at: Optional[float] = None
+        self.young_partial = None        # (key, result): the last partial round dropped as young
         self.update_since_wall = time.monotonic()
         self.update_stamp = Time()
 
@@ -218,14 +219,25 @@ class ConsensusNode(Node):
 
     # ---- rounds -> global model -----------------------------------------------------------------
     def _collect_results(self) -> None:
-        for result in self.ring.pop_results():
+        results = self.ring.pop_results()
+        held = self.young_partial
+        if not results and held is not None and held[0] == self.current_key \
+                and time.monotonic() - self.update_since_wall >= self.p["partial_after"]:
+            # Each robot times partial_after from its own start of the update, and the leader may
+            # accept a partial round that a robot whose update started a little later still took
+            # for young: with no later round of this key coming (the leader moved on), take the
+            # last one seen, the leader's (issue 13: robots cut off, the ring closed around them).
+            results = [held[1]]
+        for result in results:
             key = self.current_key
             if key is None or key in self.done_keys:
                 continue
             partial = set(result.contributors) != set(self.ring_order)
             young = time.monotonic() - self.update_since_wall < self.p["partial_after"]
-            if not is_consistent(result.estimates, key) or self.robot not in result.estimates \
-                    or (partial and young):
+            consistent = is_consistent(result.estimates, key) and self.robot in result.estimates
+            if consistent and partial and young:
+                self.young_partial = (key, result)
+            if not consistent or (partial and young):
                 # A robot was still computing this IRLS round, or was missing from the ring (slow
                 # rather than dead, until partial_after has passed): the leader runs the round
                 # again shortly instead of waiting for the next heartbeat.
@@ -233,6 +245,7 @@ class ConsensusNode(Node):
                     self.resync_at = self._now() + self.p["resync_delay"]
                 continue
             self.done_keys.append(key)
+            self.young_partial = None
             self._publish_model(result, key)
 
     def _publish_model(self, result, key: int) -> None:

@@ -107,7 +107,10 @@ class EstimatorNode(Node):
             raise ParameterValidationError(f"{self.get_fully_qualified_name()}: {exc}") from exc
         self.p = p
         self.rounds = 1 if p["consensus_mode"] == "one_shot" else int(p["irls_rounds"])
-        self.schedule = UpdateSchedule(int(round(p["first_update_time"] * 1e9)), int(round(p["update_period"] * 1e9)))
+        # lockstep: an instant passed by more than a second is a clock jump (we were declared dead
+        # and the fleet ran that update without us): skip it (UpdateSchedule says why)
+        self.schedule = UpdateSchedule(int(round(p["first_update_time"] * 1e9)), int(round(p["update_period"] * 1e9)),
+                                       skip_after_ns=1_000_000_000 if p["lockstep"] else None)
         self.update = 0                  # updates started
         self.updating = False
         self.held_sample: Optional[SlipSample] = None
@@ -209,7 +212,7 @@ class EstimatorNode(Node):
 
     # ---- updates ------------------------------------------------------------------------------
     def _start_update(self, t_ns: int) -> None:
-        self.update += 1
+        self.update = self.schedule.index     # the instant's number: the same on every robot
         self.updating = True
         self.round_in_update = 0
         self.final_round_id = None

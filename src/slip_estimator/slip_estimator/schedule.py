@@ -10,16 +10,41 @@ class UpdateSchedule:
     while an update is still running (busy) nothing is due, and the instant it is late for is
     taken as soon as it is not. A stamp far ahead (a clock jump) skips the instants in between
     by arithmetic, not by a loop.
+
+    `index` numbers an update by its instant (1 for first_ns, 2 for the next, ...), not by how
+    many this robot took, so every robot of the fleet gives one instant the same number (the ring
+    combines only estimates of one update). With `skip_after_ns`, an instant passed by more than
+    that while not busy is skipped instead of taken late: in lockstep that is a clock jump, a
+    robot the world declared dead and went on without (issue 13: a host cut off and back). The
+    rest of the fleet ran that update without it, and a late update of its own would only wait
+    for estimates nobody sends.
     """
 
-    def __init__(self, first_ns: int, period_ns: int) -> None:
+    def __init__(self, first_ns: int, period_ns: int, skip_after_ns: int | None = None) -> None:
         if first_ns < 0 or period_ns <= 0:
             raise ValueError(f"need first_ns >= 0 and period_ns > 0, got {first_ns}, {period_ns}")
+        if skip_after_ns is not None and skip_after_ns < 0:
+            raise ValueError(f"need skip_after_ns >= 0, got {skip_after_ns}")
+        self.first_ns = int(first_ns)
         self.next_ns = int(first_ns)
         self.period_ns = int(period_ns)
+        self.skip_after_ns = skip_after_ns
+        self.index = 0            # instant number of the last update taken (0: none yet)
+        self.skipped = 0          # instants skipped after a clock jump
+        self._late_busy = False   # the next instant passed while an update was running
 
     def due(self, t_ns: int, busy: bool = False) -> bool:
-        if busy or t_ns < self.next_ns:
+        if t_ns < self.next_ns:
             return False
-        self.next_ns += ((t_ns - self.next_ns) // self.period_ns + 1) * self.period_ns
+        if busy:
+            self._late_busy = True
+            return False
+        k = (t_ns - self.first_ns) // self.period_ns          # the latest instant at or before t
+        instant = self.first_ns + k * self.period_ns
+        self.next_ns = instant + self.period_ns
+        late_busy, self._late_busy = self._late_busy, False
+        if self.skip_after_ns is not None and not late_busy and t_ns - instant > self.skip_after_ns:
+            self.skipped += 1
+            return False
+        self.index = k + 1
         return True

@@ -26,3 +26,28 @@ def test_a_far_future_stamp_skips_instants_by_arithmetic():
 def test_bad_schedule_raises():
     with pytest.raises(ValueError):
         UpdateSchedule(0, 0)
+
+
+def test_updates_are_numbered_by_their_instant():
+    sch = UpdateSchedule(50 * S, 25 * S)
+    assert sch.due(50 * S) and sch.index == 1
+    assert sch.due(75 * S + DT) and sch.index == 2
+    assert sch.due(150 * S) and sch.index == 5          # a jump over instants 3 and 4
+
+
+def test_a_clock_jump_past_an_instant_skips_it_when_asked():
+    """A robot the world went on without (clock jump from 40 s to 60 s) does not take the update
+    of 50 s late: the fleet ran it without it. The next one it takes with everybody, under the
+    same number."""
+    sch = UpdateSchedule(50 * S, 25 * S, skip_after_ns=S)
+    assert not sch.due(40 * S)
+    assert not sch.due(60 * S) and sch.skipped == 1 and sch.next_ns == 75 * S
+    assert sch.due(75 * S) and sch.index == 2
+    # late because busy is not a jump: taken late, whatever the lateness
+    assert not sch.due(100 * S, busy=True)
+    assert sch.due(103 * S) and sch.index == 3 and sch.skipped == 1
+    # a stamp within skip_after of the instant is on time (the first step at or after it)
+    sch = UpdateSchedule(50 * S, 25 * S, skip_after_ns=S)
+    assert sch.due(50 * S + DT) and sch.index == 1
+    with pytest.raises(ValueError):
+        UpdateSchedule(0, S, skip_after_ns=-1)
