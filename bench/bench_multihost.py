@@ -73,15 +73,15 @@ class LinkSampler(threading.Thread):
         return (b["rx_bytes"] - a["rx_bytes"]) + (b["tx_bytes"] - a["tx_bytes"])
 
 
-def run_split(hosts, out: Path, args: list[str], domain: int, sampler: LinkSampler | None = None) -> dict:
+def run_split(hosts, out: Path, args: list[str], domain: int) -> dict:
     env = hosts.env({"ROS_DOMAIN_ID": str(domain)})
     env.pop("SLIP_FLEET_KEY", None)
     procs = {}
     t_launch = time.time()
     for host, part in PARTS:
         with open(out / f"{host}.out", "w") as log:
-            procs[host] = hosts.popen(host, [str(ROOT / "scripts" / "fleet.py"), "--part", part, "--out", str(out / host),
-                                             "--quiet", *args], stdout=log, stderr=subprocess.STDOUT, env=env)
+            argv = [str(ROOT / "scripts" / "fleet.py"), "--part", part, "--out", str(out / host), "--quiet", *args]
+            procs[host] = hosts.popen(host, argv, stdout=log, stderr=subprocess.STDOUT, env=env)
     for p in procs.values():
         p.wait()
     codes = {h: p.returncode for h, p in procs.items()}
@@ -124,7 +124,7 @@ def main() -> int:
         out.mkdir()
         sampler = LinkSampler(hosts)
         sampler.start()
-        lock = run_split(hosts, out, [*base, "--strategy", "irls", "--laps", str(args.laps)], 31, sampler)
+        lock = run_split(hosts, out, [*base, "--strategy", "irls", "--laps", str(args.laps)], 31)
         sampler.running = False
         sampler.join()
         print(f"lockstep, irls, 5 robots, {args.laps:g} laps on hosts A (world), B (robots 0-1), C (robots 2-4): "
@@ -161,15 +161,17 @@ def main() -> int:
             stamps = sorted(ring)
             totals = [sum(ring[s]["bytes"].values()) for s in stamps]
             deltas = [b - a for a, b in zip([0] + totals[:-1], totals)]
-            print(f"  ring payload (tokens) sent per consensus status stamp, all robots: "
-                  + ", ".join(f"t = {s:.1f} s: {d / 1e3:.0f} kB" for s, d in zip(stamps, deltas)))
-        print(f"  per-lap table: " + "; ".join(f"lap {r['lap']}: {r['xy_error_m']:.4f} m / {r['theta_error_rad']:.4f} rad"
-                                               for r in lock["table"]))
+            # (cumulative counters: heartbeat rounds every round_period between updates included)
+            print("  ring tokens sent by all consensus nodes up to each update's last status: " +
+                  ", ".join(f"t = {s:.1f} s: {d / 1e3:.0f} kB" for s, d in zip(stamps, deltas)))
+        print("  per-lap table: " + "; ".join(f"lap {r['lap']}: {r['xy_error_m']:.4f} m / {r['theta_error_rad']:.4f} rad"
+                                              for r in lock["table"]))
         rt_out = Path(tmp) / "realtime"
         rt_out.mkdir()
         rt = run_split(hosts, rt_out, [*base, "--strategy", "none", "--laps", str(args.realtime_laps), "--realtime",
                                        "--no-record"], 32)
-        print(f"realtime, strategy none, 5 robots, {args.realtime_laps:g} laps on the three hosts: exit codes {rt['codes']}")
+        print(f"realtime, strategy none, 5 robots, {args.realtime_laps:g} laps on the three hosts: "
+              f"exit codes {rt['codes']}")
         print(f"  start of the three parts to READY: {rt['t_ready'] - rt['t_launch']:.1f} s")
         if rt["table"] and lock["table"]:
             a, b = rt["table"][0], lock["table"][0]
@@ -179,7 +181,8 @@ def main() -> int:
             for line in (rt_out / f"{host}.out").read_text().splitlines():
                 if line.startswith("realtime:"):
                     print(f"  {host}: {line}")
-        print(f"  real-time factor (from the first tick): {rt['run'].get('running_real_time_factor', float('nan')):.2f}")
+        rtf = rt["run"].get("running_real_time_factor", float("nan"))
+        print(f"  real-time factor (from the first tick): {rtf:.2f}")
     return 0
 
 

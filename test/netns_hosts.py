@@ -1,10 +1,10 @@
-"""Emulated hosts for the multi-host tests (issue 13): pytest fixtures over slip_fleet.netns, and
-the parts of one fleet run started on them.
+"""Emulated hosts for the multi-host tests (issue 13): hosts for pytest fixtures over
+slip_fleet.netns (test_multihost defines the fixtures), and the parts of one fleet run on them.
 
 Three hosts on one bridge, as the issue asks: A (world + recorder + monitor), B (robots 0-1), C
 (robots 2-4), each with its own address and its own /dev/shm, so the parts can only talk UDP.
-The fixtures skip (one line) only where namespaces cannot be created (not root, no `ip`); they
-always tear the hosts down, also when a test fails or is interrupted, and remove what a crashed
+emulated_hosts() skips (one line) only where namespaces cannot be created (not root, no `ip`);
+it always tears the hosts down, also when a test fails or is interrupted, and remove what a crashed
 earlier run left behind.
 """
 from __future__ import annotations
@@ -26,24 +26,13 @@ ROOT = Path(__file__).resolve().parents[1]
 FLEET = str(ROOT / "scripts" / "fleet.py")
 
 
-def _hosts(**kw) -> Iterator[Hosts]:
+def emulated_hosts(**kw) -> Iterator[Hosts]:
+    """Hosts A, B, C for a fixture (`yield from emulated_hosts()`), or a one-line skip."""
     reason = namespaces_unavailable()
     if reason:
         pytest.skip(f"cannot emulate hosts: {reason}")
     with Hosts(("A", "B", "C"), **kw) as hosts:
         yield hosts
-
-
-@pytest.fixture
-def three_hosts() -> Iterator[Hosts]:
-    """Hosts A, B, C on one bridge with multicast (DDS's default discovery works)."""
-    yield from _hosts()
-
-
-@pytest.fixture
-def three_hosts_no_multicast() -> Iterator[Hosts]:
-    """Hosts A, B, C on a network that carries no multicast (static peers or a discovery server)."""
-    yield from _hosts(multicast=False)
 
 
 class FleetParts:

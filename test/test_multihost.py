@@ -19,8 +19,7 @@ from pathlib import Path
 import pytest
 
 from conftest import wait_until
-from netns_hosts import (FLEET, FleetParts, host_env, three_hosts,  # noqa: F401 (fixtures)
-                         three_hosts_no_multicast)
+from netns_hosts import FLEET, FleetParts, emulated_hosts, host_env
 
 ROOT = Path(__file__).resolve().parents[1]
 ELLIPSE = [[round(2.0 * math.cos(2 * math.pi * k / 8), 4), round(1.2 * math.sin(2 * math.pi * k / 8), 4)]
@@ -28,7 +27,7 @@ ELLIPSE = [[round(2.0 * math.cos(2 * math.pi * k / 8), 4), round(1.2 * math.sin(
 SMALL = ["--seed", "3", "--set", f"trajectory.via_points={json.dumps(ELLIPSE)}",
          "--set", "trajectory.lap_time=18.0", "--set", "trajectory.ramp_time=2.0", "--set", "estimator.degree=2",
          "--set", "trajectory.start_gap=[3.0, 3.5]", "--set", "estimator.irls_rounds=2"]
-# first model update at 11 s of sim time (half a lap after the 2 s ramp), then every 3.6 s
+# first model update at 10 s of sim time (half a lap), then every 3.6 s
 IRLS = ["--strategy", "irls", "--set", "estimator.first_update_laps=0.5", "--set", "estimator.update_laps=0.2"]
 FIVE = ["--robots", "5", *SMALL]
 TWO = ["--robots", "2", *SMALL]
@@ -36,6 +35,18 @@ PARTS = (("A", "world"), ("B", "robots=0,1"), ("C", "robots=2-4"))
 PARTS_OF_TWO = (("A", "world"), ("B", "robots=0"), ("C", "robots=1"))
 ROBOT_TOPICS = ("encoders", "gps", "imu", "ground_truth", "wheel_cmd", "tracking_status", "actual_path",
                 "model_ack", "slip_samples", "local_information", "ring_inbox", "slip_model", "consensus_status")
+
+
+@pytest.fixture
+def three_hosts():
+    """Hosts A, B, C on one bridge with multicast (DDS's default discovery works)."""
+    yield from emulated_hosts()
+
+
+@pytest.fixture
+def three_hosts_no_multicast():
+    """Hosts A, B, C on a network that carries no multicast (static peers or a discovery server)."""
+    yield from emulated_hosts(multicast=False)
 
 
 def printed_table(output: str) -> list[str]:
@@ -51,6 +62,65 @@ def start_all(parts: FleetParts, layout=PARTS, extra: dict[str, list[str]] | Non
 def assert_no_node_left(hosts) -> None:
     for name in hosts.names:
         wait_until(lambda name=name: hosts.pids(name) == [], 30, f"no process left on host {name}")
+
+
+# ------------------------------------------------------------------------------------------------
+# the emulated hosts themselves
+# ------------------------------------------------------------------------------------------------
+UDP_ECHO = """
+import socket, sys
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+if sys.argv[1] == "listen":
+    s.bind(("0.0.0.0", 17999)); s.settimeout(20)
+    data, peer = s.recvfrom(100); s.sendto(data, peer)
+else:
+    s.settimeout(float(sys.argv[3]))
+    for _ in range(int(sys.argv[4])):
+        s.sendto(b"ping", (sys.argv[2], 17999))
+        try:
+            print(s.recvfrom(100)[0].decode()); break
+        except socket.timeout:
+            pass
+"""
+
+
+def test_emulated_hosts_are_separate_hosts_and_always_torn_down(tmp_path):
+    from slip_fleet.netns import PREFIX, Hosts, cleanup_stale, namespaces_unavailable
+    if namespaces_unavailable():
+        pytest.skip(f"cannot emulate hosts: {namespaces_unavailable()}")
+    script = tmp_path / "echo.py"
+    script.write_text(UDP_ECHO)
+
+    def ping(hosts, src: str, dst: str, tries: int = 10) -> str:
+        listener = hosts.popen(dst, ["python3", str(script), "listen"], stdout=subprocess.DEVNULL)
+        try:
+            return hosts.run(src, ["python3", str(script), "send", hosts.address(dst), "0.3", str(tries)],
+                             capture_output=True, text=True, timeout=30).stdout.strip()
+        finally:
+            listener.kill()
+            listener.wait()
+
+    with Hosts(("A", "B", "C")) as hosts:
+        names = set(hosts.ns.values()) | {hosts.switch}
+        assert len({hosts.address(h) for h in "ABC"}) == 3
+        assert ping(hosts, "A", "B") == "ping"
+        # each host its own /dev/shm: a file made on A is on no other host and not on this machine
+        hosts.run("A", ["touch", "/dev/shm/slip_netns_probe"], check=True)
+        assert "slip_netns_probe" in hosts.shm_files("A")
+        assert "slip_netns_probe" not in hosts.shm_files("B") and not Path("/dev/shm/slip_netns_probe").exists()
+        hosts.cut("B")
+        assert ping(hosts, "A", "B", tries=3) == "", "B is still reachable with its link cut"
+        hosts.restore("B")
+        wait_until(lambda: ping(hosts, "C", "B", tries=3) == "ping", 30, "B reachable again")
+    listed = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
+    assert not any(n in listed for n in names), listed
+    # what a crashed run left behind (its pid is gone) is removed by the next one
+    dead = subprocess.Popen(["true"])
+    dead.wait()
+    stale = f"{PREFIX}-{dead.pid}-abcdef-A"
+    subprocess.run(["ip", "netns", "add", stale], check=True)
+    assert stale in cleanup_stale()
+    assert stale not in subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
 
 
 # ------------------------------------------------------------------------------------------------
@@ -151,9 +221,9 @@ def test_cut_link_dead_nodes_ring_closes_and_rejoins(tmp_path, three_hosts):
     run = json.loads((tmp_path / "A" / "run.json").read_text())
     assert run["completed"]
     # back in the ring: after the rejoin, models of all five robots again on both hosts (B was
-    # cut before the first update, at 11 s of sim time, so each of its models is from after it)
+    # cut before the first update, at 10 s of sim time, so each of its models is from after it)
     dead_at = [float(t) for t in re.findall(r"dead at t = ([\d.]+) s", before_restore)]
-    assert max(dead_at) < 11.0, dead_at
+    assert max(dead_at) < 10.0, dead_at
     for host, r in (("B", 0), ("C", 2)):
         log = parts.log(host, f"robot_{r}_controller")
         after = log[log.rfind("contributors [2, 3, 4]"):] if host == "C" else log
@@ -180,7 +250,8 @@ def test_wrong_key_is_refused_and_ctrl_c_on_a_host_stops_the_run(tmp_path, three
                                         "C": ["--set", f"consensus.key_file={bad}"]})
         parts.wait_output("A", "the world starts the clock", 180, "READY of every node")
         for host, r in (("B", 0), ("C", 1)):
-            wait_until(lambda host=host, r=r: "rejected a ring token: bad_signature" in parts.log(host, f"robot_{r}_consensus"),
+            wait_until(lambda host=host, r=r: "rejected a ring token: bad_signature"
+                       in parts.log(host, f"robot_{r}_consensus"),
                        60, f"robot {r}'s consensus node on {host} refusing the other host's tokens")
         parts.procs["B"].send_signal(signal.SIGINT)
         codes = parts.wait_exit(120)

@@ -131,8 +131,8 @@ class WorldPartGuard:
             if kind == "started" and not self.ready_reported:
                 self.ready_reported = True
                 missing = event.get("missing") or []
-                print(f"fleet: {'all ' + str(len(self.expected)) + ' nodes READY' if not missing else 'starting without ' + str(missing)}"
-                      f" after {now - self.t0:.1f} s; the world starts the clock", flush=True)
+                who = f"all {len(self.expected)} nodes READY" if not missing else f"starting without {missing}"
+                print(f"fleet: {who} after {now - self.t0:.1f} s; the world starts the clock", flush=True)
             elif kind in ("dead", "rejoined"):
                 print(f"fleet: world reported {_who(event)} {kind} at t = {event.get('stamp_ns', 0) * 1e-9:.2f} s",
                       flush=True)
@@ -158,9 +158,9 @@ class WorldPartGuard:
                 return 1
             if now >= self.next_report:
                 self.next_report = now + WAIT_REPORT_PERIOD
+                ready = len(self.expected) - len(missing)
                 print(f"fleet: waiting for READY from {format_missing(missing)} "
-                      f"({len(self.expected) - len(missing)} of {len(self.expected)} ready after {now - self.t0:.0f} s)",
-                      flush=True)
+                      f"({ready} of {len(self.expected)} ready after {now - self.t0:.0f} s)", flush=True)
         return 0
 
     def close(self, finished: bool, reason: str) -> None:
