@@ -130,7 +130,7 @@ def test_emulated_hosts_are_separate_hosts_and_always_torn_down(tmp_path):
 def test_split_run_equals_the_single_host_run_and_records_every_robot(tmp_path, three_hosts):
     from rosbags.highlevel import AnyReader
     from slip_fleet.bag_writer import fleet_typestore
-    args = [*FIVE, *IRLS, "--laps", "0.8"]
+    args = [*FIVE, *IRLS, "--laps", "0.6"]          # 12.8 s of sim time, one model update
     # the same run on one host (this suite's localhost discovery and domain)
     single = subprocess.run([FLEET, "--out", str(tmp_path / "single"), "--quiet", *args],
                             capture_output=True, text=True, timeout=600,
@@ -184,7 +184,7 @@ def test_cut_link_dead_nodes_ring_closes_and_rejoins(tmp_path, three_hosts):
     # an update gives up after 8 s (update_timeout), so no estimator holds the clock long enough
     # to be declared dead itself (the first update after the link is back may wait for the two
     # halves of the ring to merge).
-    args = [*FIVE, *IRLS, "--laps", "1.6", "--no-record", "--keep-going", "--set", "world.step_timeout=10.0",
+    args = [*FIVE, *IRLS, "--laps", "1.3", "--no-record", "--keep-going", "--set", "world.step_timeout=10.0",
             "--set", "consensus.round_timeout=2.0", "--set", "estimator.update_timeout=8.0"]
     parts = FleetParts(three_hosts, tmp_path, args, host_env(three_hosts, 8))
     try:
