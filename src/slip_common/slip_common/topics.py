@@ -39,7 +39,8 @@ TERRAIN_MARKERS = Topic("/world/terrain_markers", "visualization_msgs/msg/Marker
                         "world -> RViz (patches coloured by friction)")
 REFERENCE_PATH = Topic("/world/reference_path", "nav_msgs/msg/Path", "latched", "world -> RViz")
 WORLD_EVENTS = Topic("/world/events", "std_msgs/msg/String", "reliable",
-                     "world -> orchestrator (JSON: started, dead, rejoined, finished)")
+                     "world -> orchestrator (JSON: started, dead, rejoined, finished; between the parts of a "
+                     "split fleet also part_stopped, aborted)")
 ENCODERS = Topic("encoders", "sensor_msgs/msg/JointState", "sensor",
                  "simulator -> estimator (sprocket speeds, rad/s)")
 GPS = Topic("gps", "nav_msgs/msg/Odometry", "sensor",

@@ -48,7 +48,7 @@ from slip_common.ros_util import (LOCKSTEP_ACK_TOPIC, RELIABLE_QOS, declare_para
 
 from slip_consensus.fleet_round import combine_round, is_consistent, round_key
 from slip_consensus.params import CONSENSUS_PARAMS, KEY_ENV
-from slip_consensus.token_codec import ERROR_KINDS
+from slip_consensus.token_codec import ERROR_KINDS, REJECTION_HINTS
 from slip_consensus.token_protocol import ProtocolConfig, RingNode
 
 DONE_KEYS_KEPT = 64
@@ -103,6 +103,7 @@ class ConsensusNode(Node):
         self.key_since_wall = time.monotonic()
         self.t0 = time.monotonic()
         self.resync_at: Optional[float] = None
+        self.young_partial = None        # (key, result): the last partial round dropped as young
         self.update_since_wall = time.monotonic()
         self.update_stamp = Time()
 
@@ -169,7 +170,8 @@ class ConsensusNode(Node):
             name = kind if kind == "internal_errors" else f"rejected_{kind}"
             if st[name] and kind not in self.logged_kinds:
                 self.logged_kinds.add(kind)
-                self.get_logger().error(f"rejected a ring token: {kind} (further ones counted, not logged)")
+                hint = f" ({REJECTION_HINTS[kind]})" if kind in REJECTION_HINTS else ""
+                self.get_logger().error(f"rejected a ring token: {kind}{hint} (further ones counted, not logged)")
 
     def _on_tracking(self, msg: TrackingStatus) -> None:
         if not self._status_seen:
@@ -200,14 +202,25 @@ class ConsensusNode(Node):
 
     # ---- rounds -> global model -----------------------------------------------------------------
     def _collect_results(self) -> None:
-        for result in self.ring.pop_results():
+        results = self.ring.pop_results()
+        held = self.young_partial
+        if not results and held is not None and held[0] == self.current_key \
+                and time.monotonic() - self.update_since_wall >= self.p["partial_after"]:
+            # Each robot times partial_after from its own start of the update, and the leader may
+            # accept a partial round that a robot whose update started a little later still took
+            # for young: with no later round of this key coming (the leader moved on), take the
+            # last one seen, the leader's (issue 13: robots cut off, the ring closed around them).
+            results = [held[1]]
+        for result in results:
             key = self.current_key
             if key is None or key in self.done_keys:
                 continue
             partial = set(result.contributors) != set(self.ring_order)
             young = time.monotonic() - self.update_since_wall < self.p["partial_after"]
-            if not is_consistent(result.estimates, key) or self.robot not in result.estimates \
-                    or (partial and young):
+            consistent = is_consistent(result.estimates, key) and self.robot in result.estimates
+            if consistent and partial and young:
+                self.young_partial = (key, result)
+            if not consistent or (partial and young):
                 # A robot was still computing this IRLS round, or was missing from the ring (slow
                 # rather than dead, until partial_after has passed): the leader runs the round
                 # again shortly instead of waiting for the next heartbeat.
@@ -215,6 +228,7 @@ class ConsensusNode(Node):
                     self.resync_at = self._now() + self.p["resync_delay"]
                 continue
             self.done_keys.append(key)
+            self.young_partial = None
             self._publish_model(result, key)
 
     def _publish_model(self, result, key: int) -> None:
