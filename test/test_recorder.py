@@ -37,7 +37,7 @@ ROOT = Path(__file__).resolve().parents[1]
 REL, BE = True, False
 TOPICS = [
     ("/clock", Clock, REL, False), ("/lockstep/tick", Clock, REL, False), ("/lockstep/ack", StepAck, REL, False),
-    ("/world/events", String, REL, False),
+    ("/world/events", String, REL, True),
     ("/world/terrain_markers", MarkerArray, REL, True), ("/world/reference_path", PathMsg, REL, True),
     ("/robot_0/encoders", JointState, BE, False), ("/robot_0/gps", Odometry, BE, False),
     ("/robot_0/imu", Imu, BE, False), ("/robot_0/ground_truth", Odometry, REL, False),

@@ -40,8 +40,12 @@ CLOCK_QOS = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
 
+# the world's JSON events: every one kept for late joiners (a split fleet's parts, the CLI)
+EVENTS_QOS = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_LAST,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 QOS_PROFILES = {"sensor": SENSOR_QOS, "reliable": RELIABLE_QOS, "latched": LATCHED_QOS,
-                "estimate": ESTIMATE_QOS, "clock": CLOCK_QOS}
+                "estimate": ESTIMATE_QOS, "clock": CLOCK_QOS, "events": EVENTS_QOS}
 
 # /lockstep/tick goes out every lockstep step, for the simulators (and the recorder); /clock,
 # which every use_sim_time node's time source takes, only every world.clock_period (world_node

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 # QoS kinds (house style: sensor topics sensor-data QoS; estimates and maps reliable + transient local)
 QOS_KINDS = {"sensor": "sensor data", "reliable": "reliable", "latched": "reliable, transient local",
-             "estimate": "reliable, transient local", "clock": "reliable"}
+             "estimate": "reliable, transient local", "clock": "reliable", "events": "reliable, transient local"}
 
 
 @dataclass(frozen=True)
@@ -38,7 +38,8 @@ LOCKSTEP_ACK = Topic("/lockstep/ack", "slip_msgs/msg/StepAck", "reliable", "node
 TERRAIN_MARKERS = Topic("/world/terrain_markers", "visualization_msgs/msg/MarkerArray", "latched",
                         "world -> RViz (patches coloured by friction)")
 REFERENCE_PATH = Topic("/world/reference_path", "nav_msgs/msg/Path", "latched", "world -> RViz")
-WORLD_EVENTS = Topic("/world/events", "std_msgs/msg/String", "reliable",
+# transient local: a part's watcher that matches the world late still gets "started" (issue 13)
+WORLD_EVENTS = Topic("/world/events", "std_msgs/msg/String", "events",
                      "world -> orchestrator (JSON: started, dead, rejoined, finished; between the parts of a "
                      "split fleet also part_stopped, aborted)")
 ENCODERS = Topic("encoders", "sensor_msgs/msg/JointState", "sensor",

@@ -30,7 +30,8 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import String
 
-from slip_common.ros_util import CLOCK_QOS, CLOCK_TOPIC, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS, to_ns
+from slip_common.ros_util import CLOCK_QOS, CLOCK_TOPIC, LOCKSTEP_ACK_TOPIC, RELIABLE_QOS, qos_for, to_ns
+from slip_common.topics import WORLD_EVENTS
 from slip_msgs.msg import StepAck
 
 from slip_fleet.fleet_config import NODE_KINDS
@@ -39,7 +40,7 @@ from slip_fleet.parts import Part, expected_ready, format_missing, node_label
 if TYPE_CHECKING:
     from slip_fleet.runtime import FleetRun
 
-EVENTS_TOPIC = "/world/events"
+EVENTS_TOPIC = WORLD_EVENTS.name
 WAIT_REPORT_PERIOD = 10.0    # wall s between "still waiting for ..." lines
 
 
@@ -59,9 +60,9 @@ class PartWatcher(Node):
         self.finished: dict | None = None
         self.aborted: dict | None = None
         self.create_subscription(StepAck, LOCKSTEP_ACK_TOPIC, self._on_ack, RELIABLE_QOS)
-        self.create_subscription(String, EVENTS_TOPIC, self._on_event, RELIABLE_QOS)
+        self.create_subscription(String, EVENTS_TOPIC, self._on_event, qos_for(WORLD_EVENTS))
         self.create_subscription(ClockMsg, CLOCK_TOPIC, self._on_clock, CLOCK_QOS)
-        self.events_pub = self.create_publisher(String, EVENTS_TOPIC, RELIABLE_QOS)
+        self.events_pub = self.create_publisher(String, EVENTS_TOPIC, qos_for(WORLD_EVENTS))
 
     def _on_ack(self, msg: StepAck) -> None:
         if msg.kind == StepAck.READY:
