@@ -47,14 +47,17 @@ TOPICS = [
     ("/robot_0/local_information", LocalInformation, REL, True), ("/robot_0/slip_model", SlipModel, REL, True),
     ("/robot_0/ring_inbox", String, REL, False), ("/robot_0/consensus_status", ConsensusStatus, REL, False),
 ]
+# transient local topics keep only their last message, except the world's events: every one is kept
+# for late joiners (slip_common.ros_util.EVENTS_QOS), so a burst of events is never overwritten
+LATCHED_DEPTH = {"/world/events": 1000}
 TYPE = {name: f"{cls.__module__.split('.')[0]}/msg/{cls.__name__}" for name, cls, _, _ in TOPICS}
 STEP_NS = 20_000_000
 
 
-def _qos(reliable: bool, latched: bool) -> QoSProfile:
+def _qos(reliable: bool, latched: bool, name: str = "") -> QoSProfile:
     if not reliable:
         return qos_profile_sensor_data
-    return QoSProfile(depth=1 if latched else 1000, reliability=ReliabilityPolicy.RELIABLE,
+    return QoSProfile(depth=LATCHED_DEPTH.get(name, 1) if latched else 1000, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
 
@@ -68,7 +71,7 @@ class FakeFleet:
     def __init__(self, context, executor, names=None) -> None:
         self.node = Node("fake_fleet", context=context)
         executor.add_node(self.node)
-        self.pubs = {name: self.node.create_publisher(cls, name, _qos(rel, latched))
+        self.pubs = {name: self.node.create_publisher(cls, name, _qos(rel, latched, name))
                      for name, cls, rel, latched in TOPICS if names is None or name in names}
         self.sent = {name: 0 for name in self.pubs}
         self.ready_acks = 0
@@ -258,9 +261,14 @@ def test_console_recorder_drains_and_closes_on_sigterm(ros_context, executor, tm
         # then does it know the publishers (matched on its side, not just on the writer's)
         fleet = FakeFleet(ros_context, executor, names={n for n, *_ in TOPICS[:6]})
         assert spin_until(executor, lambda: fleet.ready_acks > 0, 30.0), "recorder never reported READY"
-        n = 900                                  # < the publisher's depth (1000): a reliable writer
-        for i in range(n):                       # keeps them all; a burst right before the signal
-            fleet.publish("/world/events", String(data=str(i)))     # must be drained, not dropped
+        # The recorder is stopped during the burst, as a loaded machine may stall it: then every
+        # event waits in the writer's history (depth 1000 > n) and must be drained after SIGTERM,
+        # not dropped. (With depth 1 a stalled recorder got 512 of the 900; a CI run lost 212.)
+        proc.send_signal(signal.SIGSTOP)
+        n = 900
+        for i in range(n):
+            fleet.publish("/world/events", String(data=str(i)))
+        proc.send_signal(signal.SIGCONT)
         proc.send_signal(signal.SIGTERM)
         out, _ = proc.communicate(timeout=20)
     finally:
