@@ -23,6 +23,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
 
 from slip_common.cdr import ImuFields, OdometryFields, read_imu, read_odometry
+from slip_common.raw_messages import RawMessage
 from slip_common.rotations import yaw_from_quaternion
 from slip_common.stamps import RejectCounts, StampMatcher, is_stale, out_of_range
 from slip_estimator.msg_conversions import msg_to_patch_models
@@ -43,6 +44,11 @@ from slip_controller.slip_variants import CompensatedInputPredictor
 from slip_controller.trajectory import ReferenceSampler
 
 PATH_EVERY = 50           # steps between actual_path updates
+# what changes in tracking_status from step to step, in the order _control packs it
+STATUS_FIELDS = ("header.stamp", "robot", "lap", "lap_fraction", "x_desired", "y_desired", "theta_desired",
+                 "v_desired", "omega_desired", "error_x", "error_y", "error_xy", "error_theta",
+                 "beta_l_compensation", "beta_r_compensation", "alpha_compensation", "alpha_rate_compensation",
+                 "wheel_l_command", "wheel_r_command", "model_round")
 PATH_MAX_POSES = 3000
 
 
@@ -74,8 +80,13 @@ class ControllerNode(Node):
         self.rejected = RejectCounts()
         self.last_command = (0.0, 0.0)
         self.sensors = StampMatcher(("gps", "imu"))
-        self._cmd_msg = JointState(name=list(WHEEL_JOINTS))
-        self._cmd_msg.header.frame_id = f"robot_{self.robot}/base_link"
+        # the two messages of every step, serialised once and rewritten (slip_common.raw_messages)
+        cmd = JointState(name=list(WHEEL_JOINTS), velocity=[0.0, 0.0])
+        cmd.header.frame_id = f"robot_{self.robot}/base_link"
+        self._cmd_msg = RawMessage(cmd, ("header.stamp", "velocity[0]", "velocity[1]"))
+        status = TrackingStatus(robot=self.robot, strategy=self.strategy)
+        status.header.frame_id = "map"
+        self._status_msg = RawMessage(status, STATUS_FIELDS)
         self.steps = 0
         self.path = Path()
         self.path.header.frame_id = "map"
@@ -131,20 +142,16 @@ class ControllerNode(Node):
     def _control(self, t_ns: int, gps: OdometryFields, imu: ImuFields) -> None:
         t = t_ns * 1e-9
         x, y = gps.x, gps.y
-        stamp = from_ns(t_ns)
         ref = self.reference.at_ns(t_ns)
-        status = TrackingStatus()
-        status.header.stamp, status.header.frame_id = stamp, "map"
-        status.robot, status.strategy, status.model_round = self.robot, self.strategy, self.model_round
-        status.lap = int(ref.lap)
-        status.lap_fraction = float((ref.s / self.trajectory.length) % 1.0)
-        status.x_desired, status.y_desired, status.theta_desired = ref.x, ref.y, float(wrap_angle(ref.theta))
-        status.v_desired, status.omega_desired = ref.v, ref.omega
+        # tracking errors and the compensation used (zero when there is none; errors NaN when
+        # the sensors were not finite)
+        e_x = e_y = e_xy = e_theta = 0.0
+        beta_l = beta_r = alpha = alpha_dot = 0.0
         if not all_finite(x, y, imu.qx, imu.qy, imu.qz, imu.qw):
             # Keep the loop alive: hold the last command for this step, and say so.
             self._reject("non_finite_sensor", f"gps/imu at t = {t:.3f} s has non-finite values")
             wl, wr = self.last_command
-            status.error_x = status.error_y = status.error_xy = status.error_theta = math.nan
+            e_x = e_y = e_xy = e_theta = math.nan
         else:
             try:
                 cmd = compute_wheel_command(x, y, yaw_from_quaternion(imu.qx, imu.qy, imu.qz, imu.qw), ref,
@@ -157,22 +164,20 @@ class ControllerNode(Node):
                 wl, wr = self.last_command
             else:
                 e = cmd.errors
-                status.error_x, status.error_y = float(e.e_x), float(e.e_y)
-                status.error_xy, status.error_theta = float(e.e_xy), float(e.e_theta)
+                e_x, e_y, e_xy, e_theta = float(e.e_x), float(e.e_y), float(e.e_xy), float(e.e_theta)
                 pr = cmd.prediction
-                status.beta_l_compensation, status.beta_r_compensation = pr.beta_l, pr.beta_r
-                status.alpha_compensation, status.alpha_rate_compensation = pr.alpha, pr.alpha_dot
+                beta_l, beta_r, alpha, alpha_dot = pr.beta_l, pr.beta_r, pr.alpha, pr.alpha_dot
         self.last_command = (wl, wr)
-        status.wheel_l_command, status.wheel_r_command = wl, wr
-        out = self._cmd_msg
-        out.header.stamp = stamp
-        out.velocity = [wl, wr]
-        self.cmd_pub.publish(out)
-        self.status_pub.publish(status)
+        self.cmd_pub.publish(self._cmd_msg.pack(t_ns, wl, wr))
+        self.status_pub.publish(self._status_msg.pack(
+            t_ns, self.robot, int(ref.lap), float((ref.s / self.trajectory.length) % 1.0),
+            ref.x, ref.y, float(wrap_angle(ref.theta)), ref.v, ref.omega, e_x, e_y, e_xy, e_theta,
+            beta_l, beta_r, alpha, alpha_dot, wl, wr, self.model_round))
         self.steps += 1
         if self.steps % PATH_EVERY == 1 and all_finite(x, y):
+            stamp = from_ns(t_ns)
             pose = PoseStamped()
-            pose.header = status.header
+            pose.header.stamp, pose.header.frame_id = stamp, "map"
             pose.pose.position.x, pose.pose.position.y = x, y
             pose.pose.orientation = Quaternion(x=imu.qx, y=imu.qy, z=imu.qz, w=imu.qw)
             self.path.poses.append(pose)

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import math
 
-from geometry_msgs.msg import Quaternion
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -29,18 +28,15 @@ from sensor_msgs.msg import Imu, JointState
 from slip_msgs.msg import StepAck
 from slip_common.topics import ENCODERS, GPS, GROUND_TRUTH, IMU, WHEEL_CMD
 from slip_common.ros_util import (CLOCK_QOS, LOCKSTEP_ACK_TOPIC, LOCKSTEP_TICK_TOPIC, RELIABLE_QOS, WHEEL_JOINTS,
-                                  all_finite, declare_parameters, from_ns, ParameterValidationError, qos_for, run_node,
+                                  all_finite, declare_parameters, ParameterValidationError, qos_for, run_node,
                                   s_to_ns)
 from slip_common.cdr import read_clock, read_joint_state
+from slip_common.raw_messages import RawMessage
 from slip_common.readiness import Readiness
 from slip_sim.lockstep import LATE_STEPS_LOG
 from slip_sim.params import SIMULATOR_PARAMS, world_terrain_from
 from slip_sim.sensors import SensorModel, SensorNoise
 from slip_sim.vehicle import TrackedVehicle, VehicleParams, VehicleState
-
-
-def yaw_quaternion(yaw: float) -> Quaternion:
-    return Quaternion(x=0.0, y=0.0, z=math.sin(yaw / 2.0), w=math.cos(yaw / 2.0))
 
 
 class SimulatorNode(Node):
@@ -122,12 +118,14 @@ class SimulatorNode(Node):
             self._publish_sensors(t_ns)
 
     def _build_messages(self) -> None:
-        """The four messages of a step, built once: each step only writes stamps and values
-        (constructing nested messages such as Odometry costs more than publishing them)."""
+        """The four messages of a step, built and serialised once: each step only writes stamps and
+        values into their bytes (constructing nested messages such as Odometry costs more than
+        publishing them, and converting a message for rclpy about a third of a publish)."""
         pc, vc = self.cov["position"], self.cov["velocity"]
         enc = JointState()
         enc.header.frame_id = self.base_frame
         enc.name = list(WHEEL_JOINTS)
+        enc.velocity = [0.0, 0.0]
         gps = Odometry()
         gps.header.frame_id = "map"
         gps.child_frame_id = f"robot_{self.robot}/gps_link"
@@ -148,27 +146,21 @@ class SimulatorNode(Node):
         truth = Odometry()
         truth.header.frame_id = "map"
         truth.child_frame_id = self.base_frame
-        self._msgs = (enc, gps, imu, truth)
+        # published as CDR bytes with only these fields rewritten (slip_common.raw_messages)
+        self._encoders = RawMessage(enc, ("header.stamp", "velocity[0]", "velocity[1]"))
+        self._gps = RawMessage(gps, ("header.stamp", "pose.pose.position.x", "pose.pose.position.y",
+                                     "twist.twist.linear.x", "twist.twist.linear.y"))
+        self._imu = RawMessage(imu, ("header.stamp", "orientation.z", "orientation.w", "angular_velocity.z"))
+        self._truth = RawMessage(truth, ("header.stamp", "pose.pose.position.x", "pose.pose.position.y",
+                                         "pose.pose.orientation.z", "pose.pose.orientation.w",
+                                         "twist.twist.linear.x", "twist.twist.linear.y", "twist.twist.angular.z"))
 
     def _publish_sensors(self, t_ns: int) -> None:
         st = self.vehicle.state
         m = self.sensors.measure(st, t_ns * 1e-9)
-        stamp = from_ns(t_ns)
-        enc, gps, imu, _ = self._msgs
-        enc.header.stamp = stamp
-        enc.velocity = [m.wheel_l, m.wheel_r]
-        self.encoders_pub.publish(enc)
-
-        gps.header.stamp = stamp
-        gps.pose.pose.position.x, gps.pose.pose.position.y = m.x, m.y
-        gps.twist.twist.linear.x, gps.twist.twist.linear.y = m.vx, m.vy
-        self.gps_pub.publish(gps)
-
-        imu.header.stamp = stamp
-        imu.orientation = yaw_quaternion(m.yaw)
-        imu.angular_velocity.z = m.yaw_rate
-        self.imu_pub.publish(imu)
-
+        self.encoders_pub.publish(self._encoders.pack(t_ns, m.wheel_l, m.wheel_r))
+        self.gps_pub.publish(self._gps.pack(t_ns, m.x, m.y, m.vx, m.vy))
+        self.imu_pub.publish(self._imu.pack(t_ns, math.sin(m.yaw / 2.0), math.cos(m.yaw / 2.0), m.yaw_rate))
         self.published_ns = t_ns
         if self.truth_ns != t_ns:     # the first step, or after catching up (else sent after integrating)
             self._publish_truth(t_ns, st)
@@ -176,13 +168,8 @@ class SimulatorNode(Node):
     def _publish_truth(self, t_ns: int, st: VehicleState) -> None:
         """The true state at t_ns. In lockstep this goes out as soon as a step is integrated, and
         tells the world that the simulator is done with the step before t_ns (world_node)."""
-        truth = self._msgs[3]
-        truth.header.stamp = from_ns(t_ns)
-        truth.pose.pose.position.x, truth.pose.pose.position.y = st.x, st.y
-        truth.pose.pose.orientation = yaw_quaternion(st.theta)
-        truth.twist.twist.linear.x, truth.twist.twist.linear.y = st.u, st.v
-        truth.twist.twist.angular.z = st.omega
-        self.truth_pub.publish(truth)
+        self.truth_pub.publish(self._truth.pack(t_ns, st.x, st.y, math.sin(st.theta / 2.0), math.cos(st.theta / 2.0),
+                                                st.u, st.v, st.omega))
         self.truth_ns = t_ns
 
     def destroy_node(self) -> None:

@@ -49,7 +49,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields, replace
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -202,6 +202,23 @@ class TrackContact:
         c, s = np.cos(th), np.sin(th)
         return x + c * self.x_e - s * self.y_e, y + s * self.x_e + c * self.y_e
 
+    def track_inputs(self, speed_l: Any, speed_r: Any, mu: Any, n: int | None = None) -> "TrackInputs":
+        """What the forces need from the track speeds (N,) and the friction alone: fixed while a
+        backward-Euler step iterates on the body velocities, so computed once per step."""
+        p = self.params
+        if n is None:
+            n = max(np.size(speed_l), np.size(speed_r))
+        V = np.empty((n, 2, 1))
+        V[:, 0, 0] = speed_l
+        V[:, 1, 0] = speed_r
+        fwd = V >= 0.0
+        # t_c / K with |V| regularised: finite (huge) when a sprocket is at rest
+        tcK = np.where(fwd, self._d_fwd, self._d_rev) / (np.sqrt(V * V + p.track_speed_eps ** 2)
+                                                         * p.shear_modulus)
+        c_t = np.where(fwd, self._quarter_l, -self._quarter_l)  # (N, 2, 1): xm = xe/2 + c_t
+        tmax = (self.sigma * self.dA) * np.asarray(mu, dtype=float)
+        return TrackInputs(V, tcK, -tcK, c_t, tmax)
+
     def forces(self, u: Any, v: Any, omega: Any, speed_l: Any, speed_r: Any, mu: Any,
                jacobian: bool = False):
         """Total contact force and moment on the body (model.md section 2).
@@ -215,52 +232,54 @@ class TrackContact:
         Returns:
             (Fx, Fy, Mz), each shape (N,), and the Jacobian if requested.
         """
+        n = np.size(u)
+        return self.forces_at(self.track_inputs(speed_l, speed_r, mu, n), u, v, omega, jacobian)
+
+    def forces_at(self, ti: "TrackInputs", u: Any, v: Any, omega: Any, jacobian: bool = False):
+        """``forces`` for track inputs computed beforehand (``track_inputs``)."""
         p = self.params
         u = np.asarray(u, dtype=float).reshape(-1, 1, 1)
         n = u.shape[0]
         v = np.asarray(v, dtype=float).reshape(-1, 1, 1)
         om = np.asarray(omega, dtype=float).reshape(-1, 1, 1)
-        V = np.empty((n, 2, 1))
-        V[:, 0, 0] = speed_l
-        V[:, 1, 0] = speed_r
-        fwd = V >= 0.0
-        # t_c / K with |V| regularised: finite (huge) when a sprocket is at rest
-        tcK = np.where(fwd, self._d_fwd, self._d_rev) / (np.sqrt(V * V + p.track_speed_eps ** 2)
-                                                         * p.shear_modulus)
         xe, ye = self.x_e, self.y_e
-        vjx = (u - V) - om * ye  # slip velocity x; also the shear-path velocity x
+        vjx = (u - ti.V) - om * ye  # slip velocity x; also the shear-path velocity x
         vjy = v + om * xe  # slip velocity y
-        c_t = np.where(fwd, self._quarter_l, -self._quarter_l)  # (N, 2, 1): xm = xe/2 + c_t
-        wy = (v + om * c_t) + (0.5 * om) * xe  # shear-path mean velocity y
+        wy = (v + om * ti.c_t) + (0.5 * om) * xe  # shear-path mean velocity y
         vjx2 = vjx * vjx
         wn = np.sqrt(vjx2 + wy * wy)
-        ex = np.exp(-tcK * wn)
-        tmax = (self.sigma * self.dA) * np.asarray(mu, dtype=float)
+        ex = np.exp(ti.neg_tcK * wn)
+        tmax = ti.tmax
         tau = tmax * (1.0 - ex)  # element shear force (N), Janosi-Hanamoto
         s = np.sqrt(vjx2 + vjy * vjy + p.slip_eps ** 2)
         ts = tau / s
-        fx = -ts * vjx
-        fy = -ts * vjy
+        neg_ts = -ts
+        # the element forces go straight into the block the moments are taken of (no stack copy)
+        k = 8 if jacobian else 2
+        arrays = np.empty((k,) + vjx.shape)
+        fx, fy = arrays[0], arrays[1]
+        np.multiply(neg_ts, vjx, out=fx)
+        np.multiply(neg_ts, vjy, out=fy)
         if not jacobian:
-            S = self._moments(np.stack([fx, fy]), 3)  # (2, N, 2, 3)
+            S = self._moments(arrays, 3)  # (2, N, 2, 3)
             S = S.sum(axis=2)
             return S[0, :, 0], S[1, :, 0], S[1, :, 1] - S[0, :, 2]
 
         nx = vjx / s
         ny = vjy / s
-        g = (tmax * ex) * tcK / np.maximum(wn, 1e-30)  # d tau / d|w| / |w|
+        g = (tmax * ex) * ti.tcK / np.maximum(wn, 1e-30)  # d tau / d|w| / |w|
         gx = g * vjx
         gy = g * wy
         P = ts - ts * nx * nx  # tau * dnx/du
-        Q = -ts * nx * ny  # tau * dnx/dv = tau * dny/du
-        R = ts - ts * ny * ny  # tau * dny/dv
-        dfx_u = -(gx * nx + P)
-        dfy_u = -(gx * ny + Q)
-        A = gy * nx
-        Bc = gy * ny
-        S = self._moments(np.stack([fx, fy, dfx_u, dfy_u, A, Q, Bc, R]), 6)
-        # S: per-track moments (8, N, 2, 6)
-        ct = c_t[:, :, 0]  # (N, 2)
+        Q = np.multiply(neg_ts * nx, ny, out=arrays[5])  # tau * dnx/dv = tau * dny/du
+        np.subtract(ts, ts * ny * ny, out=arrays[7])  # R = tau * dny/dv
+        np.negative(gx * nx + P, out=arrays[2])   # dfx/du
+        np.negative(gx * ny + Q, out=arrays[3])   # dfy/du
+        np.multiply(gy, nx, out=arrays[4])        # A
+        np.multiply(gy, ny, out=arrays[6])        # B
+        S = self._moments(arrays, 6)
+        # S: per-track moments (8, N, 2, 6) of fx, fy, dfx/du, dfy/du, A, Q, B, R
+        ct = ti.c_t[:, :, 0]  # (N, 2)
         T = S.sum(axis=2)  # whole-vehicle moments (8, N, 6)
         # sum(f*xm) = sum(f*xe)/2 + sum_t c_t * sum_t(f), same with extra weights xe, ye
         cm = (S * ct[None, :, :, None]).sum(axis=2)  # (8, N, 6)
@@ -268,8 +287,7 @@ class TrackContact:
         ONE, X, Y, XX, YY, XY = range(6)
 
         def xm_(i, w):  # sum of f_i * xm * weight w in {ONE, X, Y}
-            prod = {ONE: X, X: XX, Y: XY}[w]
-            return 0.5 * T[i, :, prod] + cm[i, :, w]
+            return 0.5 * T[i, :, _TIMES_X[w]] + cm[i, :, w]
 
         J = np.empty((n, 3, 3))
         J[:, 0, 0] = T[i_xu, :, ONE]
@@ -285,16 +303,45 @@ class TrackContact:
         return T[i_fx, :, ONE], T[i_fy, :, ONE], T[i_fy, :, X] - T[i_fx, :, Y], J
 
 
+# moment weight index of x * weight w, for w in (1, x, y): x, x^2, x*y (TrackContact._W)
+_TIMES_X = (1, 3, 5)
+
+
+def _row_norms(x: np.ndarray) -> np.ndarray:
+    """np.linalg.norm(x, axis=1) for real x, without its generic-input overhead (same arithmetic)."""
+    return np.sqrt(np.add.reduce(x * x, axis=1))
+
+
+class TrackInputs(NamedTuple):
+    """TrackContact.track_inputs: the per-step part of the force model (N vehicles)."""
+
+    V: np.ndarray          # track speeds (N, 2, 1)
+    tcK: np.ndarray        # contact time over K per element (N, 2, M)
+    neg_tcK: np.ndarray    # -tcK
+    c_t: np.ndarray        # mean-x offset of the shear path, +-l/4 (N, 2, 1)
+    tmax: np.ndarray       # sigma dA mu: scalar or per vehicle / element
+
+    def subset(self, sel: Any) -> "TrackInputs":
+        """The inputs of some of the vehicles (an index array or a slice)."""
+        tmax = self.tmax if np.ndim(self.tmax) == 0 else self.tmax[sel]
+        return TrackInputs(self.V[sel], self.tcK[sel], self.neg_tcK[sel], self.c_t[sel], tmax)
+
+
 def body_acceleration(params: VehicleParams, q: np.ndarray, Fx: np.ndarray, Fy: np.ndarray,
-                      Mz: np.ndarray, J: np.ndarray | None = None):
+                      Mz: np.ndarray, J: np.ndarray | None = None, overwrite_jacobian: bool = False):
     """Rigid-body accelerations (du, dv, dOmega)/dt (N, 3) of q = (u, v, Omega) under the contact
     forces (model.md 2: m (du/dt - Omega v) = F_x, m (dv/dt + Omega u) = F_y, I_z dOmega/dt = M_z);
-    with the force Jacobian J (N, 3, 3) w.r.t. q, also the Jacobian of the accelerations."""
+    with the force Jacobian J (N, 3, 3) w.r.t. q, also the Jacobian of the accelerations (computed
+    in J itself when overwrite_jacobian, e.g. for a J just returned by TrackContact.forces)."""
     u, v, om = q[:, 0], q[:, 1], q[:, 2]
-    a = np.stack([Fx / params.mass + om * v, Fy / params.mass - om * u, Mz / params.inertia_z], axis=1)
+    a = np.empty((q.shape[0], 3))
+    a[:, 0] = Fx / params.mass + om * v
+    a[:, 1] = Fy / params.mass - om * u
+    a[:, 2] = Mz / params.inertia_z
     if J is None:
         return a
-    J = J.copy()
+    if not overwrite_jacobian:
+        J = J.copy()
     J[:, 0:2, :] /= params.mass
     J[:, 2, :] /= params.inertia_z
     J[:, 0, 1] += om
@@ -383,6 +430,11 @@ class VehicleBatch:
         # fast path: every element lies within footprint_radius of the centre, so when the
         # square around that circle is inside one patch the whole vehicle is on that patch
         rad = self.contact.footprint_radius
+        if x.size == 1:     # one vehicle (a simulator node): the same test in plain floats
+            xf, yf = float(x[0]), float(y[0])
+            i0 = self.terrain.patch_at(xf - rad, yf - rad)
+            if i0 == self.terrain.patch_at(xf + rad, yf + rad):
+                return float(self.terrain.friction.flat[i0])
         r0, c0 = self.terrain._row_col(x - rad, y - rad)
         r1, c1 = self.terrain._row_col(x + rad, y + rad)
         if np.all(r0 == r1) and np.all(c0 == c1):
@@ -392,26 +444,24 @@ class VehicleBatch:
         return self.terrain.friction_at(X, Y)
 
     # ------------------------------------------------------------------ dynamics
-    def _accel(self, q: np.ndarray, speed_l: np.ndarray, speed_r: np.ndarray, mu, jacobian: bool):
+    def _accel(self, q: np.ndarray, ti: TrackInputs, jacobian: bool):
         """Body accelerations (du, dv, dOmega)/dt for q = (u, v, omega) of shape (N, 3)."""
-        p = self.params
-        u, v, om = q[:, 0], q[:, 1], q[:, 2]
-        out = self.contact.forces(u, v, om, speed_l, speed_r, mu, jacobian=jacobian)
-        return body_acceleration(p, q, *out)
+        out = self.contact.forces_at(ti, q[:, 0], q[:, 1], q[:, 2], jacobian)
+        return body_acceleration(self.params, q, *out, overwrite_jacobian=True)
 
     def _solve_implicit(self, q0: np.ndarray, speed_l, speed_r, mu, h: float) -> np.ndarray:
         """Backward Euler ``q = q0 + h a(q)`` by damped Newton (backtracking on the residual).
 
         The Jacobian is evaluated only at accepted iterates that still need another step,
-        so a typical step costs one force+Jacobian and one force evaluation. Vehicles that
-        have converged drop out (index arrays); while all are active, slices avoid copies.
+        so a typical step costs one force+Jacobian and one force evaluation per iteration
+        (about three iterations per step in the closed loop). What depends on the track speeds
+        and the friction alone is computed once per step (TrackContact.track_inputs). Vehicles
+        that have converged drop out (index arrays); while all are active, slices avoid copies.
         """
         scale = np.array([1.0, 1.0, 0.5 * self.params.track_spacing])  # omega -> m/s
         eye = np.eye(3)
         everyone = slice(None)
-
-        def take(arr, sel):
-            return arr if np.ndim(arr) == 0 else arr[sel]
+        inputs = self.contact.track_inputs(speed_l, speed_r, mu, q0.shape[0])
 
         def compose(outer, inner):
             if isinstance(outer, slice):
@@ -419,9 +469,9 @@ class VehicleBatch:
             return outer[inner]
 
         q = q0.copy()
-        a, J = self._accel(q, speed_l, speed_r, mu, True)
+        a, J = self._accel(q, inputs, True)
         G = -h * a
-        gn = np.linalg.norm(G * scale, axis=1)
+        gn = _row_norms(G * scale)
         for it in range(self.NEWTON_MAX_ITER):
             # the first step is always taken: a state marginally off rest decays to exact rest
             if it == 0:
@@ -431,8 +481,9 @@ class VehicleBatch:
                 if not active.any():
                     break
                 idx = everyone if active.all() else np.nonzero(active)[0]
+            ti = inputs if idx is everyone else inputs.subset(idx)
             if it > 0:  # every vehicle still active moved last iteration: refresh its Jacobian
-                a[idx], J[idx] = self._accel(q[idx], speed_l[idx], speed_r[idx], take(mu, idx), True)
+                a[idx], J[idx] = self._accel(q[idx], ti, True)
             self.newton_iterations += 1
             # copies: the accepted trials are written back into q, G, gn below
             q_i, G_i, gn_i, q0_i = q[idx].copy(), G[idx].copy(), gn[idx].copy(), q0[idx]
@@ -442,11 +493,16 @@ class VehicleBatch:
             t = everyone  # trial subset (relative to idx)
             for ls in range(self.LINE_SEARCH_MAX):
                 abs_t = compose(idx, t)
-                qt = take(q_i, t) + lam[t, None] * delta[t]
-                at = self._accel(qt, speed_l[abs_t], speed_r[abs_t], take(mu, abs_t), False)
-                Gt = qt - take(q0_i, t) - h * at
-                gt = np.linalg.norm(Gt * scale, axis=1)
-                ok = (gt <= (1.0 - 1e-4 * lam[t]) * take(gn_i, t)) | (gt <= self.NEWTON_TOL)
+                if t is everyone:
+                    qt = q_i + lam[:, None] * delta
+                    at = self._accel(qt, ti, False)
+                    Gt = qt - q0_i - h * at
+                else:
+                    qt = q_i[t] + lam[t, None] * delta[t]
+                    at = self._accel(qt, inputs.subset(abs_t), False)
+                    Gt = qt - q0_i[t] - h * at
+                gt = _row_norms(Gt * scale)
+                ok = (gt <= (1.0 - 1e-4 * lam[t]) * gn_i[t]) | (gt <= self.NEWTON_TOL)
                 if ls == self.LINE_SEARCH_MAX - 1:
                     ok[:] = True  # after the last halving take the step anyway
                 if ok.all():
@@ -472,8 +528,8 @@ class VehicleBatch:
         mu = self.element_friction()
         q0 = np.stack([self.u, self.v, self.omega], axis=1)
         if self.integrator == "euler":
-            a = self._accel(q0, p.sprocket_radius * self.wheel_l, p.sprocket_radius * self.wheel_r,
-                            mu, False)
+            a = self._accel(q0, self.contact.track_inputs(p.sprocket_radius * self.wheel_l,
+                                                          p.sprocket_radius * self.wheel_r, mu, self.n), False)
             q = q0 + h * a
             u_p, v_p, om_p, th_p = self.u, self.v, self.omega, self.theta
         else:
