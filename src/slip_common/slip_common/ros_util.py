@@ -8,6 +8,7 @@
 """
 from __future__ import annotations
 
+import math
 import os
 import sys
 from typing import Any, Callable, Sequence
@@ -97,7 +98,11 @@ def s_to_ns(seconds: float) -> int:
 
 
 def all_finite(*values: float) -> bool:
-    return bool(np.all(np.isfinite(np.asarray(values, dtype=float))))
+    """True when every value is a finite number (scalars checked in plain floats: a per-step call)."""
+    try:
+        return all(math.isfinite(v) for v in values)
+    except TypeError:       # arrays among the values
+        return bool(np.all(np.isfinite(np.asarray(values, dtype=float))))
 
 
 # ---- main() idiom --------------------------------------------------------------------------------

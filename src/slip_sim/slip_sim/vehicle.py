@@ -554,10 +554,15 @@ class VehicleBatch:
         duration = float(duration)
         if not math.isfinite(duration) or duration < 0.0:
             raise ValueError(f"duration must be a finite number >= 0, got {duration}")
-        cl = np.broadcast_to(np.asarray(cmd_wheel_l, dtype=float), (self.n,)).copy()
-        cr = np.broadcast_to(np.asarray(cmd_wheel_r, dtype=float), (self.n,)).copy()
-        if not (np.all(np.isfinite(cl)) and np.all(np.isfinite(cr))):
-            raise ValueError("wheel commands must be finite")
+        if isinstance(cmd_wheel_l, float) and isinstance(cmd_wheel_r, float):    # a simulator node's step
+            if not (math.isfinite(cmd_wheel_l) and math.isfinite(cmd_wheel_r)):
+                raise ValueError("wheel commands must be finite")
+            cl, cr = np.full(self.n, cmd_wheel_l), np.full(self.n, cmd_wheel_r)
+        else:
+            cl = np.broadcast_to(np.asarray(cmd_wheel_l, dtype=float), (self.n,)).copy()
+            cr = np.broadcast_to(np.asarray(cmd_wheel_r, dtype=float), (self.n,)).copy()
+            if not (np.all(np.isfinite(cl)) and np.all(np.isfinite(cr))):
+                raise ValueError("wheel commands must be finite")
         if duration == 0.0:
             return
         n_sub = max(1, int(math.ceil(duration / self.dt - 1e-9)))
