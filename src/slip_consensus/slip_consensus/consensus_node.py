@@ -159,7 +159,12 @@ class ConsensusNode(Node):
         self._send(self.ring.on_tick(now))
         if self.resync_at is not None and now >= self.resync_at:
             self.resync_at = None
-            if self.ring.is_leader and self.current_key not in self.done_keys:
+            # Not over a round of ours still on the ring (started meanwhile for a new estimate or
+            # as the heartbeat): a new round id would make the robots it has not reached yet
+            # refuse its second pass as stale, while those it has reached take its result and go
+            # on to the next IRLS round without them, and the update stalls until update_timeout.
+            # That round's own result is judged when it is back.
+            if self.ring.is_leader and self.current_key not in self.done_keys and self.ring.leading_round is None:
                 self._send(self.ring.start_round(now))
         self._collect_results()
 

@@ -243,6 +243,11 @@ class RingNode:
     def is_leader(self) -> bool:
         return self.leader == self.id
 
+    @property
+    def leading_round(self) -> Optional[int]:
+        """The id of the round this robot started and has not seen back yet, or None."""
+        return None if self._active is None else self._active[0]
+
     def pop_results(self) -> list[RoundResult]:
         out, self._results = self._results, []
         return out

@@ -538,3 +538,31 @@ def test_fuzzed_tokens_never_escape_and_are_all_counted(key):
     assert handled == count and node.stats["internal_errors"] == 0
     rejected = node.stats["rejected"] - before["rejected"]
     assert rejected >= (count * 0.9 if key else count * 0.5)
+
+
+def test_leading_round_and_why_a_round_in_flight_must_not_be_preempted():
+    """leading_round is the leader's round until it is back. A new round started over it (what
+    the consensus node's resync did, issue 12) gives the robots the old round has passed its
+    result, while those it has not reached refuse its second pass as stale: the fleet splits
+    between IRLS rounds and the update stalls. The node therefore resyncs only when
+    leading_round is None."""
+    net = SimNet(seed=3)
+    leader = net.nodes[0]
+    assert net.run(1.0, stop=lambda n: n.nodes[0].stats["rounds_started"] > 0)
+    assert leader.leading_round == 1             # the first round is out
+    assert net.run(3.0, stop=net.all_have(1))
+    assert leader.leading_round is None          # back at the leader: nothing in flight
+
+    # a round in flight, preempted when its first pass has reached robot 2
+    first = leader.start_round(net.now)
+    net.post(0, first)
+    rnd = leader.leading_round
+    counts = {i: len(net.results[i]) for i in IDS}
+    reached = lambda n: any(m["kind"] == "collect" and m["round"] == rnd and m["to"] == 3 for m in n.log)  # noqa: E731
+    assert net.run(net.now + 1.0, stop=reached)
+    net.post(0, leader.start_round(net.now))     # the preempting round
+    assert leader.leading_round == rnd + 1
+    net.run(net.now + 2.0)
+    got_old = {i for i in IDS if any(r.round == rnd for _, r in net.results[i][counts[i]:])}
+    assert got_old and got_old != set(IDS)       # a split: some robots took the old round, some not
+    assert net.nodes[1].stats["rejected_stale_round"] + net.nodes[2].stats["rejected_stale_round"] > 0
