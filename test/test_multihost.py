@@ -297,15 +297,19 @@ def test_without_multicast_parts_give_up_naming_what_they_wait_for(tmp_path, thr
 
 def _run_small_split(hosts, out: Path, env: dict[str, str], extra: list[str] | None = None) -> str:
     """5 robots, 0.2 laps, unrecorded; returns the world part's output (asserts all exit 0)."""
-    parts = FleetParts(hosts, out, [*FIVE, "--strategy", "none", "--laps", "0.2", "--no-record", "--peer-timeout", "90",
-                                    *(extra or [])], env)
+    return _run_split(hosts, out, env, ["--laps", "0.2", "--peer-timeout", "90", *(extra or [])]).output("A")
+
+
+def _run_split(hosts, out: Path, env: dict[str, str], args: list[str]) -> FleetParts:
+    """5 robots, strategy none, unrecorded, with ``args``; the parts once all exited 0 (asserted)."""
+    parts = FleetParts(hosts, out, [*FIVE, "--strategy", "none", "--no-record", *args], env)
     try:
         start_all(parts)
         codes = parts.wait_exit(300)
     finally:
         parts.stop()
     assert codes == {"A": 0, "B": 0, "C": 0}, parts.outputs()
-    return parts.output("A")
+    return parts
 
 
 @pytest.mark.slow
@@ -379,14 +383,7 @@ def test_two_fleets_in_different_domains_never_meet(tmp_path, three_hosts):
 
 @pytest.mark.slow
 def test_realtime_across_hosts(tmp_path, three_hosts):
-    parts = FleetParts(three_hosts, tmp_path, [*FIVE, "--strategy", "none", "--laps", "0.3", "--no-record",
-                                               "--realtime", "--quiet"], host_env(three_hosts, 13))
-    try:
-        start_all(parts)
-        codes = parts.wait_exit(300)
-    finally:
-        parts.stop()
-    assert codes == {"A": 0, "B": 0, "C": 0}, parts.outputs()
+    parts = _run_split(three_hosts, tmp_path, host_env(three_hosts, 13), ["--laps", "0.3", "--realtime", "--quiet"])
     out = parts.output("A")
     rows = printed_table(out)
     assert len(rows) == 1, out

@@ -152,32 +152,33 @@ class RawMessage:
     def __init__(self, msg: Any, fields: Sequence[str]) -> None:
         self.fields = tuple(fields)
         probe = copy.deepcopy(msg)
-        slots: list[tuple[str, str, bool]] = []     # (path, code, is a stamp half)
-        expanded: list[tuple[str, int]] = []        # per field: how many slots it fills
+        slots: list[tuple[str, str]] = []           # (path, struct code) of each number packed
+        widths: list[int] = []                      # per field: how many slots it fills (a stamp: 2)
         for path in self.fields:
             parent, name, index = _walk(probe, path)
             types = parent.get_fields_and_field_types()
             if index is None and types.get(name) == "builtin_interfaces/Time":
-                slots += [(f"{path}.sec", "i", True), (f"{path}.nanosec", "I", True)]
-                expanded.append((path, 2))
+                slots += [(f"{path}.sec", "i"), (f"{path}.nanosec", "I")]
+                widths.append(2)
             else:
-                slots.append((path, _field_code(parent, name, index, path), False))
-                expanded.append((path, 1))
+                slots.append((path, _field_code(parent, name, index, path)))
+                widths.append(1)
         # distinct sentinels, one per slot, set in the probe and found in its bytes
         sentinels = []
-        for k, (path, code, _) in enumerate(slots):
+        for k, (path, code) in enumerate(slots):
             value = _SENTINELS[code] * (k + 3) if code in "dfqQ" else _SENTINELS[code] + k
             sentinels.append(value)
             _set(*_walk(probe, path), value)
         template = canonical_bytes(serialize_message(msg), msg)
         probed = serialize_message(probe)
-        if len(canonical_bytes(probed, probe)) != len(template):
+        probed_layout = _data_bytes(probe, len(probed))
+        if probed_layout is None or len(probed_layout) != len(template):
             raise ValueError("the message's size depends on the rewritten fields")
         if template[:2] not in (b"\x00\x01", b"\x00\x00"):
             raise ValueError(f"unexpected CDR encapsulation {template[:4]!r}")
         endian = "<" if template[1] == 1 else ">"
         offsets = []
-        for (path, code, _), value in zip(slots, sentinels):
+        for (path, code), value in zip(slots, sentinels):
             packed = struct.pack(endian + code, value)
             at = probed.find(packed)
             if at < 0 or probed.find(packed, at + 1) >= 0:
@@ -194,14 +195,14 @@ class RawMessage:
                 runs.append([i])
         self._runs = [(struct.Struct(endian + "".join(slots[i][1] for i in run)), offsets[run[0]], run)
                       for run in runs]
-        self._expanded = expanded
+        self._widths = widths
 
     def pack(self, *values: Any) -> bytes:
         """The serialised message with ``values`` (one per field; a stamp in nanoseconds)."""
         if len(values) != len(self.fields):
             raise TypeError(f"expected {len(self.fields)} values ({', '.join(self.fields)}), got {len(values)}")
         flat: list[Any] = []
-        for (_, width), value in zip(self._expanded, values):
+        for width, value in zip(self._widths, values):
             if width == 2:
                 ns = int(value)
                 flat += (ns // 1_000_000_000, ns % 1_000_000_000)

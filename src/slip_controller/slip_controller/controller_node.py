@@ -44,8 +44,9 @@ from slip_controller.slip_variants import CompensatedInputPredictor
 from slip_controller.trajectory import ReferenceSampler
 
 PATH_EVERY = 50           # steps between actual_path updates
-# what changes in tracking_status from step to step, in the order _control packs it
-STATUS_FIELDS = ("header.stamp", "robot", "lap", "lap_fraction", "x_desired", "y_desired", "theta_desired",
+# what changes in tracking_status from step to step, in the order _control packs it (robot,
+# strategy and frame_id are in the template)
+STATUS_FIELDS = ("header.stamp", "lap", "lap_fraction", "x_desired", "y_desired", "theta_desired",
                  "v_desired", "omega_desired", "error_x", "error_y", "error_xy", "error_theta",
                  "beta_l_compensation", "beta_r_compensation", "alpha_compensation", "alpha_rate_compensation",
                  "wheel_l_command", "wheel_r_command", "model_round")
@@ -170,7 +171,7 @@ class ControllerNode(Node):
         self.last_command = (wl, wr)
         self.cmd_pub.publish(self._cmd_msg.pack(t_ns, wl, wr))
         self.status_pub.publish(self._status_msg.pack(
-            t_ns, self.robot, int(ref.lap), float((ref.s / self.trajectory.length) % 1.0),
+            t_ns, int(ref.lap), float((ref.s / self.trajectory.length) % 1.0),
             ref.x, ref.y, float(wrap_angle(ref.theta)), ref.v, ref.omega, e_x, e_y, e_xy, e_theta,
             beta_l, beta_r, alpha, alpha_dot, wl, wr, self.model_round))
         self.steps += 1

@@ -174,10 +174,8 @@ class WorldPartGuard:
 
 def run_robots_part(run: "FleetRun") -> int:
     """A part with robots and no world: start them, wait for the world's end, stop them."""
-    import rclpy
-    from rclpy.signals import SignalHandlerOptions
-
     from slip_common.ros_util import make_executor
+    from slip_fleet.runtime import init_ros_catching_signals, release_ros
 
     part, cfg = run.part, run.plan.config
     print(f"fleet: part {part.spec}: robots {', '.join(map(str, part.robots))} of {len(run.plan.robots)}, "
@@ -185,10 +183,7 @@ def run_robots_part(run: "FleetRun") -> int:
     domain = os.environ.get("ROS_DOMAIN_ID", "0")
     print(f"fleet: ROS_DOMAIN_ID={domain}; the world, progress and the result table are on the world's host",
           flush=True)
-    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)   # runtime.execute says why
-    stop_signal: list[int] = []
-    previous = {sig: signal.signal(sig, lambda signum, frame: stop_signal.append(signum))
-                for sig in (signal.SIGINT, signal.SIGTERM)}
+    stop_signal, previous = init_ros_catching_signals()
     watcher = PartWatcher(part)
     executor = make_executor()
     executor.add_node(watcher)
@@ -262,11 +257,7 @@ def run_robots_part(run: "FleetRun") -> int:
         if stop_signal:
             print(f"\nfleet: {reason}, stopping this part's nodes", file=sys.stderr, flush=True)
         run.stop()
-        executor.remove_node(watcher)
-        watcher.destroy_node()
-        rclpy.try_shutdown()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        release_ros(executor, watcher, previous)
     summary = {"part": part.spec, "robots": list(part.robots), "exit_status": status, "reason": reason,
                "finished": watcher.finished is not None, "sim_time_s": watcher.sim_ns * 1e-9,
                "wall_time_s": time.monotonic() - t0, "events": watcher.events}

@@ -44,6 +44,35 @@ def executable(root: Path, kind: str) -> Path:
     return root / "install" / pkg / "lib" / pkg / kind
 
 
+
+def init_ros_catching_signals() -> tuple[list[int], dict]:
+    """rclpy.init for fleet.py's own watching node, with SIGINT / SIGTERM appended to the returned
+    list (the caller's loop checks it) and the previous handlers, for ``release_ros``.
+
+    A KeyboardInterrupt raised inside rclpy's C++ take_message surfaced as "RuntimeError: Unable to
+    convert call argument" (exit 1, traceback) instead of a clean stop, so rclpy's own handlers are
+    off in this process.
+    """
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    stop_signal: list[int] = []
+    previous = {sig: signal.signal(sig, lambda signum, frame: stop_signal.append(signum))
+                for sig in (signal.SIGINT, signal.SIGTERM)}
+    return stop_signal, previous
+
+
+def release_ros(executor, node, previous: dict) -> None:
+    """Undo init_ros_catching_signals: drop the watching node, shut rclpy down, restore the handlers."""
+    import rclpy
+
+    executor.remove_node(node)
+    node.destroy_node()
+    rclpy.try_shutdown()
+    for sig, handler in previous.items():
+        signal.signal(sig, handler)
+
 @dataclass
 class NodeProcess:
     name: str                 # e.g. "robot_0/controller"
@@ -233,25 +262,13 @@ class FleetRun:
         if not self.part.world:
             from slip_fleet.part_run import run_robots_part
             return run_robots_part(self)
-        import rclpy
-
         from slip_fleet.monitor_node import FleetMonitor
         from slip_common.ros_util import make_executor
 
         cfg = self.plan.config
         print(f"fleet: {len(self.plan.robots)} robots, strategy {cfg['strategy']}, {cfg['laps']} laps "
               f"({self.plan.duration:.1f} s sim), seed {cfg['seed']} -> {self.out}", flush=True)
-        from rclpy.signals import SignalHandlerOptions
-        # Ctrl-C / SIGTERM set a flag the loop checks. A KeyboardInterrupt raised inside rclpy's
-        # C++ take_message surfaced as "RuntimeError: Unable to convert call argument" (exit 1,
-        # traceback) instead of a clean stop, so rclpy's own handlers are off in this process.
-        rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
-        stop_signal: list[int] = []
-
-        def on_signal(signum, frame) -> None:
-            stop_signal.append(signum)
-
-        previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+        stop_signal, previous = init_ros_catching_signals()
         monitor = FleetMonitor(self.plan)
         executor = make_executor()
         executor.add_node(monitor)
@@ -273,9 +290,7 @@ class FleetRun:
         if monitor.count_publishers("/clock") > 0:
             print(f"fleet: another fleet (or a bag player) already publishes /clock on ROS_DOMAIN_ID={domain}; "
                   "stop it or run this one with another ROS_DOMAIN_ID", file=sys.stderr, flush=True)
-            executor.remove_node(monitor)
-            monitor.destroy_node()
-            rclpy.try_shutdown()
+            release_ros(executor, monitor, previous)
             return 2
         guard = None
         try:
@@ -338,11 +353,7 @@ class FleetRun:
                 guard.close(monitor.finished and not interrupted and not status,
                             "interrupted" if interrupted else guard.reason or "a node of the world's part died")
             self.stop()
-            executor.remove_node(monitor)
-            monitor.destroy_node()
-            rclpy.try_shutdown()
-            for sig, handler in previous.items():
-                signal.signal(sig, handler)
+            release_ros(executor, monitor, previous)
         end_wall = time.monotonic()
         wall = end_wall - wall0
         run_end = finish_wall or end_wall
