@@ -266,6 +266,7 @@ class SlipMap:
             self._t[patch, slot] = t
             self._w[patch, slot] = (wl, wr)
             self._y[patch, slot] = (bl, br, al)
+            self._xy[patch, slot] = (x, y)
         self._seen[patch] = seen + 1
         self._size[patch] = min(seen + 1, C)
         return True

@@ -101,7 +101,8 @@ def test_one_sample_path_keeps_exactly_what_the_batch_path_keeps(policy):
         want = [bool(batch.add_samples(*(c[i:i + 1] for c in cols))[0]) for i in range(n)]
     assert got == want
     assert one.rejected == batch.rejected and one.accepted == batch.accepted and sum(got) > 200
-    for name in ("_t", "_w", "_y", "_seen", "_size"):
+    # (_xy too: the position-aware model's features; the one-sample path once left it at zero)
+    for name in ("_t", "_w", "_y", "_xy", "_seen", "_size"):
         np.testing.assert_array_equal(getattr(one, name), getattr(batch, name), err_msg=name)
 
 
