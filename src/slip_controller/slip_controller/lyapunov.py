@@ -25,6 +25,9 @@ COS_FLOOR = 1e-2
 
 def wrap_angle(a: ArrayLike) -> ArrayLike:
     """Wrap to [-pi, pi)."""
+    if type(a) is float:
+        # Python's float % is numpy's mod for doubles (fmod, then the divisor's sign): same bits
+        return (a + math.pi) % (2.0 * math.pi) - math.pi
     w = np.mod(np.asarray(a, dtype=float) + np.pi, 2.0 * np.pi) - np.pi
     return float(w) if np.ndim(w) == 0 else w
 
@@ -63,6 +66,13 @@ class TrackingErrors:
 def tracking_errors(x: ArrayLike, y: ArrayLike, theta: ArrayLike,
                     x_d: ArrayLike, y_d: ArrayLike, theta_d: ArrayLike) -> TrackingErrors:
     """Errors of seed eq. 3-6 with the model.md 7 heading arithmetic."""
+    if _all_floats(x, y, theta, x_d, y_d, theta_d):
+        # one robot, one step (the controller node): the same operations on Python floats; the
+        # transcendental ones stay numpy's (math.atan2 and math.hypot may differ in the last bit)
+        e_x, e_y = x - x_d, y - y_d
+        e_theta = wrap_angle(theta - theta_d)
+        return TrackingErrors(e_x, e_y, e_theta, float(np.hypot(e_x, e_y)), float(np.arctan2(e_y, e_x)),
+                              2.0 * theta_d + e_theta)
     e_x = np.subtract(x, x_d)
     e_y = np.subtract(y, y_d)
     e_theta = wrap_angle(np.subtract(theta, theta_d))             # seed eq. 3, wrapped
@@ -70,6 +80,10 @@ def tracking_errors(x: ArrayLike, y: ArrayLike, theta: ArrayLike,
     psi = np.arctan2(e_y, e_x)                                    # seed eq. 4
     delta = 2.0 * np.asarray(theta_d, dtype=float) + e_theta      # seed eq. 5, model.md 7
     return TrackingErrors(e_x, e_y, e_theta, e_xy, psi, delta)
+
+
+def _all_floats(*vals) -> bool:
+    return all(type(v) is float for v in vals)
 
 
 def _guarded_cos(h: ArrayLike) -> ArrayLike:
@@ -95,6 +109,8 @@ def lyapunov_control(state_xy_theta: Sequence[float], reference, alpha: ArrayLik
         raise ValueError("lyapunov_control: non-finite state, reference or slip input")
     err = tracking_errors(x, y, theta, reference.x, reference.y, reference.theta)
     v_d, omega_d = reference.v, reference.omega
+    if _all_floats(theta, alpha, alpha_dot, v_d, omega_d, err.e_xy):
+        return _control_of_floats(theta, alpha, alpha_dot, v_d, omega_d, err, gains)
     # seed eq. 9
     dv = -gains.k_p * err.e_xy * np.cos(err.psi - (np.asarray(theta, float) + alpha))
     half = 0.5 * (err.e_theta + alpha)
@@ -106,6 +122,19 @@ def lyapunov_control(state_xy_theta: Sequence[float], reference, alpha: ArrayLik
     if np.ndim(v) == 0:
         v, omega = float(v), float(omega)
     return v, omega, err
+
+
+def _control_of_floats(theta: float, alpha: float, alpha_dot: float, v_d: float, omega_d: float,
+                       err: TrackingErrors, gains: ControllerGains) -> tuple[float, float, TrackingErrors]:
+    """lyapunov_control's seed eq. 8-9 for one robot in Python floats: the same operations in the
+    same order, numpy's cos and sin (bit for bit the array path's)."""
+    cos, sin = np.cos, np.sin
+    dv = -gains.k_p * err.e_xy * float(cos(err.psi - (theta + alpha)))
+    c = float(cos(0.5 * (err.e_theta + alpha)))
+    c = max(c, COS_FLOOR) if c >= 0.0 else min(c, -COS_FLOOR)          # _guarded_cos
+    domega = (-v_d * err.e_xy * float(sin(err.psi - 0.5 * (alpha + err.delta))) / c
+              - gains.k_theta * float(sin(err.e_theta + alpha)) - alpha_dot)
+    return (v_d + dv) * float(cos(alpha)), omega_d + domega, err
 
 
 def lyapunov_value(e_xy: ArrayLike, e_theta: ArrayLike, alpha: ArrayLike = 0.0) -> ArrayLike:
@@ -130,6 +159,9 @@ def wheel_speeds(v: ArrayLike, omega: ArrayLike, track_spacing: float,
     """Sprocket speeds (rad/s) of a skid-steer unicycle: qdot_{L,R} = (v -/+ omega B/2) / r (model.md 7)."""
     if not (track_spacing > 0 and sprocket_radius > 0):
         raise ValueError("track_spacing and sprocket_radius must be positive")
+    if type(v) is float and type(omega) is float:
+        half = 0.5 * track_spacing * omega
+        return (v - half) / sprocket_radius, (v + half) / sprocket_radius
     half = 0.5 * track_spacing * np.asarray(omega, dtype=float)
     ql = (np.asarray(v, dtype=float) - half) / sprocket_radius
     qr = (np.asarray(v, dtype=float) + half) / sprocket_radius
@@ -143,6 +175,9 @@ def compensate(qdot_l_des: ArrayLike, qdot_r_des: ArrayLike, beta_l: ArrayLike, 
     """Seed eq. 19: qdot = (r qdot_des + beta) / r, so the track's ground speed matches r qdot_des."""
     if not sprocket_radius > 0:
         raise ValueError("sprocket_radius must be positive")
+    if _all_floats(qdot_l_des, qdot_r_des, beta_l, beta_r):
+        return ((sprocket_radius * qdot_l_des + beta_l) / sprocket_radius,
+                (sprocket_radius * qdot_r_des + beta_r) / sprocket_radius)
     ql = (sprocket_radius * np.asarray(qdot_l_des, float) + beta_l) / sprocket_radius
     qr = (sprocket_radius * np.asarray(qdot_r_des, float) + beta_r) / sprocket_radius
     if np.ndim(ql) == 0:

@@ -18,6 +18,7 @@ maps them to wheel-speed rates with lyapunov.wheel_speeds, which is linear.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping, Protocol, runtime_checkable
 
@@ -53,7 +54,7 @@ class SlipPredictor(Protocol):
 
 def _check_finite(**vals: float) -> None:
     for name, val in vals.items():
-        if not np.isfinite(val):
+        if not math.isfinite(val):
             raise ValueError(f"slip predictor: {name} is not finite ({val!r})")
 
 
@@ -91,6 +92,19 @@ def _wheel_space_prediction(fn: Callable[[np.ndarray, np.ndarray], np.ndarray], 
     out = fn(wls, wrs)
     alpha_dot = (out[2, 1] - out[2, 2]) / (2.0 * h)
     return SlipPrediction(float(out[0, 0]), float(out[1, 0]), float(out[2, 0]), float(alpha_dot))
+
+
+def _point_prediction(point: Callable[[float, float], tuple[float, float, float]], wl: float, wr: float,
+                      wl_rate: float, wr_rate: float) -> SlipPrediction:
+    """``_wheel_space_prediction`` for a model with a plain-float ``predict_point(wl, wr)`` (a
+    PatchModel): the same three points, without numpy's per-call cost."""
+    beta_l, beta_r, alpha = point(wl, wr)
+    if wl_rate == 0.0 and wr_rate == 0.0:
+        return SlipPrediction(beta_l, beta_r, alpha, 0.0)
+    h = ALPHA_DOT_STEP
+    a_plus = point(wl + h * wl_rate, wr + h * wr_rate)[2]
+    a_minus = point(wl - h * wl_rate, wr - h * wr_rate)[2]
+    return SlipPrediction(beta_l, beta_r, alpha, (a_plus - a_minus) / (2.0 * h))
 
 
 class NoCompensation:
@@ -188,6 +202,9 @@ class LearnedPredictor:
         model = self.models.get(self.terrain.patch_at(x, y))
         if model is None:
             return ZERO_PREDICTION
+        point = getattr(model, "predict_point", None)
+        if point is not None and self.input_clip is None and self.output_clip is None:
+            return _point_prediction(point, wheel_l_ff, wheel_r_ff, wheel_l_rate, wheel_r_rate)
         return _wheel_space_prediction(lambda a, b: self._evaluate(model, a, b),
                                        wheel_l_ff, wheel_r_ff, wheel_l_rate, wheel_r_rate)
 

@@ -1,4 +1,7 @@
 """Lyapunov controller (seed eq. 3-10, 19) on a kinematic model integrated here."""
+from dataclasses import astuple
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -146,3 +149,22 @@ def test_bad_input_raises():
         lyapunov_control((np.nan, 0.0, 0.0), ref, 0.0, 0.0)
     with pytest.raises(ValueError):
         wheel_speeds(0.5, 0.1, 0.0, 0.0856)
+
+
+def test_one_robot_in_floats_is_the_array_path_bit_for_bit():
+    """The controller node's call (Python floats) takes a scalar path; it must give exactly what
+    the numpy path gives (0-d arrays), or a lockstep run's per-lap table would drift."""
+    rng = np.random.default_rng(11)
+    gains = ControllerGains(10.0, 3.0)
+    for _ in range(2000):
+        v = rng.normal(size=12).tolist()
+        ref = SimpleNamespace(x=v[0], y=v[1], theta=4.0 * v[2], v=abs(v[3]), omega=v[4])
+        ref_arr = SimpleNamespace(**{k: np.float64(val) for k, val in vars(ref).items()})
+        state = (v[5], v[6], 5.0 * v[7])
+        a = lyapunov_control(state, ref, 0.1 * v[8], 0.1 * v[9], gains)
+        b = lyapunov_control(tuple(np.float64(s) for s in state), ref_arr, np.float64(0.1 * v[8]),
+                             np.float64(0.1 * v[9]), gains)
+        assert type(a[0]) is float and (a[0], a[1]) == (float(b[0]), float(b[1]))
+        assert astuple(a[2]) == tuple(float(e) for e in astuple(b[2]))
+        assert wheel_speeds(v[3], v[4], 0.5, 0.1) == wheel_speeds(np.float64(v[3]), np.float64(v[4]), 0.5, 0.1)
+        assert compensate(v[3], v[4], v[10], v[11], 0.1) == compensate(*(np.float64(q) for q in v[3:5] + v[10:12]), 0.1)

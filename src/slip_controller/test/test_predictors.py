@@ -126,3 +126,30 @@ def test_exponential_picks_the_patch_constants():
            - exponential.exponential_slip(v, w - h * 0.3, c)[2]) / (2 * h)
     out = pred.predict(0.0, 0.0, v, w, x, y, v_dot=0.0, omega_dot=0.3)
     assert out.alpha_dot == pytest.approx(float(num), rel=1e-4, abs=1e-9)
+
+
+def test_learned_point_path_of_a_patch_model_is_the_array_path():
+    """A PatchModel is evaluated in plain floats (PatchModel.predict_point): the same slip and
+    alpha_dot as the numpy path, to rounding, inside and outside the fitted wheel-speed range."""
+    from slip_estimator.features import FeatureMap
+    from slip_estimator.slip_map import PatchModel
+
+    terrain = TerrainMap.seed_default()
+    rng = np.random.default_rng(5)
+    models = {i: PatchModel(i, rng.normal(size=(3, 10)) * 0.05, FeatureMap.full(3), [[2.0, 8.0], [1.0, 9.0]], 50)
+              for i in range(terrain.num_patches)}
+    fast = LearnedPredictor(terrain, models)
+    # a plain callable has no predict_point: the array path
+    slow = LearnedPredictor(terrain, {i: (lambda a, b, m=m: m.predict(a, b)) for i, m in models.items()})
+    for _ in range(300):
+        wl, wr = rng.uniform(-1.0, 12.0, size=2)
+        rl, rr = rng.normal(size=2)
+        x, y = rng.uniform(-4.0, 4.0, size=2)
+        point = (float(wl), float(wr), 0.4, 0.1, float(x), float(y))
+        a = fast.predict(*point, wheel_l_rate=float(rl), wheel_r_rate=float(rr))
+        b = slow.predict(*point, wheel_l_rate=float(rl), wheel_r_rate=float(rr))
+        np.testing.assert_allclose([a.beta_l, a.beta_r, a.alpha], [b.beta_l, b.beta_r, b.alpha], rtol=1e-12, atol=1e-15)
+        # (a central difference over 2 ms: rounding of the slips divided by 2e-3)
+        np.testing.assert_allclose(a.alpha_dot, b.alpha_dot, rtol=1e-9, atol=1e-11)
+    with pytest.raises(ValueError):
+        models[0].predict_point(float("nan"), 3.0)

@@ -30,6 +30,7 @@ from sensor_msgs.msg import Imu, JointState
 
 from slip_common.cdr import (ImuFields, JointStateFields, OdometryFields, read_imu, read_joint_state,
                              read_odometry)
+from slip_common.raw_messages import RawMessage
 from slip_common.rotations import yaw_from_quaternion
 from slip_common.stamps import RejectCounts, StampMatcher, is_stale, out_of_range
 from slip_msgs.msg import LocalInformation as LocalInformationMsg
@@ -51,6 +52,9 @@ from slip_estimator.msg_conversions import (local_information_to_msg, msg_to_pat
 from slip_estimator.schedule import UpdateSchedule
 from slip_estimator.slip_map import REJECT_REASONS, SlipMap
 
+# what changes in slip_samples from step to step, in the order _file_sample returns it; accepted
+# and reject_reason pick the template (a string cannot be rewritten in place)
+SAMPLE_FIELDS = ("header.stamp", "wheel_l", "wheel_r", "beta_l", "beta_r", "alpha", "patch")
 
 
 class EstimatorNode(Node):
@@ -98,7 +102,7 @@ class EstimatorNode(Node):
                                        skip_after_ns=1_000_000_000 if p["lockstep"] else None)
         self.update = 0                  # updates started
         self.updating = False
-        self.held_sample: Optional[SlipSample] = None
+        self.held_sample: Optional[bytes] = None
         self.round_in_update = 0
         self.final_round_id: Optional[int] = None
         self.controller_round = 0        # latest model round the controller reported holding
@@ -108,7 +112,8 @@ class EstimatorNode(Node):
         self.rejected_inputs = RejectCounts()
         self.max_age_ns = int(round(p["max_sensor_age"] * 1e9))
         self.sensors = StampMatcher(("encoders", "gps", "imu"))
-        self._sample_msg = self._new_sample()
+        # slip_samples as prebuilt CDR (slip_common.raw_messages): one template per outcome
+        self._sample_templates: dict[str, RawMessage] = {}
 
         self.sample_pub = self.create_publisher(SlipSample, SLIP_SAMPLES.name, qos_for(SLIP_SAMPLES))
         self.info_pub = self.create_publisher(LocalInformationMsg, LOCAL_INFORMATION.name,
@@ -152,36 +157,38 @@ class EstimatorNode(Node):
             return
         self.sensors.drop_older(t_ns)
         starts_update = self.schedule.due(t_ns, busy=self.updating)
-        # the sample message goes out at once, except at an update instant in lockstep: it is the
-        # world's sign that this node is done with the step, so it waits for the new model
-        sample = self._new_sample() if starts_update else self._sample_msg
-        self._file_sample(t_ns, triple["encoders"], triple["gps"], triple["imu"], sample)
+        sample = self._sample_bytes(t_ns, *self._file_sample(t_ns, triple["encoders"], triple["gps"], triple["imu"]))
         if starts_update:
             self._start_update(t_ns)
             if self.p["lockstep"]:
+                # the sample message is the world's sign that this node is done with the step:
+                # at an update instant in lockstep it waits for the new model
                 self.held_sample = sample
                 return
         self.sample_pub.publish(sample)
 
-    def _new_sample(self) -> SlipSample:
-        sample = SlipSample()
-        sample.header.frame_id = f"robot_{self.robot}/base_link"
-        return sample
+    def _sample_bytes(self, t_ns: int, wl: float, wr: float, bl: float, br: float, al: float, patch: int,
+                      reason: str) -> bytes:
+        """The step's slip_samples message, serialised: reason "" means accepted."""
+        template = self._sample_templates.get(reason)
+        if template is None:
+            msg = SlipSample(accepted=not reason, reject_reason=reason)
+            msg.header.frame_id = f"robot_{self.robot}/base_link"
+            template = self._sample_templates[reason] = RawMessage(msg, SAMPLE_FIELDS)
+        return template.pack(t_ns, wl, wr, bl, br, al, patch)
 
-    def _file_sample(self, t_ns: int, enc: JointStateFields, gps: OdometryFields, imu: ImuFields,
-                     sample: SlipSample) -> None:
-        """Slip from the step's sensors (seed eq. 11-16) into the slip map, and its record in sample."""
+    def _file_sample(self, t_ns: int, enc: JointStateFields, gps: OdometryFields,
+                     imu: ImuFields) -> tuple[float, float, float, float, float, int, str]:
+        """Slip from the step's sensors (seed eq. 11-16) into the slip map; returns the sample's
+        record (wheel_l, wheel_r, beta_l, beta_r, alpha, patch, reject reason or "")."""
         t = t_ns * 1e-9
-        sample.header.stamp = from_ns(t_ns)
         x, y = gps.x, gps.y
         # (position-aware: the one storage cell, 0 inside the extent; no patch is known)
-        sample.patch = self.slip_map.terrain.patch_at(x, y) if math.isfinite(x) and math.isfinite(y) else -1
+        patch = self.slip_map.terrain.patch_at(x, y) if math.isfinite(x) and math.isfinite(y) else -1
         if len(enc.velocity) != 2:
             self._reject_input("encoders", f"expected 2 velocities, got {len(enc.velocity)}")
             nan = float("nan")
-            sample.wheel_l = sample.wheel_r = sample.beta_l = sample.beta_r = sample.alpha = nan
-            sample.accepted, sample.reject_reason = False, "encoders"
-            return
+            return nan, nan, nan, nan, nan, patch, "encoders"
         wl, wr = enc.velocity
         if enc.name == (WHEEL_JOINTS[1], WHEEL_JOINTS[0]):
             wl, wr = wr, wl
@@ -195,8 +202,7 @@ class EstimatorNode(Node):
         accepted = self.slip_map.add_sample(t, x, y, wl, wr, bl, br, al)
         reason = "" if accepted else next(
             (k for k in REJECT_REASONS if self.slip_map.rejected[k] != before[k]), "unknown")
-        sample.wheel_l, sample.wheel_r, sample.beta_l, sample.beta_r, sample.alpha = wl, wr, bl, br, al
-        sample.accepted, sample.reject_reason = bool(accepted), reason
+        return float(wl), float(wr), bl, br, al, int(patch), reason
 
     # ---- updates ------------------------------------------------------------------------------
     def _start_update(self, t_ns: int) -> None:

@@ -20,6 +20,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+import math
+
 import numpy as np
 
 DEFAULT_WHEEL_RANGE = (0.0, 11.0)  # rad/s, seed's valid sprocket-speed range (model.md s. 9)
@@ -130,6 +132,28 @@ class FeatureMap:
         pl, pr = self._powers(zl), self._powers(zr)
         e = self.exponents
         return (pl[e[:, 0]] * pr[e[:, 1]]).T
+
+    def row(self, wheel_l: float, wheel_r: float) -> list[float]:
+        """The feature row of one point in plain floats: ``transform`` for N = 1, value for value
+        (the same operations in the same order), without numpy's per-call cost (the controller
+        evaluates its model every step)."""
+        if not (math.isfinite(wheel_l) and math.isfinite(wheel_r)):
+            raise ValueError("wheel speeds must be finite")
+        zl = (wheel_l - self.offset[0]) / self.scale[0]
+        zr = (wheel_r - self.offset[1]) / self.scale[1]
+        pl, pr = [1.0], [1.0]
+        for _ in range(self.degree):
+            pl.append(pl[-1] * zl)
+            pr.append(pr[-1] * zr)
+        return [pl[i] * pr[j] for i, j in self._exponent_pairs]
+
+    @property
+    def _exponent_pairs(self) -> tuple[tuple[int, int], ...]:
+        pairs = self.__dict__.get("_pairs")
+        if pairs is None:     # (frozen dataclass: cached by hand, not a field)
+            pairs = tuple((int(i), int(j)) for i, j in self.exponents)
+            object.__setattr__(self, "_pairs", pairs)
+        return pairs
 
     def gradient(self, wheel_l: Any, wheel_r: Any) -> tuple[np.ndarray, np.ndarray]:
         """(dX/dwl, dX/dwr), each (N, p), in feature units per rad/s (chain rule through z)."""

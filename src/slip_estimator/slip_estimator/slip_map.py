@@ -34,7 +34,6 @@ keeps its previous model.
 from __future__ import annotations
 
 import math
-
 from dataclasses import dataclass
 from typing import Any, Optional
 
@@ -85,6 +84,24 @@ class PatchModel:
                              f"{self.input_range.tolist()}")
         if not self.output_limit > 0:
             raise ValueError(f"output_limit must be > 0, got {self.output_limit}")
+
+    def predict_point(self, wheel_l: float, wheel_r: float) -> tuple[float, float, float]:
+        """``predict`` at one point in plain floats (the controller's call, 50 times a second):
+        inputs clipped to ``input_range``, outputs to the limit, the same operations as ``predict``
+        but the dot products summed left to right (numpy's matmul may sum in another order: the
+        two agree to rounding, test_slip_map checks it)."""
+        (l_lo, l_hi), (r_lo, r_hi) = self.input_range.tolist()
+        if not (math.isfinite(wheel_l) and math.isfinite(wheel_r)):
+            raise ValueError("wheel speeds must be finite")
+        row = self.feature_map.row(min(max(wheel_l, l_lo), l_hi), min(max(wheel_r, r_lo), r_hi))
+        lim = self.output_limit
+        out = []
+        for coef in self.theta.tolist():
+            acc = 0.0
+            for c, f in zip(coef, row):
+                acc += c * f
+            out.append(min(max(acc, -lim), lim))
+        return out[0], out[1], out[2]
 
     def _inputs(self, wheel_l: Any, wheel_r: Any):
         wl, wr = np.broadcast_arrays(np.asarray(wheel_l, dtype=float),

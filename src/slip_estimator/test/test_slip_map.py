@@ -338,3 +338,20 @@ def test_model_dict_round_trip_through_json():
 def test_default_terrain():
     sm = SlipMap()
     assert sm.num_patches == 9 and sm.feature_map == FeatureMap.full(3)
+
+
+@pytest.mark.parametrize("feature_map", [FeatureMap.full(3), FeatureMap.seed(3), FeatureMap.full(2)],
+                         ids=lambda f: f.name)
+def test_predict_point_is_predict_at_one_point(feature_map):
+    """The controller's plain-float evaluation agrees with the array path to rounding: clipped
+    inputs, saturated outputs, and the feature row itself."""
+    rng = np.random.default_rng(2)
+    model = PatchModel(0, rng.normal(size=(3, feature_map.num_features)) * 0.3, feature_map,
+                       [[1.0, 9.0], [2.0, 10.0]], 100)
+    for wl, wr in rng.uniform(-2.0, 13.0, size=(500, 2)):
+        np.testing.assert_allclose(model.predict_point(float(wl), float(wr)), model.predict(wl, wr),
+                                   rtol=1e-12, atol=1e-14)
+        assert feature_map.row(float(wl), float(wr)) == feature_map.transform(wl, wr)[0].tolist()
+    assert max(abs(v) for v in model.predict_point(1e3, -1e3)) <= model.output_limit
+    with pytest.raises(ValueError):
+        model.predict_point(1.0, float("inf"))
