@@ -18,9 +18,11 @@ from conftest import spin_until
 from test_faults import WallStamps, _sensors
 
 
-def test_samples_are_the_sensors_slip_accepted_or_with_the_reason(ros_context, executor):
+def _estimator_and_probe(ros_context, executor, **params):
+    """An estimator (no update during the test, no warm-up) and a node that feeds it sensors and
+    keeps the slip_samples it publishes: (estimator, sensor publishers, received samples)."""
     est = EstimatorNode(context=ros_context, namespace="/robot_0", parameter_overrides=parameter_overrides(
-        {"robot": 0, "first_update_time": 4e9, "warmup_time": 0.0}))
+        {"robot": 0, "first_update_time": 4e9, "warmup_time": 0.0, **params}))
     probe = Node("sample_probe", context=ros_context)
     got: list[SlipSample] = []
     probe.create_subscription(SlipSample, "/robot_0/slip_samples", got.append, qos_for(SLIP_SAMPLES))
@@ -30,6 +32,11 @@ def test_samples_are_the_sensors_slip_accepted_or_with_the_reason(ros_context, e
         executor.add_node(n)
     assert spin_until(executor, lambda: all(p.get_subscription_count() >= 1 for p in pubs.values())
                       and est.sample_pub.get_subscription_count() >= 1, 20)
+    return est, pubs, got
+
+
+def test_samples_are_the_sensors_slip_accepted_or_with_the_reason(ros_context, executor):
+    est, pubs, got = _estimator_and_probe(ros_context, executor)
     stamps = WallStamps()
     # (the same wheel speeds in the two accepted ones: no transient between them)
     cases = [((4.0, 6.0), (0.2, -0.3), None), ((4.0, 6.0), (1.0, 1.0), None),
@@ -67,17 +74,7 @@ def test_samples_are_the_sensors_slip_accepted_or_with_the_reason(ros_context, e
 def test_position_aware_estimator_files_each_sample_with_its_measured_position(ros_context, executor):
     """The position-aware model's features need the GPS position of every sample: the node's
     one-sample path once stored (0, 0) for all of them, and the fleet's map came out flat."""
-    est = EstimatorNode(context=ros_context, namespace="/robot_0", parameter_overrides=parameter_overrides(
-        {"robot": 0, "first_update_time": 4e9, "warmup_time": 0.0, "map_model": "position"}))
-    probe = Node("position_probe", context=ros_context)
-    got: list[SlipSample] = []
-    probe.create_subscription(SlipSample, "/robot_0/slip_samples", got.append, qos_for(SLIP_SAMPLES))
-    pubs = {name: probe.create_publisher(typ, f"/robot_0/{name}", SENSOR_QOS)
-            for name, typ in (("encoders", JointState), ("gps", Odometry), ("imu", Imu))}
-    for n in (est, probe):
-        executor.add_node(n)
-    assert spin_until(executor, lambda: all(p.get_subscription_count() >= 1 for p in pubs.values())
-                      and est.sample_pub.get_subscription_count() >= 1, 20)
+    est, pubs, got = _estimator_and_probe(ros_context, executor, map_model="position")
     stamps, positions = WallStamps(), [(0.5, -1.25), (2.0, 3.0), (-3.5, 0.75)]
     for pos in positions:
         for name, msg in zip(("encoders", "gps", "imu"), _sensors(stamps.next(), wheels=(4.0, 6.0), pos=pos)):
