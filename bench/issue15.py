@@ -5,7 +5,7 @@ position-aware slip maps, on the seed's map and on a smooth friction field.
     bench/issue15.py OUT [--maps seed smooth] [--seeds 13 7] [--strategies ...] [--laps 5]
                          [--robots 5] [--tables-only]
 
-Each run (map, seed, strategy) is the fleet of config/fleet.yaml (seed map) or
+Each run (map, seed, strategy) is the fleet of src/slip_fleet/config/fleet.yaml (seed map) or
 config/smooth_field.yaml (smooth field) with that seed (start phases and sensor noise), simulated
 by slip_fleet.closed_loop.simulate_fleet; learning strategies use
 slip_fleet.learning_loop (the estimator's schedule and sample rules). A run is cached as
@@ -53,7 +53,8 @@ from slip_controller.predictors import NoCompensation  # noqa: E402
 from slip_sim.friction_field import friction_image, patch_layout  # noqa: E402
 from slip_sim.terrain import TerrainMap  # noqa: E402
 
-MAPS = {"seed": ROOT / "config" / "fleet.yaml", "smooth": ROOT / "config" / "smooth_field.yaml"}
+# (the seed map is the shipped fleet config, src/slip_fleet/config/fleet.yaml since issue 14)
+MAPS = {"seed": ROOT / "src" / "slip_fleet" / "config" / "fleet.yaml", "smooth": ROOT / "config" / "smooth_field.yaml"}
 STRATEGIES = ("none", "exponential", "ss_oracle", "replay", "irls_patch", "irls_position", "irls_global")
 FIELD_MUS = tuple(np.round(np.arange(0.085, 0.1651, 0.01), 4))   # tables for fields
 FIXED_TURN = (4.4, 7.6)   # rad/s: the loop's median left turn (wl, wr), for the slip-map figure
@@ -452,6 +453,19 @@ def rebuild_model(ctx: Context, strategy: str, blob: dict[str, np.ndarray]) -> A
     return model_from_blob(blob)
 
 
+def write_replay(ctx: Context, runs_dir: Path, path: Path) -> None:
+    """The replay oracle's slip per robot and step (oracles.replay_predictions) as a file for the
+    ROS controller's replay strategy (slip_controller.replay): the same feed as strategy replay here."""
+    from slip_controller.replay import save_replay
+    from slip_fleet.oracles import replay_predictions
+
+    run_one(ctx, "ss_oracle", runs_dir)
+    control_dt = fleet_kwargs(ctx.plan)["control_dt"]
+    recs, _ = _load(runs_dir / f"{ctx.map_name}_s{ctx.seed}_ss_oracle")
+    save_replay(path, replay_predictions([_Rec(r, control_dt) for r in recs]), control_dt)
+    print(f"wrote {path} ({len(recs)} robots, {len(recs[0]['t'])} steps)", flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("out", type=Path)
@@ -461,9 +475,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--laps", type=float, default=5.0)
     ap.add_argument("--robots", type=int, default=5)
     ap.add_argument("--tables-only", action="store_true", help="use cached runs only")
+    ap.add_argument("--export-replay", action="store_true",
+                    help="only write OUT/replay_<map>_s<seed>.npz per map and seed (running the steady-state "
+                         "oracle if it is not cached): the ROS fleet's replay strategy, --strategy replay --set "
+                         "controller.replay_file=...")
     args = ap.parse_args(argv)
     out = args.out
     (out / "runs").mkdir(parents=True, exist_ok=True)
+    if args.export_replay:
+        for m in args.maps:
+            for s in args.seeds:
+                ctx = Context(out, m, s, args.laps, args.robots)
+                write_replay(ctx, out / "runs", out / f"replay_{m}_s{s}.npz")
+        return 0
     metas, ctxs = {}, {}
     for m in args.maps:
         for s in args.seeds:

@@ -6,7 +6,8 @@ publishes it stamped t, with a tracking status. Strategies: `none` (unicycle bas
 `exponential` (constants of the patch the robot is on, model.md 8), `irls` (the latest global
 slip model from the consensus node; before the first one arrives it behaves as `none`),
 `irls_position` (the same with issue 15's position-aware map: one model over wheel speeds and the
-measured position). With `compensated_inputs` a learned model is evaluated at the wheel speeds
+measured position), `replay` (issue 15's floor: an earlier run's true slip, step by step, from
+`replay_file`; slip_controller.replay). With `compensated_inputs` a learned model is evaluated at the wheel speeds
 the compensated command will turn (slip_variants.CompensatedInputPredictor).
 
 Topics (robot namespace): gps, imu in (sensor QoS, taken raw: slip_common.cdr); slip_model in
@@ -40,6 +41,7 @@ from slip_controller.exponential import load_constants
 from slip_controller.lyapunov import ControllerGains, wrap_angle
 from slip_controller.predictors import ExponentialPredictor, LearnedPredictor, NoCompensation, PositionAwarePredictor
 from slip_controller.params import CONTROLLER_PARAMS, LEARNED_STRATEGIES, trajectory_from
+from slip_controller.replay import ReplayPredictor, load_replay
 from slip_controller.slip_variants import CompensatedInputPredictor
 from slip_controller.trajectory import ReferenceSampler
 
@@ -76,6 +78,14 @@ class ControllerNode(Node):
                 raise ParameterValidationError(
                     f"{self.get_fully_qualified_name()}: parameter 'exponential_constants': {exc}") from exc
             self.predictor = ExponentialPredictor(self.terrain, table)
+        self.replay: ReplayPredictor | None = None
+        if self.strategy == "replay":
+            try:
+                table = load_replay(p["replay_file"], self.robot, float(p["control_period"]))
+            except ValueError as exc:
+                raise ParameterValidationError(
+                    f"{self.get_fully_qualified_name()}: parameter 'replay_file': {exc}") from exc
+            self.predictor = self.replay = ReplayPredictor(table, float(p["control_period"]))
         self.model_round = 0
         self.patch_models: dict = {}   # patch -> PatchModel of the predictor in use
         self.rejected = RejectCounts()
@@ -144,6 +154,8 @@ class ControllerNode(Node):
         t = t_ns * 1e-9
         x, y = gps.x, gps.y
         ref = self.reference.at_ns(t_ns)
+        if self.replay is not None:
+            self.replay.at(t_ns)
         # tracking errors and the compensation used (zero when there is none; errors NaN when
         # the sensors were not finite)
         e_x = e_y = e_xy = e_theta = 0.0

@@ -19,6 +19,9 @@ from slip_controller.trajectory import DEFAULT_LAP_TIME, DEFAULT_RAMP_TIME, SEED
 # position-aware map (the fleet's IRLS over wheel speeds and position, told only the map's extent)
 STRATEGIES = ("none", "exponential", "irls", "irls_position")
 LEARNED_STRATEGIES = ("irls", "irls_position")     # compensate with the consensus node's global model
+# issue 15 part 1: the tracking floor, an earlier run's true instantaneous slip replayed by step
+# (slip_controller.replay); a diagnostic, not one of the compared strategies
+ORACLE_STRATEGIES = ("replay",)
 
 TRAJECTORY_PARAMS: tuple[Param, ...] = (
     Param("via_points_x", [float(p[0]) for p in SEED_VIA_POINTS],
@@ -34,7 +37,8 @@ TRAJECTORY_PARAMS: tuple[Param, ...] = (
 
 CONTROLLER_PARAMS: tuple[Param, ...] = (
     ROBOT_PARAM,
-    Param("strategy", "irls", "Slip compensation: " + ", ".join(STRATEGIES), one_of(*STRATEGIES), "strategy"),
+    Param("strategy", "irls", "Slip compensation: " + ", ".join(STRATEGIES + ORACLE_STRATEGIES),
+          one_of(*STRATEGIES, *ORACLE_STRATEGIES), "strategy"),
     Param("phase", 0.0, "Start phase of this robot on the loop, spline time (s)", finite, DERIVED),
     Param("k_p", 10.0, "Position gain k_p of seed eq. 9 (1/s)", positive, "controller.k_p"),
     Param("k_theta", 1.0, "Heading gain k_theta of seed eq. 9 (1/s)", positive, "controller.k_theta"),
@@ -47,6 +51,8 @@ CONTROLLER_PARAMS: tuple[Param, ...] = (
     Param("exponential_constants", DEFAULT_TABLE, "Exponential-model constants per friction (strategy "
           "exponential): a shipped table (loop: identified at the loop's speed and turning radii; seed: "
           "model.md 8's protocol) or a YAML path", None, "controller.exponential_constants"),
+    Param("replay_file", "", "Strategy replay: the .npz of true slip per step to feed forward "
+          "(slip_controller.replay; bench/issue15.py --export-replay writes one)", None, "controller.replay_file"),
     *TRAJECTORY_PARAMS,
     *TERRAIN_PARAMS,
     WAIT_FOR_RECORDER_PARAM,

@@ -10,7 +10,7 @@ robots: 5
 seed: 13
 # Laps to drive (-)
 laps: 5.0
-# Slip compensation: none, exponential, irls, irls_position
+# Slip compensation: none, exponential, irls, irls_position, replay
 strategy: irls
 # Lockstep step = control period; the controller runs at its inverse (s)
 control_period: 0.02
@@ -106,6 +106,9 @@ controller:
   # Exponential-model constants per friction (strategy exponential): a shipped table (loop:
   # identified at the loop's speed and turning radii; seed: model.md 8's protocol) or a YAML path
   exponential_constants: loop
+  # Strategy replay: the .npz of true slip per step to feed forward (slip_controller.replay;
+  # bench/issue15.py --export-replay writes one)
+  replay_file: ''
 
 estimator:
   # Regressors: full (bivariate polynomial with cross terms) or seed (Algorithm 1's set)

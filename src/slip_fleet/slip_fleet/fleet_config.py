@@ -101,6 +101,15 @@ def make_plan(cfg: dict[str, Any]) -> FleetPlan:
     duration = trajectory.time_for_laps(float(cfg["laps"]))
     cp = float(cfg["control_period"])
     duration = float(np.ceil(duration / cp - 1e-9) * cp)
+    if cfg["strategy"] == "replay":
+        # every controller would refuse the file at start-up: say it once, before anything starts
+        from slip_controller.replay import load_replay
+        for robot in range(n):
+            try:
+                load_replay(cfg["controller"]["replay_file"], robot, cp)
+            except ValueError as exc:
+                raise ValueError(f"strategy replay needs controller.replay_file (bench/issue15.py "
+                                 f"--export-replay writes one): {exc}") from None
     return FleetPlan(cfg, trajectory, terrain, phases, duration)
 
 

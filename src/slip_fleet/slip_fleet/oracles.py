@@ -208,6 +208,30 @@ class FieldExponentialPredictor:
 
 
 # ------------------------------------------------------------------------------ instantaneous
+def _recorded_slip(run: Any) -> np.ndarray:
+    """(4, K) true beta_l, beta_r, alpha and d(alpha)/dt of a recorded run, step by step (alpha 0
+    below MIN_ALPHA_SPEED, where atan2 of the body velocity is noise)."""
+    dt = float(run.control_dt)
+    vx, vy = np.gradient(run.x, dt), np.gradient(run.y, dt)
+    slow = np.hypot(vx, vy) < MIN_ALPHA_SPEED
+    alpha = np.where(slow, 0.0, np.asarray(run.true_alpha, dtype=float))
+    rate = np.gradient(alpha, dt) if alpha.size > 1 else np.zeros_like(alpha)
+    return np.vstack([run.true_beta_l, run.true_beta_r, alpha, rate])
+
+
+def replay_predictions(recorded: Sequence[Any], beta_shift: int = 1) -> list[np.ndarray]:
+    """Per robot, the (4, K) slip the ``replay`` oracle gives at each step k (rows
+    slip_controller.replay.REPLAY_ROWS): for slip_controller.replay.save_replay, so the ROS
+    fleet's ``replay`` strategy feeds the controller what InstantaneousOracle feeds the pure loop."""
+    out = []
+    for run in recorded:
+        rec = _recorded_slip(run)
+        last = rec.shape[1] - 1
+        kb = np.minimum(np.arange(rec.shape[1]) + int(beta_shift), last)
+        out.append(np.vstack([rec[0, kb], rec[1, kb], rec[2], rec[3]]))
+    return out
+
+
 class _RobotView:
     """Robot i's predictor: the prediction the oracle computed for it at this step."""
 
@@ -250,13 +274,7 @@ class InstantaneousOracle:
         if mode != "state":
             if recorded is None or len(recorded) != self.n:
                 raise ValueError(f"mode {mode!r} needs one recorded run per robot ({self.n})")
-            for r in recorded:
-                dt = float(r.control_dt)
-                vx, vy = np.gradient(r.x, dt), np.gradient(r.y, dt)
-                slow = np.hypot(vx, vy) < MIN_ALPHA_SPEED
-                alpha = np.where(slow, 0.0, np.asarray(r.true_alpha, dtype=float))
-                rate = np.gradient(alpha, dt) if alpha.size > 1 else np.zeros_like(alpha)
-                self._replay.append(np.vstack([r.true_beta_l, r.true_beta_r, alpha, rate]))
+            self._replay = [_recorded_slip(r) for r in recorded]
 
     def predictors(self) -> list[_RobotView]:
         return [_RobotView(self, i) for i in range(self.n)]

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import argparse
 
-from slip_controller.params import STRATEGIES
+from slip_controller.params import ORACLE_STRATEGIES, STRATEGIES
 from slip_fleet.fleet_config import repo_default_config
 from slip_fleet.parts import DEFAULT_PEER_TIMEOUT, PART_HELP, parse_part
 from slip_fleet.runtime import FleetRun, parse_overrides
@@ -48,7 +48,8 @@ def build_parser() -> argparse.ArgumentParser:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", default=str(repo_default_config()),
                     help="fleet YAML (default: src/slip_fleet/config/fleet.yaml)")
-    ap.add_argument("--strategy", choices=STRATEGIES, help="slip compensation")
+    ap.add_argument("--strategy", choices=STRATEGIES + ORACLE_STRATEGIES,
+                    help="slip compensation (replay: issue 15's floor, needs controller.replay_file)")
     ap.add_argument("--robots", type=int, help="number of robots")
     ap.add_argument("--laps", type=float, help="laps to drive")
     ap.add_argument("--seed", type=int, help="seed of the run (noise, start points)")

@@ -28,3 +28,16 @@ def test_ten_robots_plan_with_the_default_config():
     five = make_plan(load_config(None, {"robots": 5}))
     seed_gaps = make_plan(load_config(None, {"robots": 5, "trajectory.start_gap": [5.0, 10.0]}))
     assert list(five.phases) == list(seed_gaps.phases)
+
+
+def test_strategy_replay_needs_a_replay_file_for_every_robot(tmp_path):
+    import numpy as np
+    from slip_controller.replay import REPLAY_ROWS, save_replay
+
+    with pytest.raises(ValueError, match="controller.replay_file"):
+        make_plan(load_config(None, {"strategy": "replay", "robots": 2}))
+    path = tmp_path / "replay.npz"
+    save_replay(path, [np.zeros((len(REPLAY_ROWS), 10))] * 2, 0.02)
+    make_plan(load_config(None, {"strategy": "replay", "robots": 2, "controller.replay_file": str(path)}))
+    with pytest.raises(ValueError, match="not robot 2"):
+        make_plan(load_config(None, {"strategy": "replay", "robots": 3, "controller.replay_file": str(path)}))

@@ -142,3 +142,26 @@ def test_state_feedback_of_the_true_slip_diverges(short_runs):
     res, = simulate_fleet(tr, orc.predictors(), 15.0, hooks=orc, **kw)
     assert np.max(np.abs(res.pred_beta_l)) > 1.0          # m/s: runaway compensation
     assert res.e_xy[-100:].mean() > 10 * none.e_xy[res.t.size - 100:res.t.size].mean()
+
+
+def test_a_replay_file_feeds_the_controller_what_the_replay_oracle_feeds_the_loop(short_runs, tmp_path):
+    """Issue 15 part 1 in the ROS fleet: oracles.replay_predictions -> save_replay -> the
+    controller's ReplayPredictor (looked up by the step's stamp) drives the same run as the
+    pure loop's InstantaneousOracle."""
+    from slip_controller.replay import ReplayPredictor, load_replay, save_replay
+    from slip_fleet.oracles import replay_predictions
+
+    tr, kw, T, ss, none = short_runs
+    orc = InstantaneousOracle(1, "replay", recorded=[ss], beta_shift=1)
+    rep, = simulate_fleet(tr, orc.predictors(), T, hooks=orc, **kw)
+    path = tmp_path / "replay.npz"
+    save_replay(path, replay_predictions([ss]), 0.02)
+    pred = ReplayPredictor(load_replay(path, 0, 0.02), 0.02)
+
+    class StampHook:      # what the controller node does before each command: at(stamp)
+        def before_control(self, k, t, batch, measurements, references):
+            pred.at(k * 20_000_000)
+
+    again, = simulate_fleet(tr, [pred], T, hooks=StampHook(), **kw)
+    for name in ("pred_beta_l", "pred_beta_r", "pred_alpha", "e_xy", "e_theta"):
+        np.testing.assert_array_equal(getattr(again, name), getattr(rep, name), err_msg=name)
