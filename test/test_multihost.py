@@ -353,11 +353,14 @@ def test_discovery_server_without_multicast(tmp_path, three_hosts_no_multicast):
 # ------------------------------------------------------------------------------------------------
 @pytest.mark.slow
 def test_two_fleets_in_different_domains_never_meet(tmp_path, three_hosts):
-    """Fleet 2 starts on the same hosts while fleet 1 runs. Had they met, fleet 2's world part
-    would refuse to start (another /clock on its domain) and fleet 1's world would have been
-    given READY and step signals of fleet 2's robots."""
-    # fleet 1 in realtime: it lasts its 24 s of sim time in wall time too, whatever the machine
-    first = FleetParts(three_hosts, tmp_path / "one", [*TWO, "--strategy", "none", "--laps", "1.2", "--no-record",
+    """Fleet 2 starts and runs to its end on the same hosts while fleet 1 runs. Had they met, fleet
+    2's world part would refuse to start (another /clock on its domain) and fleet 1's world would
+    have been given READY and step signals of fleet 2's robots.
+
+    Fleet 1 is stopped (Ctrl-C) once fleet 2 is done: it runs in realtime for far longer than
+    that takes, so the two overlap whatever the machine's load (a fleet 1 that ran for a fixed
+    time once ended before a loaded machine had started fleet 2)."""
+    first = FleetParts(three_hosts, tmp_path / "one", [*TWO, "--strategy", "none", "--laps", "20", "--no-record",
                                                       "--realtime"], host_env(three_hosts, 21))
     second = FleetParts(three_hosts, tmp_path / "two", [*TWO, "--strategy", "none", "--laps", "0.2", "--no-record",
                                                        "--seed", "4"], host_env(three_hosts, 22))
@@ -366,19 +369,25 @@ def test_two_fleets_in_different_domains_never_meet(tmp_path, three_hosts):
         first.wait_output("A", "the world starts the clock", 180, "fleet 1's clock")
         start_all(second, PARTS_OF_TWO)
         second.wait_output("A", "the world starts the clock", 180, "fleet 2's clock")
-        overlapped = first.procs["A"].poll() is None
         codes2 = second.wait_exit(300)
-        codes1 = first.wait_exit(300)
+        still_running = {h: p.poll() is None for h, p in first.procs.items()}
+        first.stop()
+        codes1 = {h: p.returncode for h, p in first.procs.items()}
     finally:
         second.stop()
         first.stop()
-    assert overlapped, "fleet 1 ended before fleet 2 started: nothing was tested"
-    assert codes1 == codes2 == {"A": 0, "B": 0, "C": 0}, first.outputs() + second.outputs()
+    assert all(still_running.values()), f"fleet 1 ended before fleet 2 did: {still_running}\n{first.outputs()}"
+    assert codes2 == {"A": 0, "B": 0, "C": 0}, second.outputs()
+    # fleet 1 was interrupted: its world's part by the Ctrl-C (130), each robot part by it or by
+    # the world's part stopping the run (1), whichever came first
+    assert codes1["A"] == 130 and {codes1["B"], codes1["C"]} <= {1, 130}, first.outputs()
     for parts in (first, second):
         assert "all 9 nodes READY" in parts.output("A")      # 2 x 4 robot nodes and the monitor
-        run = json.loads((parts.out / "A" / "run.json").read_text())
-        starts = [e for e in run["events"] if e.get("event") == "started"]
-        assert len(starts) == 1 and starts[0]["missing"] == [], run["events"]
+    run = json.loads((second.out / "A" / "run.json").read_text())
+    starts = [e for e in run["events"] if e.get("event") == "started"]
+    assert len(starts) == 1 and starts[0]["missing"] == [], run["events"]
+    for parts in (first, second):
+        assert "another fleet" not in parts.outputs() and "dead" not in parts.output("A"), parts.outputs()
 
 
 @pytest.mark.slow
