@@ -7,8 +7,8 @@ publishes it stamped t, with a tracking status. Strategies: `none` (unicycle bas
 slip model from the consensus node; before the first one arrives it behaves as `none`),
 `irls_position` (the same with issue 15's position-aware map: one model over wheel speeds and the
 measured position), `replay` (issue 15's floor: an earlier run's true slip, step by step, from
-`replay_file`; slip_controller.replay). With `compensated_inputs` a learned model is evaluated at the wheel speeds
-the compensated command will turn (slip_variants.CompensatedInputPredictor).
+`replay_file`; slip_controller.replay). With `compensated_inputs` a learned model is evaluated at
+the wheel speeds the compensated command will turn (slip_variants.CompensatedInputPredictor).
 
 Topics (robot namespace): gps, imu in (sensor QoS, taken raw: slip_common.cdr); slip_model in
 (reliable, transient local); model_ack out (StepAck MODEL: the round of the model now in use);

@@ -159,7 +159,7 @@ def wheel_speeds(v: ArrayLike, omega: ArrayLike, track_spacing: float,
     """Sprocket speeds (rad/s) of a skid-steer unicycle: qdot_{L,R} = (v -/+ omega B/2) / r (model.md 7)."""
     if not (track_spacing > 0 and sprocket_radius > 0):
         raise ValueError("track_spacing and sprocket_radius must be positive")
-    if type(v) is float and type(omega) is float:
+    if _all_floats(v, omega):
         half = 0.5 * track_spacing * omega
         return (v - half) / sprocket_radius, (v + half) / sprocket_radius
     half = 0.5 * track_spacing * np.asarray(omega, dtype=float)

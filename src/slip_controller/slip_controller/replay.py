@@ -40,12 +40,12 @@ def load_replay(path: str | Path, robot: int, control_period: float) -> np.ndarr
     try:
         with np.load(path, allow_pickle=False) as z:
             period, robots = float(z["control_period"]), int(z["robots"])
-            rows = ([z[f"{name}_{robot}"] for name in REPLAY_ROWS] if 0 <= robot < robots else None)
-    except (OSError, KeyError, EOFError, ValueError) as exc:    # (ValueError: not an .npz)
+            table = (np.vstack([z[f"{name}_{robot}"] for name in REPLAY_ROWS]).astype(float)
+                     if 0 <= robot < robots else None)
+    except (OSError, KeyError, EOFError, ValueError) as exc:    # (ValueError: not an .npz, ragged rows)
         raise ValueError(f"cannot read replay file {path}: {exc}") from None
-    if rows is None:
+    if table is None:
         raise ValueError(f"{path} has robots 0..{robots - 1}, not robot {robot}")
-    table = np.vstack(rows).astype(float)
     if abs(period - control_period) > 1e-12:
         raise ValueError(f"{path} was recorded at a control period of {period} s, the controller runs at "
                          f"{control_period} s")
@@ -59,11 +59,11 @@ class ReplayPredictor:
     (past the table's end its last step is held)."""
 
     def __init__(self, table: np.ndarray, control_period: float) -> None:
-        self.table = np.asarray(table, dtype=float)
+        table = np.asarray(table, dtype=float)
         self.period_ns = int(round(control_period * 1e9))
-        if self.table.ndim != 2 or self.table.shape[0] != len(REPLAY_ROWS) or self.period_ns <= 0:
-            raise ValueError(f"bad replay table {self.table.shape} or control period {control_period}")
-        self._rows = self.table.T.tolist()
+        if table.ndim != 2 or table.shape[0] != len(REPLAY_ROWS) or self.period_ns <= 0:
+            raise ValueError(f"bad replay table {table.shape} or control period {control_period}")
+        self._rows = table.T.tolist()       # one (beta_l, beta_r, alpha, alpha_rate) per step
         self._k = 0
 
     def at(self, t_ns: int) -> None:

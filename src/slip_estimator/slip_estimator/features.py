@@ -17,10 +17,9 @@ The map goes on the wire with ``to_dict``/``from_dict``.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
-
-import math
 
 import numpy as np
 

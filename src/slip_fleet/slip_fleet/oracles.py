@@ -274,7 +274,7 @@ class InstantaneousOracle:
         if mode != "state":
             if recorded is None or len(recorded) != self.n:
                 raise ValueError(f"mode {mode!r} needs one recorded run per robot ({self.n})")
-            self._replay = [_recorded_slip(r) for r in recorded]
+            self._replay = replay_predictions(recorded, self.beta_shift)
 
     def predictors(self) -> list[_RobotView]:
         return [_RobotView(self, i) for i in range(self.n)]
@@ -293,10 +293,9 @@ class InstantaneousOracle:
             if self.mode == "state":
                 bl, br, al, ad = state[:, i]
             else:
-                rec = self._replay[i]
-                kb = min(k + self.beta_shift, rec.shape[1] - 1)
+                rec = self._replay[i]             # (beta already shifted: replay_predictions)
                 ka = min(k, rec.shape[1] - 1)
-                bl, br = rec[0, kb], rec[1, kb]
+                bl, br = rec[0, ka], rec[1, ka]
                 al, ad = (rec[2, ka], rec[3, ka]) if self.mode == "replay" else state[2:, i]
             out.append(SlipPrediction(float(bl), float(br), float(al), float(ad)))
         self._pred = out
