@@ -49,7 +49,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields, replace
-from typing import Any, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
@@ -57,7 +57,7 @@ from slip_sim.terrain import TerrainMap
 
 __all__ = [
     "VehicleParams", "VehicleState", "TrackContact", "VehicleBatch", "TrackedVehicle",
-    "DEFAULT_DT", "DEFAULT_MU", "wheel_speeds_for",
+    "DEFAULT_DT", "DEFAULT_MU", "wheel_speeds_for", "body_acceleration",
 ]
 
 DEFAULT_DT = 0.01  # s; backward-Euler physics step, see module docstring
@@ -277,34 +277,48 @@ class TrackContact:
         np.negative(gx * ny + Q, out=arrays[3])   # dfy/du
         np.multiply(gy, nx, out=arrays[4])        # A
         np.multiply(gy, ny, out=arrays[6])        # B
+        # the forces as the branch above takes them (the same products, so the same rounding):
+        # _solve_implicit takes a trial's residual from either branch and must get the same one
+        F = self._moments(arrays[:2], 3).sum(axis=2)
         S = self._moments(arrays, 6)
         # S: per-track moments (8, N, 2, 6) of fx, fy, dfx/du, dfy/du, A, Q, B, R
-        ct = ti.c_t[:, :, 0]  # (N, 2)
-        T = S.sum(axis=2)  # whole-vehicle moments (8, N, 6)
-        # sum(f*xm) = sum(f*xe)/2 + sum_t c_t * sum_t(f), same with extra weights xe, ye
-        cm = (S * ct[None, :, :, None]).sum(axis=2)  # (8, N, 6)
-        i_fx, i_fy, i_xu, i_yu, i_A, i_Q, i_B, i_R = range(8)
-        ONE, X, Y, XX, YY, XY = range(6)
-
-        def xm_(i, w):  # sum of f_i * xm * weight w in {ONE, X, Y}
-            return 0.5 * T[i, :, _TIMES_X[w]] + cm[i, :, w]
-
-        J = np.empty((n, 3, 3))
-        J[:, 0, 0] = T[i_xu, :, ONE]
-        J[:, 1, 0] = T[i_yu, :, ONE]
-        J[:, 2, 0] = T[i_yu, :, X] - T[i_xu, :, Y]
-        J[:, 0, 1] = -(T[i_A, :, ONE] + T[i_Q, :, ONE])
-        J[:, 1, 1] = -(T[i_B, :, ONE] + T[i_R, :, ONE])
-        J[:, 2, 1] = -(T[i_B, :, X] + T[i_R, :, X]) + (T[i_A, :, Y] + T[i_Q, :, Y])
-        J[:, 0, 2] = -T[i_xu, :, Y] - xm_(i_A, ONE) - T[i_Q, :, X]
-        J[:, 1, 2] = -T[i_yu, :, Y] - xm_(i_B, ONE) - T[i_R, :, X]
-        J[:, 2, 2] = (-T[i_yu, :, XY] - xm_(i_B, X) - T[i_R, :, XX]
-                      + T[i_xu, :, YY] + xm_(i_A, Y) + T[i_Q, :, XY])
-        return T[i_fx, :, ONE], T[i_fy, :, ONE], T[i_fy, :, X] - T[i_fx, :, Y], J
+        # whole-vehicle moments T = sum over the tracks; sum(f*xm) = sum(f*xe)/2 + sum_t c_t *
+        # sum_t(f), the same with extra weights xe, ye
+        if n == 1:   # a simulator node's vehicle: the same sums in plain floats (same rounding)
+            per_track = S[:, 0].tolist()
+            c0, c1 = ti.c_t[0, :, 0].tolist()
+            T = [[a + b for a, b in zip(*tracks)] for tracks in per_track]
+            cm = [[a * c0 + b * c1 for a, b in zip(*tracks)] for tracks in per_track]
+            J = np.array(_contact_jacobian(lambda i, w: T[i][w],
+                                           lambda i, w: 0.5 * T[i][_TIMES_X[w]] + cm[i][w])).reshape(1, 3, 3)
+        else:
+            ct = ti.c_t[:, :, 0]  # (N, 2)
+            T = S.sum(axis=2)  # (8, N, 6)
+            cm = (S * ct[None, :, :, None]).sum(axis=2)  # (8, N, 6)
+            rows = _contact_jacobian(lambda i, w: T[i, :, w],
+                                     lambda i, w: 0.5 * T[i, :, _TIMES_X[w]] + cm[i, :, w])
+            J = np.empty((n, 3, 3))
+            for r, row in enumerate(rows):
+                for k, entry in enumerate(row):
+                    J[:, r, k] = entry
+        return F[0, :, 0], F[1, :, 0], F[1, :, 1] - F[0, :, 2], J
 
 
 # moment weight index of x * weight w, for w in (1, x, y): x, x^2, x*y (TrackContact._W)
 _TIMES_X = (1, 3, 5)
+
+
+def _contact_jacobian(t: Callable[[int, int], Any], xm: Callable[[int, int], Any]) -> tuple:
+    """d(Fx, Fy, Mz)/d(u, v, omega) as three rows, from the whole-vehicle moments: t(i, w) is the
+    sum over the elements of array i (TrackContact.forces_at: fx, fy, dfx/du, dfy/du, A, Q, B, R)
+    times weight w (1, x, y, x^2, y^2, xy), xm(i, w) the same times the shear path's mean x.
+    One formula for the batch's arrays and a single vehicle's floats."""
+    XU, YU, A, Q, B, R = 2, 3, 4, 5, 6, 7
+    ONE, X, Y, XX, YY, XY = range(6)
+    return ((t(XU, ONE), -(t(A, ONE) + t(Q, ONE)), -t(XU, Y) - xm(A, ONE) - t(Q, X)),
+            (t(YU, ONE), -(t(B, ONE) + t(R, ONE)), -t(YU, Y) - xm(B, ONE) - t(R, X)),
+            (t(YU, X) - t(XU, Y), -(t(B, X) + t(R, X)) + (t(A, Y) + t(Q, Y)),
+             (-t(YU, XY) - xm(B, X) - t(R, XX) + t(XU, YY) + xm(A, Y) + t(Q, XY))))
 
 
 def _row_norms(x: np.ndarray) -> np.ndarray:
@@ -333,6 +347,8 @@ def body_acceleration(params: VehicleParams, q: np.ndarray, Fx: np.ndarray, Fy: 
     forces (model.md 2: m (du/dt - Omega v) = F_x, m (dv/dt + Omega u) = F_y, I_z dOmega/dt = M_z);
     with the force Jacobian J (N, 3, 3) w.r.t. q, also the Jacobian of the accelerations (computed
     in J itself when overwrite_jacobian, e.g. for a J just returned by TrackContact.forces)."""
+    if q.shape[0] == 1:   # one vehicle (a simulator node): the same arithmetic in plain floats
+        return _body_acceleration_of_one(params, q, Fx, Fy, Mz, J, overwrite_jacobian)
     u, v, om = q[:, 0], q[:, 1], q[:, 2]
     a = np.empty((q.shape[0], 3))
     a[:, 0] = Fx / params.mass + om * v
@@ -351,6 +367,27 @@ def body_acceleration(params: VehicleParams, q: np.ndarray, Fx: np.ndarray, Fy: 
     return a, J
 
 
+def _body_acceleration_of_one(params: VehicleParams, q: np.ndarray, Fx: np.ndarray, Fy: np.ndarray,
+                              Mz: np.ndarray, J: np.ndarray | None, overwrite_jacobian: bool):
+    """body_acceleration for N = 1, operation for operation (so bit for bit the same)."""
+    (u, v, om), = q.tolist()
+    m, iz = params.mass, params.inertia_z
+    a = np.array([[float(Fx[0]) / m + om * v, float(Fy[0]) / m - om * u, float(Mz[0]) / iz]])
+    if J is None:
+        return a
+    (dx, dy, dm), = J.tolist()
+    dx = [e / m for e in dx]
+    dy = [e / m for e in dy]
+    dm = [e / iz for e in dm]
+    dx[1] += om
+    dx[2] += v
+    dy[0] -= om
+    dy[2] -= u
+    out = J if overwrite_jacobian else np.empty_like(J)
+    out[0] = (dx, dy, dm)
+    return a, out
+
+
 class VehicleBatch:
     """N independent vehicles integrated together as arrays (same params, same terrain).
 
@@ -359,6 +396,9 @@ class VehicleBatch:
 
     NEWTON_TOL = 1e-10  # m/s (omega scaled by B/2): residual of the backward-Euler equations
     NEWTON_MAX_ITER = 60
+    # residual (m/s) above which a Newton trial point is evaluated with its Jacobian: from this
+    # close the next iterate has nearly always converged (quadratic convergence; _solve_implicit)
+    JACOBIAN_TRIAL_ABOVE = 1e-5
     LINE_SEARCH_MAX = 30
 
     def __init__(self, n: int, params: VehicleParams | None = None,
@@ -452,11 +492,17 @@ class VehicleBatch:
     def _solve_implicit(self, q0: np.ndarray, speed_l, speed_r, mu, h: float) -> np.ndarray:
         """Backward Euler ``q = q0 + h a(q)`` by damped Newton (backtracking on the residual).
 
-        The Jacobian is evaluated only at accepted iterates that still need another step,
-        so a typical step costs one force+Jacobian and one force evaluation per iteration
-        (about three iterations per step in the closed loop). What depends on the track speeds
-        and the friction alone is computed once per step (TrackContact.track_inputs). Vehicles
-        that have converged drop out (index arrays); while all are active, slices avoid copies.
+        A trial point's forces are evaluated with their Jacobian when the iterate it starts from
+        is still far from converging (residual above JACOBIAN_TRIAL_ABOVE): an accepted trial
+        then carries the Jacobian of the next iteration, instead of the forces being evaluated
+        again at the same point. Near convergence, where the trial usually ends the solve, only
+        the forces are evaluated, and the Jacobian follows if another iteration is needed after
+        all. Both branches of TrackContact.forces_at give the same forces, so the iterates do not
+        depend on which one ran. A typical step costs one force+Jacobian evaluation per
+        iteration and one force evaluation (about three iterations per step in the closed loop).
+        What depends on the track speeds and the friction alone is computed once per step
+        (TrackContact.track_inputs). Vehicles that have converged drop out (index arrays); while
+        all are active, slices avoid copies.
         """
         scale = np.array([1.0, 1.0, 0.5 * self.params.track_spacing])  # omega -> m/s
         eye = np.eye(3)
@@ -472,6 +518,7 @@ class VehicleBatch:
         a, J = self._accel(q, inputs, True)
         G = -h * a
         gn = _row_norms(G * scale)
+        has_jacobian = np.ones(q.shape[0], dtype=bool)  # J[i] is the Jacobian at q[i]
         for it in range(self.NEWTON_MAX_ITER):
             # the first step is always taken: a state marginally off rest decays to exact rest
             if it == 0:
@@ -482,12 +529,17 @@ class VehicleBatch:
                     break
                 idx = everyone if active.all() else np.nonzero(active)[0]
             ti = inputs if idx is everyone else inputs.subset(idx)
-            if it > 0:  # every vehicle still active moved last iteration: refresh its Jacobian
-                a[idx], J[idx] = self._accel(q[idx], ti, True)
+            stale = ~has_jacobian[idx]
+            if stale.all():   # accepted on a trial without its Jacobian: evaluate it there
+                J[idx] = self._accel(q[idx], ti, True)[1]
+            elif stale.any():
+                sub = compose(idx, np.nonzero(stale)[0])
+                J[sub] = self._accel(q[sub], inputs.subset(sub), True)[1]
             self.newton_iterations += 1
             # copies: the accepted trials are written back into q, G, gn below
             q_i, G_i, gn_i, q0_i = q[idx].copy(), G[idx].copy(), gn[idx].copy(), q0[idx]
             delta = -np.linalg.solve(eye - h * J[idx], G_i[:, :, None])[:, :, 0]
+            with_jacobian = bool((gn_i > self.JACOBIAN_TRIAL_ABOVE).any())
             m = q_i.shape[0]
             lam = np.ones(m)
             t = everyone  # trial subset (relative to idx)
@@ -495,23 +547,31 @@ class VehicleBatch:
                 abs_t = compose(idx, t)
                 if t is everyone:
                     qt = q_i + lam[:, None] * delta
-                    at = self._accel(qt, ti, False)
-                    Gt = qt - q0_i - h * at
+                    out = self._accel(qt, ti, with_jacobian)
+                    q0_t = q0_i
                 else:
                     qt = q_i[t] + lam[t, None] * delta[t]
-                    at = self._accel(qt, inputs.subset(abs_t), False)
-                    Gt = qt - q0_i[t] - h * at
+                    out = self._accel(qt, inputs.subset(abs_t), with_jacobian)
+                    q0_t = q0_i[t]
+                at, Jt = out if with_jacobian else (out, None)
+                Gt = qt - q0_t - h * at
                 gt = _row_norms(Gt * scale)
                 ok = (gt <= (1.0 - 1e-4 * lam[t]) * gn_i[t]) | (gt <= self.NEWTON_TOL)
                 if ls == self.LINE_SEARCH_MAX - 1:
                     ok[:] = True  # after the last halving take the step anyway
                 if ok.all():
-                    q[abs_t], a[abs_t], G[abs_t], gn[abs_t] = qt, at, Gt, gt
+                    q[abs_t], G[abs_t], gn[abs_t] = qt, Gt, gt
+                    has_jacobian[abs_t] = with_jacobian
+                    if with_jacobian:
+                        J[abs_t] = Jt
                     break
                 okx = np.nonzero(ok)[0]
                 t_arr = np.arange(m)[t]
                 acc = compose(idx, t_arr[okx])
-                q[acc], a[acc], G[acc], gn[acc] = qt[okx], at[okx], Gt[okx], gt[okx]
+                q[acc], G[acc], gn[acc] = qt[okx], Gt[okx], gt[okx]
+                has_jacobian[acc] = with_jacobian
+                if with_jacobian:
+                    J[acc] = Jt[okx]
                 t = t_arr[~ok]
                 lam[t] *= 0.5
         return q

@@ -6,7 +6,7 @@ import pytest
 
 from slip_sim.terrain import TerrainMap
 from slip_sim.vehicle import (TrackContact, TrackedVehicle, VehicleBatch, VehicleParams,
-                              VehicleState, wheel_speeds_for)
+                              VehicleState, body_acceleration, wheel_speeds_for)
 
 P = VehicleParams()
 R_S, B = 0.0856, 0.606  # typed again: sprocket radius and track spacing of the MAXXII
@@ -208,6 +208,66 @@ def test_force_jacobian_matches_finite_differences():
             fm = np.array([f[0] for f in c.forces(*(q - e), vl, vr, 0.12)])
             Jn[:, k] = (fp - fm) / (2 * h)
         np.testing.assert_allclose(J[0], Jn, rtol=1e-5, atol=1e-6 * np.abs(Jn).max())
+
+
+def test_forces_are_the_same_with_and_without_the_jacobian():
+    """_solve_implicit takes a trial's residual from either branch of forces_at: bit for bit."""
+    c = TrackContact(P)
+    rng = np.random.default_rng(11)
+    for n in (1, 4):
+        for _ in range(50):
+            u, v, om = rng.normal(0.4, 0.3, n), rng.normal(0.0, 0.05, n), rng.normal(0.0, 0.5, n)
+            vl, vr = rng.normal(0.3, 0.5, n), rng.normal(0.3, 0.5, n)
+            mu = rng.uniform(0.05, 0.9, (n, 2, c.num_elements // 2))
+            ti = c.track_inputs(vl, vr, mu, n)
+            plain = c.forces_at(ti, u, v, om)
+            with_jacobian = c.forces_at(ti, u, v, om, jacobian=True)[:3]
+            for a, b in zip(plain, with_jacobian):
+                np.testing.assert_array_equal(a, b)
+
+
+def test_one_vehicle_takes_the_batch_arithmetic_bit_for_bit():
+    """A simulator node's vehicle (N = 1) assembles its Jacobian and accelerations in plain
+    floats: the same operations as the batch's arrays, so the same numbers."""
+    c = TrackContact(P)
+    rng = np.random.default_rng(4)
+    n = 5
+    u, v, om = rng.normal(0.4, 0.3, n), rng.normal(0.0, 0.05, n), rng.normal(0.0, 0.5, n)
+    vl, vr = rng.normal(0.3, 0.5, n), rng.normal(-0.1, 0.5, n)
+    mu = rng.uniform(0.05, 0.9, (n, 2, c.num_elements // 2))
+    *forces, J = c.forces_at(c.track_inputs(vl, vr, mu, n), u, v, om, jacobian=True)
+    q = np.stack([u, v, om], axis=1)
+    a, dadq = body_acceleration(P, q, *forces, J)
+    for i in range(n):
+        *forces_i, J_i = c.forces_at(c.track_inputs(vl[i:i + 1], vr[i:i + 1], mu[i:i + 1], 1),
+                                     u[i], v[i], om[i], jacobian=True)
+        np.testing.assert_array_equal(J_i[0], J[i])
+        a_i, dadq_i = body_acceleration(P, q[i:i + 1], *forces_i, J_i)
+        np.testing.assert_array_equal(a_i[0], a[i])
+        np.testing.assert_array_equal(dadq_i[0], dadq[i])
+        np.testing.assert_array_equal(body_acceleration(P, q[i:i + 1], *forces_i)[0], a[i])
+
+
+@pytest.mark.parametrize("n", [1, 3])
+def test_newton_iterates_do_not_depend_on_where_the_jacobian_is_taken(monkeypatch, n):
+    """Trials evaluated with their Jacobian (far from convergence) or without (near it) give the
+    same states bit for bit: the threshold only moves work between force evaluations."""
+    rng = np.random.default_rng(2)
+    commands = [(rng.uniform(-2.0, 9.0, n), rng.uniform(-2.0, 9.0, n)) for _ in range(40)]
+
+    def run(threshold):
+        monkeypatch.setattr(VehicleBatch, "JACOBIAN_TRIAL_ABOVE", threshold)
+        batch = VehicleBatch(n, terrain=TerrainMap.seed_default())
+        batch.set_state(x=np.linspace(-4.0, 2.0, n), y=np.linspace(-1.0, 3.5, n), theta=0.4)
+        for wl, wr in commands:
+            batch.step(wl, wr, 0.02)
+        return np.stack([batch.x, batch.y, batch.theta, batch.u, batch.v, batch.omega]), batch.newton_iterations
+
+    always, iterations = run(0.0)
+    for threshold in (VehicleBatch.JACOBIAN_TRIAL_ABOVE, math.inf):
+        states, its = run(threshold)
+        np.testing.assert_array_equal(states, always)
+        assert its == iterations
 
 
 def test_motor_lag_and_world_velocity():
