@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Speed of the fleet: one OS process per node (scripts/fleet.py, lockstep), for 1, 5 and 10 robots.
 
-    ./bench/bench_fleet.py [--laps 0.6] [--robots 1 5 10] [--no-record] [--strategy irls]
+    ./bench/bench_fleet.py [--laps 0.6] [--robots 1 5 10] [--no-record] [--strategy irls] [--repeat 1]
 
 Prints per robot count:
 - the real-time factor of the multi-process fleet (sim seconds per wall second from the first
@@ -13,12 +13,18 @@ Prints per robot count:
 - CPU ms per robot per 20 ms step of each node kind and in all (from /proc, fleet.py's run.json:
   per-robot kinds are the mean over robots, fleet-wide processes are shared over the robots).
 
+With --repeat N each robot count runs N times (fleet, then closed loop, in turn) and the table
+shows the median of every figure, with the range of the real-time factor and the CPU: a shared
+machine's speed can drift by a quarter within the hour, so one run says little about a change of
+a few per cent.
+
 It measures and prints; it asserts nothing. Run it on an otherwise idle machine.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -64,26 +70,44 @@ def main() -> int:
     ap.add_argument("--strategy", default="irls", choices=STRATEGIES)
     ap.add_argument("--seed", type=int, default=13)
     ap.add_argument("--no-record", action="store_true", help="run the fleet without its recorder")
+    ap.add_argument("--repeat", type=int, default=1, help="runs per robot count; the table shows medians")
     args = ap.parse_args()
+    if args.repeat < 1:
+        ap.error(f"--repeat must be >= 1, got {args.repeat}")
 
     rows = []
     for n in args.robots:
-        print(f"{n} robot(s): fleet ({args.strategy}, {args.laps} laps, recording "
-              f"{'off' if args.no_record else 'on'}) ...", flush=True)
-        run = fleet_run(n, args.laps, args.strategy, args.seed, not args.no_record)
-        pure = closed_loop_rtf(n, args.laps, args.seed)
-        multi = run["running_real_time_factor"]
-        cpu = run.get("cpu_ms_per_robot_step", {})
-        rows.append((n, multi, pure, cpu))
-        print(f"  real-time factor {multi:.3f}, pure closed loop {pure:.3f}, ratio {multi / pure:.3f}; "
-              f"CPU per robot per step {cpu.get('total', float('nan')):.2f} ms", flush=True)
-    kinds = [k for k in KINDS if any(k in r[3] for r in rows)]
-    print("\n| robots | real-time factor | pure closed loop | ratio | CPU ms/robot/step | "
+        runs = []
+        for k in range(args.repeat):
+            print(f"{n} robot(s): fleet ({args.strategy}, {args.laps} laps, recording "
+                  f"{'off' if args.no_record else 'on'})"
+                  + (f", run {k + 1}/{args.repeat}" if args.repeat > 1 else "") + " ...", flush=True)
+            run = fleet_run(n, args.laps, args.strategy, args.seed, not args.no_record)
+            pure = closed_loop_rtf(n, args.laps, args.seed)
+            multi = run["running_real_time_factor"]
+            cpu = run.get("cpu_ms_per_robot_step", {})
+            runs.append((multi, pure, multi / pure, cpu))
+            print(f"  real-time factor {multi:.3f}, pure closed loop {pure:.3f}, ratio {multi / pure:.3f}; "
+                  f"CPU per robot per step {cpu.get('total', float('nan')):.2f} ms", flush=True)
+        rows.append((n, runs))
+    kinds = [k for k in KINDS if any(k in run[3] for _, runs in rows for run in runs)]
+    median = statistics.median
+    nan = float("nan")
+    print(("\nmedians of %d runs; real-time factor and CPU: median (min-max)" % args.repeat) if args.repeat > 1 else "")
+    print("| robots | real-time factor | pure closed loop | ratio | CPU ms/robot/step | "
           + " | ".join(kinds) + " |")
     print("|---" * (5 + len(kinds)) + "|")
-    for n, multi, pure, cpu in rows:
-        print(f"| {n} | {multi:.2f} | {pure:.2f} | {multi / pure:.3f} | {cpu.get('total', float('nan')):.2f} | "
-              + " | ".join(f"{cpu.get(k, float('nan')):.2f}" for k in kinds) + " |")
+    for n, runs in rows:
+        multis = [r[0] for r in runs]
+        totals = [r[3].get("total", nan) for r in runs]
+
+        def spread(values, fmt):
+            text = format(median(values), fmt)
+            return text + f" ({min(values):{fmt}}-{max(values):{fmt}})" if len(values) > 1 else text
+
+        print(f"| {n} | {spread(multis, '.2f')} | {median(r[1] for r in runs):.2f} | "
+              f"{median(r[2] for r in runs):.3f} | {spread(totals, '.2f')} | "
+              + " | ".join(f"{median(r[3].get(k, nan) for r in runs):.2f}" for k in kinds) + " |")
     return 0
 
 
