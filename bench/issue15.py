@@ -11,8 +11,10 @@ by slip_fleet.closed_loop.simulate_fleet; learning strategies use
 slip_fleet.learning_loop (the estimator's schedule and sample rules). A run is cached as
 OUT/runs/<map>_s<seed>_<strategy>.npz/.json and skipped when present, so the script resumes.
 At the end it prints and writes OUT/tables.md (lap 2-5 xy / theta per strategy, r^2, wall
-times) and figures OUT/*.png. It measures and prints; it asserts nothing. Run it under
-``nice -n 19``; one run of 5 robots x 5 laps takes 2-10 min depending on the machine's load.
+times; for position-aware runs also the ceiling of r^2 against the instantaneous slip that any
+map of the same inputs could reach, input_ceiling) and figures OUT/*.png. It measures and
+prints; it asserts nothing. Run it under ``nice -n 19``; one run of 5 robots x 5 laps takes
+2-10 min depending on the machine's load.
 
 Strategies:
   none          no compensation
@@ -33,8 +35,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parents[1]
 
 from project_env import enter_environment  # noqa: E402  (bench/project_env.py: a link to scripts/project_env.py)
@@ -42,6 +42,7 @@ from project_env import enter_environment  # noqa: E402  (bench/project_env.py: 
 if __name__ == "__main__":
     enter_environment(__file__)     # a fresh clone: ./scripts/setup.sh, then into scripts/env.sh
 
+import numpy as np  # noqa: E402  (after entering the environment: the venv has numpy, the system python may not)
 
 from slip_fleet.closed_loop import (SteadyStateSlipTable, per_lap_mean_errors,  # noqa: E402
                                          simulate_fleet)
@@ -283,6 +284,41 @@ def compensation_r2(runs: list[dict[str, np.ndarray]], window: int = 25) -> dict
     return {"raw": _r2(cat(raw_p), cat(raw_t)), "smoothed": _r2(cat(sm_p), cat(sm_t))}
 
 
+def input_ceiling(runs: list[dict[str, np.ndarray]], ks: tuple[int, ...] = (5, 10, 20),
+                  wheel_scales: tuple[float, ...] = (0.5, 1.0, 2.0),
+                  position_scales: tuple[float, ...] = (0.1, 0.2, 0.4)) -> list[float]:
+    """How much of the true instantaneous slip of laps 3-5 ANY function of the position-aware
+    model's inputs (measured wheel speeds, measured position) can explain: r^2 per slip (beta_l,
+    beta_r, alpha) of a k-nearest-neighbour mean of the true slip, each robot predicted from the
+    other robots' steps (so a step never predicts itself), the best over k and over the scales
+    (rad/s, m) the inputs are divided by, per slip. A ceiling for r^2 against the instantaneous
+    slip, estimated: what the inputs leave unexplained (the slip's transients, the encoders' noise)
+    no wheel-speed-and-position map can learn."""
+    from scipy.spatial import cKDTree
+
+    steps = []
+    for r in runs:
+        sel = np.flatnonzero((r["lap"] >= 3) & (r["lap"] <= 5))
+        steps.append((np.stack([r["meas_wheel_l"][sel], r["meas_wheel_r"][sel], r["meas_x"][sel],
+                                r["meas_y"][sel]], axis=1),
+                      np.stack([r["true_beta_l"][sel], r["true_beta_r"][sel], r["true_alpha"][sel]])))
+    truth = np.concatenate([t for _, t in steps], axis=1)
+    best = [-np.inf] * 3
+    for ws in wheel_scales:
+        for ps in position_scales:
+            scale = np.array([ws, ws, ps, ps])
+            trees = []
+            for i in range(len(steps)):
+                others = [j for j in range(len(steps)) if j != i]
+                trees.append((cKDTree(np.concatenate([steps[j][0] for j in others]) / scale),
+                              np.concatenate([steps[j][1] for j in others], axis=1)))
+            for k in ks:
+                pred = np.concatenate([y[:, tree.query(steps[i][0] / scale, k=k)[1]].mean(axis=2)
+                                       for i, (tree, y) in enumerate(trees)], axis=1)
+                best = [max(b, v) for b, v in zip(best, _r2(pred, truth))]
+    return best
+
+
 # ------------------------------------------------------------------------------ output
 def tables(metas: dict[tuple[str, int, str], dict[str, Any]], maps, seeds, strategies) -> str:
     lines = []
@@ -316,13 +352,14 @@ def tables(metas: dict[tuple[str, int, str], dict[str, Any]], maps, seeds, strat
             r2rows = [(st, me) for st, me in rows if "r2" in me]
             if r2rows:
                 lines += ["\n| strategy | r2 vs instantaneous (beta_l, beta_r, alpha) | r2 vs steady state | "
-                          "steady state vs instantaneous |",
-                          "|---|---|---|---|"]
+                          "steady state vs instantaneous | ceiling vs instantaneous (any map of the inputs) |",
+                          "|---|---|---|---|---|"]
                 for st, me in r2rows:
                     r = me["r2"]
                     f = lambda v: ", ".join(f"{x:.3f}" for x in v)  # noqa: E731
+                    ceiling = f(me["input_ceiling"]) if me.get("input_ceiling") else "-"
                     lines.append(f"| {st} | {f(r['vs_instantaneous'])} | {f(r['vs_steady_state'])} | "
-                                 f"{f(r['steady_state_vs_instantaneous'])} |")
+                                 f"{f(r['steady_state_vs_instantaneous'])} | {ceiling} |")
     return "\n".join(lines)
 
 
@@ -509,6 +546,9 @@ def main(argv: list[str] | None = None) -> int:
         if "compensation_r2" not in me:
             m, s, st = key
             me["compensation_r2"] = compensation_r2(_load(out / "runs" / f"{m}_s{s}_{st}")[0])
+        if "r2" in me and "input_ceiling" not in me and key[2].startswith("irls_position"):
+            m, s, st = key
+            me["input_ceiling"] = input_ceiling(_load(out / "runs" / f"{m}_s{s}_{st}")[0])
     text = tables(metas, args.maps, args.seeds, args.strategies)
     (out / "tables.md").write_text(text + "\n")
     print(text)

@@ -18,8 +18,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parents[1]
 
 from project_env import enter_environment  # noqa: E402  (bench/project_env.py: a link to scripts/project_env.py)
@@ -27,6 +25,7 @@ from project_env import enter_environment  # noqa: E402  (bench/project_env.py: 
 if __name__ == "__main__":
     enter_environment(__file__)     # a fresh clone: ./scripts/setup.sh, then into scripts/env.sh
 
+import numpy as np  # noqa: E402  (after entering the environment: the venv has numpy, the system python may not)
 from issue15 import Context, _load  # noqa: E402
 
 from slip_fleet.learning_loop import information_bytes  # noqa: E402
