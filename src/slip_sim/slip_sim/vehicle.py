@@ -504,10 +504,12 @@ class VehicleBatch:
         (TrackContact.track_inputs). Vehicles that have converged drop out (index arrays); while
         all are active, slices avoid copies.
         """
+        inputs = self.contact.track_inputs(speed_l, speed_r, mu, q0.shape[0])
+        if q0.shape[0] == 1:
+            return self._solve_implicit_one(q0, inputs, h)
         scale = np.array([1.0, 1.0, 0.5 * self.params.track_spacing])  # omega -> m/s
         eye = np.eye(3)
         everyone = slice(None)
-        inputs = self.contact.track_inputs(speed_l, speed_r, mu, q0.shape[0])
 
         def compose(outer, inner):
             if isinstance(outer, slice):
@@ -575,6 +577,44 @@ class VehicleBatch:
                 t = t_arr[~ok]
                 lam[t] *= 0.5
         return q
+
+    def _solve_implicit_one(self, q0: np.ndarray, inputs: TrackInputs, h: float) -> np.ndarray:
+        """_solve_implicit for a single vehicle (a simulator node): the same operations in the same
+        order, the bookkeeping in plain floats, so the same iterates bit for bit (tested against
+        the batch); the forces and the linear solve are numpy's as in the batch."""
+        scale = 0.5 * self.params.track_spacing  # omega -> m/s
+        tol, eye = self.NEWTON_TOL, np.eye(3)
+        (u0, v0, w0), = q0.tolist()
+        a, J = self._accel(q0, inputs, True)
+        (a0, a1, a2), = a.tolist()
+        neg_h = -h
+        g = [neg_h * a0, neg_h * a1, neg_h * a2]
+        gn = math.sqrt(g[0] * g[0] + g[1] * g[1] + (g[2] * scale) * (g[2] * scale))
+        q = [u0, v0, w0]
+        has_jacobian = True
+        for it in range(self.NEWTON_MAX_ITER):
+            if it > 0 and not gn > tol:   # the first step is always taken, as in the batch
+                break
+            if not has_jacobian:
+                J = self._accel(np.array([q]), inputs, True)[1]
+            self.newton_iterations += 1
+            (d0, d1, d2), = (-np.linalg.solve(eye - h * J, np.array(g)[None, :, None])[:, :, 0]).tolist()
+            with_jacobian = gn > self.JACOBIAN_TRIAL_ABOVE
+            lam = 1.0
+            for ls in range(self.LINE_SEARCH_MAX):
+                qt = [q[0] + lam * d0, q[1] + lam * d1, q[2] + lam * d2]
+                out = self._accel(np.array([qt]), inputs, with_jacobian)
+                at, Jt = out if with_jacobian else (out, None)
+                (b0, b1, b2), = at.tolist()
+                gt = [qt[0] - u0 - h * b0, qt[1] - v0 - h * b1, qt[2] - w0 - h * b2]
+                gtn = math.sqrt(gt[0] * gt[0] + gt[1] * gt[1] + (gt[2] * scale) * (gt[2] * scale))
+                if gtn <= (1.0 - 1e-4 * lam) * gn or gtn <= tol or ls == self.LINE_SEARCH_MAX - 1:
+                    q, g, gn, has_jacobian = qt, gt, gtn, with_jacobian
+                    if with_jacobian:
+                        J = Jt
+                    break
+                lam *= 0.5
+        return np.array([q])
 
     def _substep(self, cmd_l: np.ndarray, cmd_r: np.ndarray, h: float) -> None:
         p = self.params

@@ -248,6 +248,28 @@ def test_one_vehicle_takes_the_batch_arithmetic_bit_for_bit():
         np.testing.assert_array_equal(body_acceleration(P, q[i:i + 1], *forces_i)[0], a[i])
 
 
+def test_a_single_vehicle_steps_exactly_as_in_a_batch():
+    """A simulator node's vehicle takes _solve_implicit_one (float bookkeeping); the pure closed
+    loop's batch the array path. Over patches and reversing commands: the same states, bit for bit."""
+    rng = np.random.default_rng(8)
+    n = 3
+    commands = [(rng.uniform(-3.0, 9.0, n), rng.uniform(-3.0, 9.0, n)) for _ in range(60)]
+    x0, y0 = np.linspace(-4.0, 2.0, n), np.linspace(-1.4, 3.0, n)
+    batch = VehicleBatch(n, terrain=TerrainMap.seed_default())
+    batch.set_state(x=x0, y=y0, theta=0.3)
+    singles = [VehicleBatch(1, terrain=TerrainMap.seed_default()) for _ in range(n)]
+    for i, one in enumerate(singles):
+        one.set_state(x=x0[i], y=y0[i], theta=0.3)
+    for wl, wr in commands:
+        batch.step(wl, wr, 0.02)
+        for i, one in enumerate(singles):
+            one.step(float(wl[i]), float(wr[i]), 0.02)
+    for i, one in enumerate(singles):
+        for name in ("x", "y", "theta", "u", "v", "omega"):
+            assert getattr(one, name)[0] == getattr(batch, name)[i], name
+    assert sum(one.newton_iterations for one in singles) >= batch.newton_iterations
+
+
 @pytest.mark.parametrize("n", [1, 3])
 def test_newton_iterates_do_not_depend_on_where_the_jacobian_is_taken(monkeypatch, n):
     """Trials evaluated with their Jacobian (far from convergence) or without (near it) give the
