@@ -61,6 +61,12 @@ def fleet_run(robots: int, laps: float, strategy: str, seed: int, record: bool) 
         return json.loads((Path(tmp) / "run.json").read_text())
 
 
+def spread(values: list[float], fmt: str) -> str:
+    """The median of values, with their range when there are several."""
+    text = format(statistics.median(values), fmt)
+    return text + f" ({min(values):{fmt}}-{max(values):{fmt}})" if len(values) > 1 else text
+
+
 def main() -> int:
     enter_environment(__file__)
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -91,20 +97,14 @@ def main() -> int:
                   f"CPU per robot per step {cpu.get('total', float('nan')):.2f} ms", flush=True)
         rows.append((n, runs))
     kinds = [k for k in KINDS if any(k in run[3] for _, runs in rows for run in runs)]
-    median = statistics.median
-    nan = float("nan")
-    print(("\nmedians of %d runs; real-time factor and CPU: median (min-max)" % args.repeat) if args.repeat > 1 else "")
+    median, nan = statistics.median, float("nan")
+    print(f"\nmedians of {args.repeat} runs; real-time factor and CPU: median (min-max)" if args.repeat > 1 else "")
     print("| robots | real-time factor | pure closed loop | ratio | CPU ms/robot/step | "
           + " | ".join(kinds) + " |")
     print("|---" * (5 + len(kinds)) + "|")
     for n, runs in rows:
         multis = [r[0] for r in runs]
         totals = [r[3].get("total", nan) for r in runs]
-
-        def spread(values, fmt):
-            text = format(median(values), fmt)
-            return text + f" ({min(values):{fmt}}-{max(values):{fmt}})" if len(values) > 1 else text
-
         print(f"| {n} | {spread(multis, '.2f')} | {median(r[1] for r in runs):.2f} | "
               f"{median(r[2] for r in runs):.3f} | {spread(totals, '.2f')} | "
               + " | ".join(f"{median(r[3].get(k, nan) for r in runs):.2f}" for k in kinds) + " |")

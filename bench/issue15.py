@@ -542,13 +542,14 @@ def main(argv: list[str] | None = None) -> int:
                       + "  theta " + " ".join(f"{v:.4f}" for v in L[1:5, 1])
                       + f"  ({me['wall_s']:.0f} s wall, {me['cpu_s']:.0f} s cpu; "
                         f"{time.perf_counter() - t0:.0f} s now)", flush=True)
-    for key, me in metas.items():
-        if "compensation_r2" not in me:
-            m, s, st = key
-            me["compensation_r2"] = compensation_r2(_load(out / "runs" / f"{m}_s{s}_{st}")[0])
-        if "r2" in me and "input_ceiling" not in me and key[2].startswith("irls_position"):
-            m, s, st = key
-            me["input_ceiling"] = input_ceiling(_load(out / "runs" / f"{m}_s{s}_{st}")[0])
+    for (m, s, st), me in metas.items():
+        needs_ceiling = "r2" in me and "input_ceiling" not in me and st.startswith("irls_position")
+        if "compensation_r2" not in me or needs_ceiling:
+            runs = _load(out / "runs" / f"{m}_s{s}_{st}")[0]
+            if "compensation_r2" not in me:
+                me["compensation_r2"] = compensation_r2(runs)
+            if needs_ceiling:
+                me["input_ceiling"] = input_ceiling(runs)
     text = tables(metas, args.maps, args.seeds, args.strategies)
     (out / "tables.md").write_text(text + "\n")
     print(text)

@@ -280,8 +280,8 @@ class TrackContact:
         # the forces as the branch above takes them (the same products, so the same rounding):
         # _solve_implicit takes a trial's residual from either branch and must get the same one
         F = self._moments(arrays[:2], 3).sum(axis=2)
-        S = self._moments(arrays, 6)
-        # S: per-track moments (8, N, 2, 6) of fx, fy, dfx/du, dfy/du, A, Q, B, R
+        S = self._moments(arrays[2:], 6)
+        # S: per-track moments (6, N, 2, 6) of dfx/du, dfy/du, A, Q, B, R
         # whole-vehicle moments T = sum over the tracks; sum(f*xm) = sum(f*xe)/2 + sum_t c_t *
         # sum_t(f), the same with extra weights xe, ye
         if n == 1:   # a simulator node's vehicle: the same sums in plain floats (same rounding)
@@ -293,8 +293,8 @@ class TrackContact:
                                            lambda i, w: 0.5 * T[i][_TIMES_X[w]] + cm[i][w])).reshape(1, 3, 3)
         else:
             ct = ti.c_t[:, :, 0]  # (N, 2)
-            T = S.sum(axis=2)  # (8, N, 6)
-            cm = (S * ct[None, :, :, None]).sum(axis=2)  # (8, N, 6)
+            T = S.sum(axis=2)  # (6, N, 6)
+            cm = (S * ct[None, :, :, None]).sum(axis=2)  # (6, N, 6)
             rows = _contact_jacobian(lambda i, w: T[i, :, w],
                                      lambda i, w: 0.5 * T[i, :, _TIMES_X[w]] + cm[i, :, w])
             J = np.empty((n, 3, 3))
@@ -310,15 +310,21 @@ _TIMES_X = (1, 3, 5)
 
 def _contact_jacobian(t: Callable[[int, int], Any], xm: Callable[[int, int], Any]) -> tuple:
     """d(Fx, Fy, Mz)/d(u, v, omega) as three rows, from the whole-vehicle moments: t(i, w) is the
-    sum over the elements of array i (TrackContact.forces_at: fx, fy, dfx/du, dfy/du, A, Q, B, R)
-    times weight w (1, x, y, x^2, y^2, xy), xm(i, w) the same times the shear path's mean x.
+    sum over the elements of array i (TrackContact.forces_at: dfx/du, dfy/du, A, Q, B, R) times
+    weight w (1, x, y, x^2, y^2, xy), xm(i, w) the same times the shear path's mean x.
     One formula for the batch's arrays and a single vehicle's floats."""
-    XU, YU, A, Q, B, R = 2, 3, 4, 5, 6, 7
+    XU, YU, A, Q, B, R = range(6)
     ONE, X, Y, XX, YY, XY = range(6)
     return ((t(XU, ONE), -(t(A, ONE) + t(Q, ONE)), -t(XU, Y) - xm(A, ONE) - t(Q, X)),
             (t(YU, ONE), -(t(B, ONE) + t(R, ONE)), -t(YU, Y) - xm(B, ONE) - t(R, X)),
             (t(YU, X) - t(XU, Y), -(t(B, X) + t(R, X)) + (t(A, Y) + t(Q, Y)),
              (-t(YU, XY) - xm(B, X) - t(R, XX) + t(XU, YY) + xm(A, Y) + t(Q, XY))))
+
+
+def _scaled_norm(g: list[float], omega_scale: float) -> float:
+    """_row_norms of one residual times (1, 1, omega_scale), in floats with the same rounding."""
+    g2 = g[2] * omega_scale
+    return math.sqrt(g[0] * g[0] + g[1] * g[1] + g2 * g2)
 
 
 def _row_norms(x: np.ndarray) -> np.ndarray:
@@ -589,7 +595,7 @@ class VehicleBatch:
         (a0, a1, a2), = a.tolist()
         neg_h = -h
         g = [neg_h * a0, neg_h * a1, neg_h * a2]
-        gn = math.sqrt(g[0] * g[0] + g[1] * g[1] + (g[2] * scale) * (g[2] * scale))
+        gn = _scaled_norm(g, scale)
         q = [u0, v0, w0]
         has_jacobian = True
         for it in range(self.NEWTON_MAX_ITER):
@@ -607,7 +613,7 @@ class VehicleBatch:
                 at, Jt = out if with_jacobian else (out, None)
                 (b0, b1, b2), = at.tolist()
                 gt = [qt[0] - u0 - h * b0, qt[1] - v0 - h * b1, qt[2] - w0 - h * b2]
-                gtn = math.sqrt(gt[0] * gt[0] + gt[1] * gt[1] + (gt[2] * scale) * (gt[2] * scale))
+                gtn = _scaled_norm(gt, scale)
                 if gtn <= (1.0 - 1e-4 * lam) * gn or gtn <= tol or ls == self.LINE_SEARCH_MAX - 1:
                     q, g, gn, has_jacobian = qt, gt, gtn, with_jacobian
                     if with_jacobian:
