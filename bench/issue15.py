@@ -284,6 +284,17 @@ def compensation_r2(runs: list[dict[str, np.ndarray]], window: int = 25) -> dict
     return {"raw": _r2(cat(raw_p), cat(raw_t)), "smoothed": _r2(cat(sm_p), cat(sm_t))}
 
 
+def course_laps(ctx: Context, runs: list[dict[str, np.ndarray]]) -> list[float]:
+    """Per-lap fleet mean of the course error |e_theta + alpha| (rad) with the true side slip:
+    the direction of motion against the path's (tracking_table.LapErrors, as the fleet's table)."""
+    from slip_fleet.tracking_table import LapErrors
+
+    errors = LapErrors(ctx.plan.trajectory, ctx.plan.phases, int(max(r["lap"].max() for r in runs)))
+    for i, r in enumerate(runs):
+        errors.add(i, r["t"], r["x"], r["y"], r["theta"], r["true_alpha"])
+    return [float(v) for v in errors.fleet_course()]
+
+
 def input_ceiling(runs: list[dict[str, np.ndarray]], ks: tuple[int, ...] = (5, 10, 20),
                   wheel_scales: tuple[float, ...] = (0.5, 1.0, 2.0),
                   position_scales: tuple[float, ...] = (0.1, 0.2, 0.4)) -> list[float]:
@@ -329,15 +340,18 @@ def tables(metas: dict[tuple[str, int, str], dict[str, Any]], maps, seeds, strat
                 continue
             lines += [f"\n### {m} map, seed {s} (mean over robots of the per-lap mean true error)\n",
                       "| strategy | " + " | ".join(f"lap {k} xy (m)" for k in range(2, 6)) + " | "
-                      + " | ".join(f"lap {k} theta (rad)" for k in range(2, 6)) + " | lap 3-5 xy | lap 3-5 theta | wall (s) |",  # noqa: E501
-                      "|---" * 12 + "|"]
+                      + " | ".join(f"lap {k} theta (rad)" for k in range(2, 6))
+                      + " | lap 3-5 xy | lap 3-5 theta | lap 3-5 course | wall (s) |",
+                      "|---" * 13 + "|"]
             for st, me in rows:
                 L = np.full((5, 2), np.nan)
                 got = np.array(me["laps"])[:5]
                 L[:got.shape[0]] = got
                 lines.append(f"| {st} | " + " | ".join(f"{L[k - 1, 0]:.4f}" for k in range(2, 6)) + " | "
                              + " | ".join(f"{L[k - 1, 1]:.4f}" for k in range(2, 6))
-                             + f" | {np.mean(L[2:5, 0]):.4f} | {np.mean(L[2:5, 1]):.4f} | {me['wall_s']:.0f} |")
+                             + f" | {np.mean(L[2:5, 0]):.4f} | {np.mean(L[2:5, 1]):.4f} | "
+                             + (f"{np.mean(me['course'][2:5]):.4f}" if me.get("course") else "-")
+                             + f" | {me['wall_s']:.0f} |")
             alpha = rows[0][1].get("mean_abs_alpha")
             lines.append("\nmean |true alpha| per lap (lap 2-5), per strategy: "
                          + "; ".join(f"{st} " + " ".join(f"{a:.4f}" for a in me["mean_abs_alpha"][1:5])
@@ -542,14 +556,18 @@ def main(argv: list[str] | None = None) -> int:
                       + "  theta " + " ".join(f"{v:.4f}" for v in L[1:5, 1])
                       + f"  ({me['wall_s']:.0f} s wall, {me['cpu_s']:.0f} s cpu; "
                         f"{time.perf_counter() - t0:.0f} s now)", flush=True)
-    for (m, s, st), me in metas.items():
+    for (m, s, st), me in metas.items():   # measures added after a run was cached: computed once, saved
         needs_ceiling = "r2" in me and "input_ceiling" not in me and st.startswith("irls_position")
-        if "compensation_r2" not in me or needs_ceiling:
-            runs = _load(out / "runs" / f"{m}_s{s}_{st}")[0]
+        if "compensation_r2" not in me or "course" not in me or needs_ceiling:
+            path = out / "runs" / f"{m}_s{s}_{st}"
+            runs = _load(path)[0]
             if "compensation_r2" not in me:
                 me["compensation_r2"] = compensation_r2(runs)
+            if "course" not in me:
+                me["course"] = course_laps(ctxs[(m, s)], runs)
             if needs_ceiling:
                 me["input_ceiling"] = input_ceiling(runs)
+            Path(f"{path}.json").write_text(json.dumps(me, indent=1))
     text = tables(metas, args.maps, args.seeds, args.strategies)
     (out / "tables.md").write_text(text + "\n")
     print(text)

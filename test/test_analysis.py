@@ -75,6 +75,10 @@ def _robot_streams(plan, robot: int, features: FeatureMap):
     phi = 0.7 * np.arange(n) + robot
     sign = np.where(np.arange(n) % 2 == 0, 1.0, -1.0)
     truth = dict(t=t, x=ref.x + e_xy * np.cos(phi), y=ref.y + e_xy * np.sin(phi), theta=ref.theta + sign * e_th)
+    # body twist: robot 0 moves along the path (side slip -sign * e_th: no course error), robot 1
+    # moves along its body (course error = |e_theta|)
+    alpha = -sign * e_th if robot == 0 else np.zeros(n)
+    truth.update(u=0.4 * np.cos(alpha), v=0.4 * np.sin(alpha))
     wl = 5.0 + 3.0 * np.sin(0.05 * np.arange(n) + robot)
     wr = 6.0 + 3.0 * np.cos(0.037 * np.arange(n) + 2 * robot)
     patch = np.where((np.arange(n) // 150 + robot) % 2 == 0, PATCHES[0], PATCHES[1])
@@ -139,7 +143,8 @@ def build_run(run_dir: Path) -> dict:
             for k in range(truth["t"].size):
                 t = float(truth["t"][k])
                 write(f"{ns}/ground_truth", "nav_msgs/msg/Odometry", t,
-                      _odometry(ts, t, float(truth["x"][k]), float(truth["y"][k]), float(truth["theta"][k])))
+                      _odometry(ts, t, float(truth["x"][k]), float(truth["y"][k]), float(truth["theta"][k]),
+                                float(truth["u"][k]), float(truth["v"][k])))
                 write(f"{ns}/slip_samples", "slip_msgs/msg/SlipSample", t, T["slip_msgs/msg/SlipSample"](
                     header=_header(ts, t, "base_link"), wheel_l=float(s["wl"][k]), wheel_r=float(s["wr"][k]),
                     beta_l=float(s["Y"][k, 0]), beta_r=float(s["Y"][k, 1]), alpha=float(s["Y"][k, 2]),
@@ -278,6 +283,10 @@ def test_per_lap_error_equals_constructed_error(loaded):
     rows = errors.rows()
     assert rows[0]["xy_error_m"] == pytest.approx((XY_ERR[0][1] + XY_ERR[1][1]) / 2, abs=1e-9)
     assert rows[1]["theta_error_rad"] == pytest.approx((TH_ERR[0][2] + TH_ERR[1][2]) / 2, abs=1e-9)
+    course = errors.per_robot_course()                     # the course error from the body twist
+    np.testing.assert_allclose(course[0], 0.0, atol=1e-9)
+    np.testing.assert_allclose(course[1], [TH_ERR[1][1], TH_ERR[1][2]], atol=1e-9)
+    assert rows[1]["course_error_rad"] == pytest.approx(TH_ERR[1][2] / 2, abs=1e-9)
 
 
 def test_r2_score_by_hand_and_perfect_model():
@@ -361,6 +370,7 @@ def test_analyze_script_writes_figures_and_report(synthetic_run, tmp_path):
     assert list(out.glob("ground_truth_mu0.1_4x4.npz"))
     report = (out / "report.md").read_text()
     assert "| 1 | 0.0400 | 0.0300 |" in report          # lap 1: xy (0.05 + 0.03) / 2, theta (0.04 + 0.02) / 2
+    assert "Course error per lap" in report and "| 1 | 0.0100 |" in report   # lap 1: (0 + 0.02) / 2
     assert "accepted slip_samples" in report             # the uniform run's own samples fed the regression
     import json
 

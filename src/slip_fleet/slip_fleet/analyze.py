@@ -39,7 +39,7 @@ from rosbags.serde import SerdeError  # noqa: E402
 
 from slip_fleet import run_analysis as ra  # noqa: E402
 from slip_fleet.bag_data import RunData, bag_path, load_run  # noqa: E402
-from slip_fleet.tracking_table import format_table  # noqa: E402
+from slip_fleet.tracking_table import format_course_table, format_table  # noqa: E402
 from slip_sim.friction_field import friction_image  # noqa: E402
 from slip_sim.terrain import TerrainMap  # noqa: E402
 
@@ -177,12 +177,15 @@ def fig_trajectories(runs, labels, colours, laps_shown, path: Path) -> None:
 
 
 def fig_tracking(tables, labels, colours, strategies, laps_run, path: Path) -> None:
-    """Seed Fig. 5: per-lap mean tracking error, xy and theta, per strategy."""
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.6))
+    """Seed Fig. 5: per-lap mean tracking error, xy and theta, per strategy; a third panel, the
+    course error |e_theta + alpha| (tracking_table), when the tables have it."""
+    with_course = any(np.isfinite(r.get("course_error_rad", np.nan)) for rows in tables for r in rows)
+    fig, axes = plt.subplots(1, 3 if with_course else 2, figsize=(17 if with_course else 12, 4.6))
+    keys = ("xy_error_m", "theta_error_rad", "course_error_rad")[:len(axes)]
     for rows, label, colour, strategy, run_laps in zip(tables, labels, colours, strategies, laps_run):
         laps = np.array([r["lap"] for r in rows])
-        for ax, key in ((axes[0], "xy_error_m"), (axes[1], "theta_error_rad")):
-            vals = np.array([r[key] for r in rows])
+        for ax, key in zip(axes, keys):
+            vals = np.array([r.get(key, np.nan) for r in rows])
             ax.plot(laps, vals, "o-", color=colour, label=label)
             part = laps > run_laps + 1e-9
             if np.any(part):
@@ -196,6 +199,9 @@ def fig_tracking(tables, labels, colours, strategies, laps_run, path: Path) -> N
             axes[1].plot(range(1, 6), th, **kw)
     axes[0].set_ylabel("mean |e_xy| (m)")
     axes[1].set_ylabel("mean |e_theta| (rad)")
+    if with_course:
+        axes[2].set_ylabel("mean |e_theta + alpha| (rad)")
+        axes[2].set_title("course error: direction of motion vs the path (eq. 7's heading term)", fontsize=9)
     for ax in axes:
         ax.set_xlabel("lap")
         ax.grid(alpha=0.3)
@@ -525,6 +531,14 @@ def main(argv: list[str] | None = None) -> int:
                "orchestrator's own table). Lap k holds the times whose reference is in its k-th traversal, "
                "so lap 1 includes the start-up ramp.", "",
                format_table(dict(zip(labels, tables))), ""]
+    course = format_course_table(dict(zip(labels, tables)))
+    if course:
+        report += ["Course error per lap: mean |e_theta + alpha| (rad) with the true side slip alpha = "
+                   "atan2(v, u) of the recorded body twist, the direction the robot moves in against the "
+                   "path's (the heading term of the seed's Lyapunov function, eq. 7). A controller that "
+                   "compensates side slip steers this to zero and lets the body heading differ from the "
+                   "path's by -alpha, so |e_theta| alone under-rates a good side-slip estimate.", "",
+                   course, ""]
     for run, label in zip(runs, labels):
         if float(run.config["laps"]) < run.laps:
             report.append(f"- {label}: {run.config['laps']} laps, so lap {run.laps} is partial.")

@@ -22,7 +22,7 @@ import argparse
 import json
 
 from slip_controller.params import STRATEGIES
-from slip_fleet.tracking_table import format_table
+from slip_fleet.tracking_table import format_course_table, format_table
 
 ROOT = Path(__file__).resolve().parents[3]   # the checkout: src/slip_fleet/slip_fleet/ -> .
 
@@ -80,6 +80,10 @@ def main(argv: list[str] | None = None) -> int:
     if results:
         print("\nper-lap mean tracking error, mean over robots (seed Fig. 5):")
         print(format_table(results))
+        course = format_course_table(results)
+        if course:
+            print("\nper-lap mean course error |e_theta + alpha| (rad): the direction of motion against the path's")
+            print(course)
     for s in missing:
         print(f"compare: no tracking_errors.json in {runs[s]}", file=sys.stderr)
         status = 1

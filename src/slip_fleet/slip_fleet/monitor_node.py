@@ -22,7 +22,7 @@ from slip_common.readiness import Readiness
 from slip_common.topics import CLOCK, GROUND_TRUTH, TRACKING_STATUS, WORLD_EVENTS
 from slip_common.ros_util import (LOCKSTEP_ACK_TOPIC, RELIABLE_QOS, qos_for, to_ns)
 
-from slip_fleet.tracking_table import LapErrors
+from slip_fleet.tracking_table import LapErrors, side_slip_angle
 
 
 class FleetMonitor(Node):
@@ -30,7 +30,8 @@ class FleetMonitor(Node):
         super().__init__("monitor", **kwargs)
         self.plan = plan
         self.errors = LapErrors(plan.trajectory, plan.phases, int(math.ceil(float(plan.config["laps"]))))
-        self._poses: dict[int, list[tuple[float, float, float, float]]] = {r: [] for r in plan.robots}
+        # (t, x, y, yaw, u, v) per robot: the body twist gives the true side slip (course error)
+        self._poses: dict[int, list[tuple[float, ...]]] = {r: [] for r in plan.robots}
         self.until_ns = int(round(plan.duration * 1e9))
         self.sim_time = 0.0
         self.events: list[dict] = []
@@ -85,7 +86,7 @@ class FleetMonitor(Node):
         if m.stamp_ns > self.until_ns:
             return      # the state after the last step (the simulator publishes it; no step follows)
         pending = self._poses[robot]
-        pending.append((m.stamp_ns * 1e-9, m.x, m.y, yaw_from_quaternion(m.qx, m.qy, m.qz, m.qw)))
+        pending.append((m.stamp_ns * 1e-9, m.x, m.y, yaw_from_quaternion(m.qx, m.qy, m.qz, m.qw), m.vx, m.vy))
         if len(pending) >= 500:   # evaluate the reference in batches: one spline call per 500 poses
             self.flush()
 
@@ -93,6 +94,6 @@ class FleetMonitor(Node):
         """Fold the buffered poses into the error table (call before reading it)."""
         for robot, pending in self._poses.items():
             if pending:
-                t, x, y, yaw = (list(c) for c in zip(*pending))
-                self.errors.add(robot, t, x, y, yaw)
+                t, x, y, yaw, u, v = (list(c) for c in zip(*pending))
+                self.errors.add(robot, t, x, y, yaw, side_slip_angle(u, v))
                 pending.clear()

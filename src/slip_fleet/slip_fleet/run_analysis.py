@@ -21,7 +21,7 @@ from typing import Any, Callable, Optional
 import numpy as np
 
 from slip_fleet.bag_data import ModelMessage, RunData
-from slip_fleet.tracking_table import LapErrors
+from slip_fleet.tracking_table import LapErrors, side_slip_angle
 
 Progress = Optional[Callable[[str], None]]
 OUTPUTS = ("beta_l", "beta_r", "alpha")
@@ -33,7 +33,8 @@ SEED_ITERATIONS = 5          # Algorithm 1 iterations for the seed's fit (first 
 # Tracking error (seed Fig. 4-5)
 # ---------------------------------------------------------------------------------------------
 def lap_errors(run: RunData) -> LapErrors:
-    """Per-lap mean |e_xy|, |e_theta| of every robot from its recorded ground truth."""
+    """Per-lap mean |e_xy|, |e_theta| and course error |e_theta + alpha| of every robot from its
+    recorded ground truth (pose and body twist)."""
     errors = LapErrors(run.plan.trajectory, run.phases, run.laps)
     for robot, data in run.robots.items():
         tr = data.truth
@@ -41,7 +42,8 @@ def lap_errors(run: RunData) -> LapErrors:
             continue
         # (the simulator also publishes the state after the last step, which no step follows)
         keep = (tr["t"] >= 0.0) & (tr["t"] <= run.plan.duration + 1e-6)
-        errors.add(robot, tr["t"][keep], tr["x"][keep], tr["y"][keep], tr["theta"][keep])
+        errors.add(robot, tr["t"][keep], tr["x"][keep], tr["y"][keep], tr["theta"][keep],
+                   side_slip_angle(tr["u"][keep], tr["v"][keep]))
     return errors
 
 

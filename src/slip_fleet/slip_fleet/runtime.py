@@ -22,7 +22,7 @@ from slip_sim.lockstep import parse_late_steps
 from slip_fleet.fleet_config import (NODE_KINDS, load_config, make_plan, recorder_parameters, robot_parameters,
                                     world_parameters)
 from slip_fleet.parts import Part, parse_part
-from slip_fleet.tracking_table import format_table
+from slip_fleet.tracking_table import format_course_table, format_table
 
 PACKAGE_OF = {"world": "slip_sim", "simulator": "slip_sim", "controller": "slip_controller",
               "estimator": "slip_estimator", "consensus": "slip_consensus", "recorder": "slip_fleet"}
@@ -334,7 +334,8 @@ class FleetRun:
                     monitor.errors.write(self.out, cfg["strategy"])
                     row = monitor.errors.rows()[laps_reported - 1]
                     print(f"  lap {laps_reported} done: mean xy error {row['xy_error_m']:.4f} m, "
-                          f"theta error {row['theta_error_rad']:.4f} rad", flush=True)
+                          f"theta error {row['theta_error_rad']:.4f} rad, "
+                          f"course error {row['course_error_rad']:.4f} rad", flush=True)
                 if self.progress and now - last_print > 3.0 and first_clock_wall is not None:
                     last_print = now
                     t = monitor.sim_time
@@ -383,6 +384,10 @@ class FleetRun:
         (self.out / "run.json").write_text(json.dumps(summary, indent=2))
         print(f"\nper-lap mean tracking error ({cfg['strategy']}, mean over robots):")
         print(format_table({cfg["strategy"]: rows}))
+        course = format_course_table({cfg["strategy"]: rows})
+        if course:
+            print(f"\nper-lap mean course error |e_theta + alpha| ({cfg['strategy']}): direction of motion vs the path")
+            print(course)
         print(f"\nwall time {wall:.1f} s, sim time {monitor.sim_time:.1f} s, "
               f"real-time factor {summary['real_time_factor']:.2f}; results in {self.out}", flush=True)
         if "realtime" in summary:
