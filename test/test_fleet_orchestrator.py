@@ -56,6 +56,10 @@ def test_short_irls_run_end_to_end(tmp_path, clock_watcher):
     table = json.loads((out / "tracking_errors.json").read_text())
     assert table["strategy"] == "irls" and len(table["laps"]) == 2
     assert all(0.0 < lap["xy_error_m"] < 0.5 for lap in table["laps"])
+    # the course error, from the ground truth's body twist: finite, and not the body heading error
+    assert all(0.0 < lap["course_error_rad"] < 0.5 for lap in table["laps"])
+    assert all(lap["course_error_rad"] != lap["theta_error_rad"] for lap in table["laps"])
+    assert "per-lap mean course error" in output
     # a model update happened: both controllers adopted a global model from both robots
     for r in (0, 1):
         log = (out / "logs" / f"robot_{r}_controller.log").read_text()

@@ -50,8 +50,18 @@ def three_hosts_no_multicast():
 
 
 def printed_table(output: str) -> list[str]:
-    """The per-lap table lines a world part (or a single-host fleet.py) printed."""
-    return [line for line in output.splitlines() if re.match(r"^\| \d+ \|", line)]
+    """The lap rows of the per-lap tracking-error table a world part (or a single-host fleet.py)
+    printed (not those of the course-error table after it)."""
+    rows: list[str] = []
+    inside = False
+    for line in output.splitlines():
+        if line.startswith("per-lap mean tracking error"):
+            inside, rows = True, []
+        elif inside and re.match(r"^\| \d+ \|", line):
+            rows.append(line)
+        elif inside and not line.startswith("|"):
+            inside = False
+    return rows
 
 
 def start_all(parts: FleetParts, layout=PARTS, extra: dict[str, list[str]] | None = None) -> None:
@@ -153,7 +163,7 @@ def test_split_run_equals_the_single_host_run_and_records_every_robot(tmp_path, 
     ref_laps = json.loads((tmp_path / "single" / "tracking_errors.json").read_text())["laps"]
     got_laps = json.loads((tmp_path / "split" / "A" / "tracking_errors.json").read_text())["laps"]
     for a, b in zip(ref_laps, got_laps, strict=True):
-        for key in ("xy_error_m", "theta_error_rad"):
+        for key in ("xy_error_m", "theta_error_rad", "course_error_rad"):
             assert math.isclose(a[key], b[key], rel_tol=1e-9), (key, a, b)
     # the ring crossed the hosts: every robot's model has all five contributors
     for host, robots in (("B", (0, 1)), ("C", (2, 3, 4))):

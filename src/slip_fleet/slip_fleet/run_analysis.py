@@ -63,8 +63,8 @@ def live_table_difference(run: RunData, rows: list[dict]) -> Optional[float]:
     live = json.loads(path.read_text()).get("laps", [])
     diffs = []
     for a, b in zip(rows, live):
-        for key in ("xy_error_m", "theta_error_rad"):
-            x, y = float(a[key]), float(b[key])
+        for key in ("xy_error_m", "theta_error_rad", "course_error_rad"):   # (course: runs since issue 15)
+            x, y = float(a.get(key, math.nan)), float(b.get(key, math.nan))
             if math.isfinite(x) and math.isfinite(y):
                 diffs.append(abs(x - y))
     return max(diffs) if diffs else None
