@@ -46,7 +46,8 @@ CONTROLLER_PARAMS: tuple[Param, ...] = (
     CONTROL_PERIOD_PARAM,
     *VEHICLE_GEOMETRY_PARAMS,
     Param("compensated_inputs", False, "Learned models: evaluate the slip at the wheel speeds the compensated "
-          "command will turn, w = w_ff + beta(w)/r (2 fixed-point steps, issue 15 part 3) instead of at w_ff",
+          "command will turn, w = w_ff + beta(w)/r (2 fixed-point steps, issue 15 part 3) instead of at w_ff: "
+          "lower position and course error, higher body-heading error (README, Heading or course)",
           None, "controller.compensated_inputs"),
     Param("exponential_constants", DEFAULT_TABLE, "Exponential-model constants per friction (strategy "
           "exponential): a shipped table (loop: identified at the loop's speed and turning radii; seed: "

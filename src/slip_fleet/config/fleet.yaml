@@ -101,7 +101,8 @@ controller:
   # deliveries) and rejected (s, sim time)
   max_sensor_age: 1.0
   # Learned models: evaluate the slip at the wheel speeds the compensated command will turn, w =
-  # w_ff + beta(w)/r (2 fixed-point steps, issue 15 part 3) instead of at w_ff
+  # w_ff + beta(w)/r (2 fixed-point steps, issue 15 part 3) instead of at w_ff: lower position and
+  # course error, higher body-heading error (README, Heading or course)
   compensated_inputs: false
   # Exponential-model constants per friction (strategy exponential): a shipped table (loop:
   # identified at the loop's speed and turning radii; seed: model.md 8's protocol) or a YAML path
