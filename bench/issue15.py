@@ -25,10 +25,17 @@ Strategies:
   irls_patch    the fleet's per-patch IRLS, told the layout (3 x 3 grid of the extent on a field)
   irls_position the position-aware map, told only the extent (position_learning)
   irls_global   one wheel-speed model for the whole map (no position at all), for reference
+
+Variants (part 3): irls_position:KEY=VALUE,... overrides position_learning.DEFAULT_SPATIAL (and
+alpha_smoothing=L: a penalty of its own for alpha); irls_position_transient fits six terms in
+the one-step measured wheel accelerations with the map and controls with its quasi-static part;
+a learner followed by +comp is evaluated at the compensated wheel speeds, +compbeta the same for
+beta only, +ff trains on the feedforward wheel speeds.
 """
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import sys
 import time
@@ -156,16 +163,91 @@ def learner_for(ctx: Context, strategy: str) -> Any:
     if strategy == "irls_position" or strategy.startswith("irls_position:"):
         # irls_position:nx=6,ny=6,degree=1,smoothing=0.1 overrides position_learning.DEFAULT_SPATIAL
         from slip_fleet.position_learning import PositionFleetLearner, default_features
-        over = {}
+        over: dict[str, Any] = {}
         for item in filter(None, strategy.partition(":")[2].split(",")):
             k, v = item.split("=")
-            over[k] = v if k == "modulated" else (float(v) if k in ("smoothing", "ridge") else int(v))
+            over[k] = v if k == "modulated" else (float(v) if k in ("smoothing", "ridge", "alpha_smoothing")
+                                                   else int(v))
             # e.g. wheel_degree=4: the seed's second limitation, non-linear slip at the range's edges
+        alpha_smoothing = over.pop("alpha_smoothing", None)
         extent = (ctx.layout.x_min, ctx.layout.y_min, ctx.layout.x_max, ctx.layout.y_max)
-        return PositionFleetLearner.for_extent(ctx.layout, n, features=default_features(extent, **over))
+        learner = PositionFleetLearner.for_extent(ctx.layout, n, features=default_features(extent, **over))
+        if alpha_smoothing is not None:   # beta_l, beta_r keep the map's penalty, alpha gets its own
+            alpha_pen = default_features(extent, **{**over, "smoothing": alpha_smoothing}).penalty()
+            learner.penalty = np.stack([learner.penalty, learner.penalty, alpha_pen])
+        return learner
+    if strategy == "irls_position_transient":
+        return transient_terms_learner(ctx.layout, n, float(ctx.plan.config["control_period"]))
     if strategy in EXTRA_STRATEGIES:
         return EXTRA_STRATEGIES[strategy](ctx)
     raise ValueError(f"not a learning strategy: {strategy}")
+
+
+def transient_terms_learner(layout: Any, n_robots: int, control_dt: float) -> Any:
+    """The position-aware map fitted jointly with six global terms in the one-step measured wheel
+    accelerations (a_l, a_r, each also times zl and zr: the transient slip the feedback puts on
+    the wheels); the controller gets the map at zero acceleration (its quasi-static part), the
+    r^2 score the whole model. Part 3's transient candidate in the loop (docs/issue15.md)."""
+    from slip_estimator.position_map import PositionSlipModel, centralised_position_irls
+    from slip_fleet.position_learning import PositionAwarePredictor, PositionFleetLearner
+
+    accel_unit = 10.0   # rad/s^2 per unit of an acceleration feature (the features stay O(1))
+
+    class TransientTermsLearner(PositionFleetLearner):
+        def __init__(self, *args: Any, **kwargs: Any) -> None:
+            super().__init__(*args, **kwargs)
+            self.kept: list[list[tuple]] = [[] for _ in self.maps]      # accepted samples + accelerations
+            self.last: list[Any] = [None] * len(self.maps)             # (t, wl, wr) of the robot's last step
+            self.transient = None
+
+        def add_samples(self, robot, t, x, y, wheel_l, wheel_r, beta_l, beta_r, alpha) -> np.ndarray:
+            ok = np.asarray(super().add_samples(robot, t, x, y, wheel_l, wheel_r, beta_l, beta_r, alpha), bool)
+            t, wl, wr = (np.asarray(v, dtype=float) for v in (t, wheel_l, wheel_r))
+            p = self.last[robot]
+            pt, pl, pr = (np.r_[p[k] if p is not None else v[0], v[:-1]] for k, v in enumerate((t, wl, wr)))
+            self.last[robot] = (t[-1], wl[-1], wr[-1])
+            dt = np.where(t > pt, t - pt, np.inf)                      # the first step: no acceleration
+            A = np.stack([(wl - pl) / dt, (wr - pr) / dt], axis=1) / accel_unit
+            self.kept[robot].append((wl[ok], wr[ok], np.asarray(x)[ok], np.asarray(y)[ok], A[ok],
+                                     np.stack([beta_l, beta_r, alpha], axis=1)[ok]))
+            return ok
+
+        def terms(self, wl: np.ndarray, wr: np.ndarray, A: np.ndarray) -> np.ndarray:
+            W = self.features.wheel.transform(wl, wr)                   # columns 1, 2: zl, zr
+            return np.hstack([A, A * W[:, 1:2], A * W[:, 2:3]])
+
+        def update(self) -> tuple[Any, dict[str, Any]]:
+            parts = [[np.concatenate([b[j] for b in k]) for j in range(6)] for k in self.kept if k]
+            if not parts:
+                return None, {"samples": 0}
+            wl, wr, x, y, A, Y = (np.concatenate([p[j] for p in parts]) for j in range(6))
+            X = np.hstack([self.features.transform(wl, wr, x, y), self.terms(wl, wr, A)])
+            P = self.features.num_features
+            pen = np.zeros((X.shape[1], X.shape[1]))
+            pen[:P, :P] = self.penalty
+            pen[P:, P:] = 1e-6 * np.eye(X.shape[1] - P)
+            g = centralised_position_irls(X, Y, self.rounds, pen, max_condition=self.max_condition)[-1]
+            details = {"samples": int(Y.shape[0]), "parameters": int(X.shape[1]),
+                       "kept": [] if g.theta is not None else ["all"]}
+            if g.theta is None:
+                return None, details
+            rng = np.array([[wl.min(), wl.max()], [wr.min(), wr.max()]])
+            self.model = PositionSlipModel(g.theta[:, :P], self.features, rng, int(Y.shape[0]))
+            self.transient = g.theta[:, P:]
+            return PositionAwarePredictor(self.model), details
+
+        def scoring_function(self) -> Any:
+            model, tr = self.model, self.transient
+            if model is None:
+                return lambda wl, wr, x, y: np.zeros((3, np.size(wl)))
+
+            def whole(wl, wr, x, y):   # called with one robot's consecutive steps (score())
+                A = np.stack([np.diff(wl, prepend=wl[0]), np.diff(wr, prepend=wr[0])], axis=1)
+                A = A / float(control_dt) / accel_unit
+                return model.predict(wl, wr, x, y) + (self.terms(wl, wr, A) @ tr.T).T
+            return whole
+
+    return TransientTermsLearner.for_extent(layout, n_robots)
 
 
 def run_one(ctx: Context, strategy: str, runs_dir: Path) -> dict[str, Any]:
@@ -200,11 +282,12 @@ def run_one(ctx: Context, strategy: str, runs_dir: Path) -> dict[str, Any]:
         # part 3 variants: <learner>+comp, <learner>+ff
         learner = learner_for(ctx, base)
         wrap = None
-        if "comp" in mods:
+        if "comp" in mods or "compbeta" in mods:
             from slip_controller.slip_variants import CompensatedInputPredictor
             from slip_sim.vehicle import VehicleParams
             r = (kw.get("params") or VehicleParams()).sprocket_radius
-            wrap = lambda p: CompensatedInputPredictor(p, r, 2)  # noqa: E731
+            which = "beta" if "compbeta" in mods else "all"
+            wrap = lambda p: CompensatedInputPredictor(p, r, 2, components=which)  # noqa: E731
         inputs = "feedforward" if "ff" in mods else "measured"
         meta["inputs"] = inputs
         run = simulate_learning_fleet(plan, learner, snapshot=lambda lr: lr.scoring_function(),
@@ -297,36 +380,41 @@ def course_laps(ctx: Context, runs: list[dict[str, np.ndarray]]) -> list[float]:
 
 def input_ceiling(runs: list[dict[str, np.ndarray]], ks: tuple[int, ...] = (5, 10, 20),
                   wheel_scales: tuple[float, ...] = (0.5, 1.0, 2.0),
-                  position_scales: tuple[float, ...] = (0.1, 0.2, 0.4)) -> list[float]:
+                  position_scales: tuple[float, ...] = (0.1, 0.2, 0.4),
+                  acceleration_scales: tuple[float, ...] = ()) -> list[float]:
     """How much of the true instantaneous slip of laps 3-5 ANY function of the position-aware
     model's inputs (measured wheel speeds, measured position) can explain: r^2 per slip (beta_l,
     beta_r, alpha) of a k-nearest-neighbour mean of the true slip, each robot predicted from the
     other robots' steps (so a step never predicts itself), the best over k and over the scales
     (rad/s, m) the inputs are divided by, per slip. A ceiling for r^2 against the instantaneous
     slip, estimated: what the inputs leave unexplained (the slip's transients, the encoders' noise)
-    no wheel-speed-and-position map can learn."""
+    no wheel-speed-and-position map can learn. With ``acceleration_scales`` (rad/s per step) the
+    one-step changes of the measured wheel speeds are inputs too: the ceiling of a map that also
+    knows the wheels' accelerations."""
     from scipy.spatial import cKDTree
 
     steps = []
     for r in runs:
         sel = np.flatnonzero((r["lap"] >= 3) & (r["lap"] <= 5))
-        steps.append((np.stack([r["meas_wheel_l"][sel], r["meas_wheel_r"][sel], r["meas_x"][sel],
-                                r["meas_y"][sel]], axis=1),
+        wl, wr = r["meas_wheel_l"], r["meas_wheel_r"]
+        cols = [wl[sel], wr[sel], r["meas_x"][sel], r["meas_y"][sel]]
+        if acceleration_scales:      # (lap 3 starts long after step 0: sel - 1 is a step)
+            cols += [wl[sel] - wl[sel - 1], wr[sel] - wr[sel - 1]]
+        steps.append((np.stack(cols, axis=1),
                       np.stack([r["true_beta_l"][sel], r["true_beta_r"][sel], r["true_alpha"][sel]])))
     truth = np.concatenate([t for _, t in steps], axis=1)
     best = [-np.inf] * 3
-    for ws in wheel_scales:
-        for ps in position_scales:
-            scale = np.array([ws, ws, ps, ps])
-            trees = []
-            for i in range(len(steps)):
-                others = [j for j in range(len(steps)) if j != i]
-                trees.append((cKDTree(np.concatenate([steps[j][0] for j in others]) / scale),
-                              np.concatenate([steps[j][1] for j in others], axis=1)))
-            for k in ks:
-                pred = np.concatenate([y[:, tree.query(steps[i][0] / scale, k=k)[1]].mean(axis=2)
-                                       for i, (tree, y) in enumerate(trees)], axis=1)
-                best = [max(b, v) for b, v in zip(best, _r2(pred, truth))]
+    for ws, ps, acs in itertools.product(wheel_scales, position_scales, acceleration_scales or (None,)):
+        scale = np.array([ws, ws, ps, ps] + ([acs, acs] if acs is not None else []))
+        trees = []
+        for i in range(len(steps)):
+            others = [j for j in range(len(steps)) if j != i]
+            trees.append((cKDTree(np.concatenate([steps[j][0] for j in others]) / scale),
+                          np.concatenate([steps[j][1] for j in others], axis=1)))
+        for k in ks:
+            pred = np.concatenate([y[:, tree.query(steps[i][0] / scale, k=k)[1]].mean(axis=2)
+                                   for i, (tree, y) in enumerate(trees)], axis=1)
+            best = [max(b, v) for b, v in zip(best, _r2(pred, truth))]
     return best
 
 
@@ -366,14 +454,16 @@ def tables(metas: dict[tuple[str, int, str], dict[str, Any]], maps, seeds, strat
             r2rows = [(st, me) for st, me in rows if "r2" in me]
             if r2rows:
                 lines += ["\n| strategy | r2 vs instantaneous (beta_l, beta_r, alpha) | r2 vs steady state | "
-                          "steady state vs instantaneous | ceiling vs instantaneous (any map of the inputs) |",
-                          "|---|---|---|---|---|"]
+                          "steady state vs instantaneous | ceiling vs instantaneous (any map of the inputs) | "
+                          "ceiling, the inputs and the wheel accelerations |",
+                          "|---|---|---|---|---|---|"]
                 for st, me in r2rows:
                     r = me["r2"]
                     f = lambda v: ", ".join(f"{x:.3f}" for x in v)  # noqa: E731
                     ceiling = f(me["input_ceiling"]) if me.get("input_ceiling") else "-"
+                    accel = f(me["acceleration_ceiling"]) if me.get("acceleration_ceiling") else "-"
                     lines.append(f"| {st} | {f(r['vs_instantaneous'])} | {f(r['vs_steady_state'])} | "
-                                 f"{f(r['steady_state_vs_instantaneous'])} | {ceiling} |")
+                                 f"{f(r['steady_state_vs_instantaneous'])} | {ceiling} | {accel} |")
     return "\n".join(lines)
 
 
@@ -526,6 +616,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--laps", type=float, default=5.0)
     ap.add_argument("--robots", type=int, default=5)
     ap.add_argument("--tables-only", action="store_true", help="use cached runs only")
+    ap.add_argument("--acceleration-ceiling", action="store_true",
+                    help="also estimate, for position-aware runs, the r^2 ceiling of a map that knows the "
+                         "one-step wheel accelerations too (input_ceiling; about a minute per run)")
     ap.add_argument("--export-replay", action="store_true",
                     help="only write OUT/replay_<map>_s<seed>.npz per map and seed (running the steady-state "
                          "oracle if it is not cached): the ROS fleet's replay strategy, --strategy replay --set "
@@ -558,7 +651,9 @@ def main(argv: list[str] | None = None) -> int:
                         f"{time.perf_counter() - t0:.0f} s now)", flush=True)
     for (m, s, st), me in metas.items():   # measures added after a run was cached: computed once, saved
         needs_ceiling = "r2" in me and "input_ceiling" not in me and st.startswith("irls_position")
-        if "compensation_r2" not in me or "course" not in me or needs_ceiling:
+        needs_accel = (args.acceleration_ceiling and "r2" in me and st.startswith("irls_position")
+                       and "acceleration_ceiling" not in me)
+        if "compensation_r2" not in me or "course" not in me or needs_ceiling or needs_accel:
             path = out / "runs" / f"{m}_s{s}_{st}"
             runs = _load(path)[0]
             if "compensation_r2" not in me:
@@ -567,6 +662,8 @@ def main(argv: list[str] | None = None) -> int:
                 me["course"] = course_laps(ctxs[(m, s)], runs)
             if needs_ceiling:
                 me["input_ceiling"] = input_ceiling(runs)
+            if needs_accel:
+                me["acceleration_ceiling"] = input_ceiling(runs, acceleration_scales=(0.05, 0.2, 1.0))
             Path(f"{path}.json").write_text(json.dumps(me, indent=1))
     text = tables(metas, args.maps, args.seeds, args.strategies)
     (out / "tables.md").write_text(text + "\n")

@@ -28,19 +28,31 @@ __all__ = ["CompensatedInputPredictor"]
 
 class CompensatedInputPredictor:
     """Wraps a wheel-speed predictor: evaluate it at w = w_ff + beta(w)/r (``iterations`` fixed-
-    point steps from w_ff), with the rates as given (the offset beta/r changes slowly)."""
+    point steps from w_ff), with the rates as given (the offset beta/r changes slowly).
 
-    def __init__(self, inner: Any, sprocket_radius: float, iterations: int = 2) -> None:
+    components: "all" (the controller's `compensated_inputs`) or "beta": only beta_l, beta_r
+    from the compensated speeds, alpha and its rate from w_ff (issue 15's fourth round: the
+    body heading rises with the better position either way, README "Heading or course")."""
+
+    COMPONENTS = ("all", "beta")
+
+    def __init__(self, inner: Any, sprocket_radius: float, iterations: int = 2,
+                 components: str = "all") -> None:
         if not sprocket_radius > 0:
             raise ValueError(f"sprocket_radius must be > 0, got {sprocket_radius}")
         if int(iterations) < 0:
             raise ValueError(f"iterations must be >= 0, got {iterations}")
+        if components not in self.COMPONENTS:
+            raise ValueError(f"components must be one of {self.COMPONENTS}, got {components!r}")
         self.inner, self.r, self.iterations = inner, float(sprocket_radius), int(iterations)
+        self.components = components
 
     def predict(self, wheel_l_ff: float, wheel_r_ff: float, v_d: float, omega_d: float,
                 x: float, y: float, **kwargs: Any) -> SlipPrediction:
-        pred = self.inner.predict(wheel_l_ff, wheel_r_ff, v_d, omega_d, x, y, **kwargs)
+        at_ff = pred = self.inner.predict(wheel_l_ff, wheel_r_ff, v_d, omega_d, x, y, **kwargs)
         for _ in range(self.iterations):
             pred = self.inner.predict(wheel_l_ff + pred.beta_l / self.r, wheel_r_ff + pred.beta_r / self.r,
                                       v_d, omega_d, x, y, **kwargs)
+        if self.components == "beta":
+            return SlipPrediction(pred.beta_l, pred.beta_r, at_ff.alpha, at_ff.alpha_dot)
         return pred

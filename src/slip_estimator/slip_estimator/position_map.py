@@ -232,19 +232,22 @@ class PositionFeatureMap:
 def combine_penalised(contributions: Sequence[PatchInformation], penalty: np.ndarray,
                       max_condition: float = DEFAULT_MAX_CONDITION) -> GlobalRound:
     """``fleet_irls.combine_contributions`` with the smoothness prior added once to the sum:
-    theta = (sum_i F_i + Pen)^-1 sum_i a_i (summed in the given order: the caller orders by robot)."""
+    theta = (sum_i F_i + Pen)^-1 sum_i a_i (summed in the given order: the caller orders by robot).
+    ``penalty``: (P, P), the same for the three outputs, or (3, P, P), one per output (beta_l,
+    beta_r, alpha)."""
     if not contributions:
         raise ValueError("no contributions to combine")
     total = contributions[0]
     for c in contributions[1:]:
         total = total + c
     pen = np.asarray(penalty, dtype=float)
-    if pen.shape != total.F.shape[1:]:
-        raise ValueError(f"penalty is {pen.shape}, information blocks are {total.F.shape[1:]}")
+    if pen.shape not in (total.F.shape[1:], total.F.shape):
+        raise ValueError(f"penalty is {pen.shape}, information blocks are {total.F.shape[1:]} "
+                         f"(or one per output, {total.F.shape})")
     theta = None
     if total.num_samples > 0:
-        theta = solve_information(PatchInformation(total.F + pen[None], total.a, total.num_samples),
-                                  max_condition)
+        theta = solve_information(PatchInformation(total.F + (pen if pen.ndim == 3 else pen[None]), total.a,
+                                                   total.num_samples), max_condition)
     hist = total.histogram
     scale = histogram_scale(hist) if hist is not None and hist.sum() > 0 else None
     return GlobalRound(total, theta, scale)

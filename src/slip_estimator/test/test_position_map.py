@@ -191,3 +191,20 @@ def test_model_clipping_rates_and_round_trip():
         PositionSlipModel(theta[:, 1:], fm, np.array([[2.0, 9.0], [3.0, 8.0]]))
     with pytest.raises(ValueError, match="modulated"):
         PositionFeatureMap(FeatureMap.full(3), fm.spatial, (10,))
+
+
+def test_a_penalty_per_output_solves_each_output_with_its_own():
+    """(3, P, P): output k is solved with penalty k, the same as a shared penalty of that size."""
+    rng = np.random.default_rng(5)
+    wl, wr, x, y, Y = _synthetic(3000, rng)
+    fm_soft, fm_stiff = _fmap("linear", smoothing=0.1), _fmap("linear", smoothing=10.0)
+    X = fm_soft.transform(wl, wr, x, y)
+    per_output = np.stack([fm_stiff.penalty(), fm_stiff.penalty(), fm_soft.penalty()])
+    mixed = centralised_position_irls(X, Y, 1, per_output)[0].theta
+    stiff = centralised_position_irls(X, Y, 1, fm_stiff.penalty())[0].theta
+    soft = centralised_position_irls(X, Y, 1, fm_soft.penalty())[0].theta
+    np.testing.assert_array_equal(mixed[:2], stiff[:2])
+    np.testing.assert_array_equal(mixed[2], soft[2])
+    assert not np.allclose(stiff[2], soft[2])          # the two penalties do differ
+    with pytest.raises(ValueError, match="one per output"):
+        centralised_position_irls(X, Y, 1, per_output[:2])

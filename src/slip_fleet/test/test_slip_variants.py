@@ -40,6 +40,17 @@ def test_compensated_inputs_reach_the_fixed_point():
         CompensatedInputPredictor(_Linear(c), 0.0)
 
 
+def test_compensated_inputs_for_beta_only_keep_alpha_at_the_feedforward():
+    c = 0.02
+    full = CompensatedInputPredictor(_Linear(c), R, 2).predict(3.0, 8.0, 0.5, 0.3, 0.0, 0.0)
+    beta = CompensatedInputPredictor(_Linear(c), R, 2, components="beta").predict(3.0, 8.0, 0.5, 0.3, 0.0, 0.0)
+    at_ff = _Linear(c).predict(3.0, 8.0, 0.5, 0.3, 0.0, 0.0)
+    assert (beta.beta_l, beta.beta_r) == (full.beta_l, full.beta_r)
+    assert (beta.alpha, beta.alpha_dot) == (at_ff.alpha, at_ff.alpha_dot) and beta.alpha != full.alpha
+    with pytest.raises(ValueError, match="components"):
+        CompensatedInputPredictor(_Linear(c), R, 2, components="alpha")
+
+
 def test_feedforward_inputs_file_samples_under_the_reference_wheel_speeds():
     plan = plan_from_config(load_config(None, {"robots": 1}))
     learner = PatchFleetLearner(plan.terrain, 1)
