@@ -245,6 +245,7 @@ def transient_terms_learner(layout: Any, n_robots: int, control_dt: float) -> An
                 A = np.stack([np.diff(wl, prepend=wl[0]), np.diff(wr, prepend=wr[0])], axis=1)
                 A = A / float(control_dt) / accel_unit
                 return model.predict(wl, wr, x, y) + (self.terms(wl, wr, A) @ tr.T).T
+            whole.quasi_static = lambda wl, wr, x, y: model.predict(wl, wr, x, y)   # score(): vs steady state
             return whole
 
     return TransientTermsLearner.for_extent(layout, n_robots)
@@ -318,8 +319,10 @@ def score(ctx: Context, results: list, updates: list, inputs: str = "measured") 
     """r^2 of the model in use at each step of laps 3-5, at the step's inputs as the model was
     trained on them (measured wheel speeds, or the feedforward ones for +ff) and the measured
     position, against (a) the true instantaneous slip of that step and (b) the steady-state
-    slip at those wheel speeds and the friction under the robot."""
-    preds, inst, ss_in, mus = [], [], [], []
+    slip at those wheel speeds and the friction under the robot. A model with transient terms
+    (``quasi_static`` on its score function) is scored whole against (a) and by its quasi-static
+    part against (b)."""
+    preds, quasi, inst, ss_in, mus = [], [], [], [], []
     steps = np.array([u.step for u in updates])
     for r in results:
         sel = np.flatnonzero((r.lap >= 3) & (r.lap <= 5))
@@ -327,17 +330,20 @@ def score(ctx: Context, results: list, updates: list, inputs: str = "measured") 
         wl, wr, x, y = r.meas_wheel_l, r.meas_wheel_r, r.meas_x, r.meas_y
         if inputs == "feedforward":
             wl, wr = r.ff_wheel_l, r.ff_wheel_r
-        p = np.zeros((3, sel.size))
+        p, q = np.zeros((3, sel.size)), np.zeros((3, sel.size))
         for u in np.unique(which[which >= 0]):
             m = sel[which == u]
-            p[:, which[which >= 0] == u] = updates[u].learner_state(wl[m], wr[m], x[m], y[m])
+            f = updates[u].learner_state
+            p[:, which == u] = f(wl[m], wr[m], x[m], y[m])
+            q[:, which == u] = getattr(f, "quasi_static", f)(wl[m], wr[m], x[m], y[m])
         preds.append(p)
+        quasi.append(q)
         inst.append(np.vstack([r.true_beta_l[sel], r.true_beta_r[sel], r.true_alpha[sel]]))
         mu = np.asarray(ctx.terrain.friction_at(r.x[sel], r.y[sel]), dtype=float)
         ss_in.append(ctx.steady_state(wl[sel], wr[sel], mu))
         mus.append(mu)
-    P, Inst, S = (np.concatenate(a, axis=1) for a in (preds, inst, ss_in))
-    return {"vs_instantaneous": _r2(P, Inst), "vs_steady_state": _r2(P, S),
+    P, Q, Inst, S = (np.concatenate(a, axis=1) for a in (preds, quasi, inst, ss_in))
+    return {"vs_instantaneous": _r2(P, Inst), "vs_steady_state": _r2(Q, S),
             "steady_state_vs_instantaneous": _r2(S, Inst), "samples": int(P.shape[1])}
 
 
