@@ -196,7 +196,9 @@ def transient_terms_learner(layout: Any, n_robots: int, control_dt: float) -> An
     class TransientTermsLearner(PositionFleetLearner):
         def __init__(self, *args: Any, **kwargs: Any) -> None:
             super().__init__(*args, **kwargs)
-            self.kept: list[list[tuple]] = [[] for _ in self.maps]      # accepted samples + accelerations
+            # accepted samples with their accelerations, unbounded: a 5-lap run files 12 625 steps
+            # per robot, under the SlipMap's 45 000 (which stores no acceleration to read back)
+            self.kept: list[list[tuple]] = [[] for _ in self.maps]
             self.last: list[Any] = [None] * len(self.maps)             # (t, wl, wr) of the robot's last step
             self.transient = None
 
