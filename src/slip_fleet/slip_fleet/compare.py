@@ -1,16 +1,17 @@
 #!/usr/bin/env python3
-"""Run the seed's comparison: the same fleet under the three slip strategies, then the analysis.
+"""Run the seed's comparison: the same fleet under each slip strategy, then the analysis.
 
     ./scripts/compare.py                                   # 5 robots, 5 laps, seed 13 -> runs/compare/
     ./scripts/compare.py --robots 3 --laps 3 --seed 7 --out-root runs/small
     ./scripts/compare.py --set estimator.irls_rounds=4     # anything else goes to scripts/fleet.py
     ./scripts/compare.py --no-run                          # table + analysis of existing runs only
 
-Runs ./scripts/fleet.py --strategy S --out OUT_ROOT/S for S in none, exponential, irls (same seed
-and arguments), prints the per-lap mean tracking error of all three as one table (seed Fig. 5,
-from each run's tracking_errors.json), then ./scripts/analyze.py on the three run directories,
-which writes the figures and report.md into OUT_ROOT. Exit status: 0 when every run and the
-analysis succeeded, else 1 (the analysis still runs on the runs that produced a bag).
+Runs ./scripts/fleet.py --strategy S --out OUT_ROOT/S for S in none, exponential, irls,
+irls_position (the seed's three and issue 15's position-aware map; same seed and arguments),
+prints the per-lap mean tracking error of all of them as one table (seed Fig. 5, from each run's
+tracking_errors.json) and the course error as a second, then ./scripts/analyze.py on the run
+directories, which writes the figures and report.md into OUT_ROOT. Exit status: 0 when every run
+and the analysis succeeded, else 1 (the analysis still runs on the runs that produced a bag).
 """
 from __future__ import annotations
 
@@ -33,11 +34,11 @@ def build_parser() -> argparse.ArgumentParser:
                                  epilog="Unknown arguments are passed to scripts/fleet.py unchanged.")
     ap.add_argument("--robots", type=int, help="number of robots (default: the fleet config's)")
     ap.add_argument("--laps", type=float, help="laps to drive (default: the fleet config's)")
-    ap.add_argument("--seed", type=int, help="seed shared by the three runs (default: the fleet config's)")
+    ap.add_argument("--seed", type=int, help="seed shared by the runs (default: the fleet config's)")
     ap.add_argument("--out-root", default=str(ROOT / "runs" / "compare"),
                     help="parent of the run directories and of the comparison (default: runs/compare)")
     ap.add_argument("--strategies", nargs="+", choices=STRATEGIES, default=list(STRATEGIES),
-                    help="strategies to run (default: all three)")
+                    help="strategies to run (default: " + ", ".join(STRATEGIES) + ")")
     ap.add_argument("--no-run", action="store_true", help="do not run the fleet; use the existing run dirs")
     ap.add_argument("--no-analyze", action="store_true", help="do not call scripts/analyze.py")
     return ap
