@@ -27,10 +27,14 @@ Strategies:
   irls_global   one wheel-speed model for the whole map (no position at all), for reference
 
 Variants (part 3): irls_position:KEY=VALUE,... overrides position_learning.DEFAULT_SPATIAL (and
-alpha_smoothing=L: a penalty of its own for alpha); irls_position_transient fits six terms in
-the one-step measured wheel accelerations with the map and controls with its quasi-static part;
-a learner followed by +comp is evaluated at the compensated wheel speeds, +compbeta the same for
-beta only, +ff trains on the feedforward wheel speeds.
+alpha_smoothing=L: a penalty of its own for alpha; capacity=N: samples each robot keeps, the
+most recent; max_wheel_accel=A: the transient rule's threshold, rad/s^2, also for irls_patch:
+irls_patch:max_wheel_accel=20 is the per-patch estimator before issue 15's fifth round);
+irls_position_transient fits six terms in the one-step measured wheel accelerations with the map
+and controls with its quasi-static part; a learner followed by +comp is evaluated at the
+compensated wheel speeds, +compbeta the same for beta only, +ff trains on the feedforward wheel
+speeds. A cached run is reused by its name: runs cached before the fifth round's default
+(slip_map.DEFAULT_MAX_WHEEL_ACCEL) were made with 20 rad/s^2; give a fresh OUT.
 """
 from __future__ import annotations
 
@@ -155,8 +159,13 @@ def _r2(pred: np.ndarray, truth: np.ndarray) -> list[float]:
 
 def learner_for(ctx: Context, strategy: str) -> Any:
     n = int(ctx.plan.config["robots"])
-    if strategy == "irls_patch":
-        return PatchFleetLearner(ctx.layout, n)
+    if strategy == "irls_patch" or strategy.startswith("irls_patch:"):
+        # irls_patch:max_wheel_accel=A: the transient rule's threshold (rad/s^2)
+        kw = {k: float(v) for k, v in (item.split("=") for item in
+                                        filter(None, strategy.partition(":")[2].split(",")))}
+        if set(kw) - {"max_wheel_accel"}:
+            raise ValueError(f"{strategy}: irls_patch takes only max_wheel_accel")
+        return PatchFleetLearner(ctx.layout, n, **kw)
     if strategy == "irls_global":
         x0, y0, x1 = ctx.layout.x_min, ctx.layout.y_min, ctx.layout.x_max
         return PatchFleetLearner(TerrainMap(x0, y0, x1 - x0, [[1.0]]), n)
@@ -166,12 +175,14 @@ def learner_for(ctx: Context, strategy: str) -> Any:
         over: dict[str, Any] = {}
         for item in filter(None, strategy.partition(":")[2].split(",")):
             k, v = item.split("=")
-            over[k] = v if k == "modulated" else (float(v) if k in ("smoothing", "ridge", "alpha_smoothing")
-                                                   else int(v))
+            over[k] = v if k == "modulated" else (float(v) if k in ("smoothing", "ridge", "alpha_smoothing",
+                                                                     "max_wheel_accel") else int(v))
             # e.g. wheel_degree=4: the seed's second limitation, non-linear slip at the range's edges
         alpha_smoothing = over.pop("alpha_smoothing", None)
+        learner_kw = {k: over.pop(k) for k in ("capacity", "max_wheel_accel") if k in over}
         extent = (ctx.layout.x_min, ctx.layout.y_min, ctx.layout.x_max, ctx.layout.y_max)
-        learner = PositionFleetLearner.for_extent(ctx.layout, n, features=default_features(extent, **over))
+        learner = PositionFleetLearner.for_extent(ctx.layout, n, features=default_features(extent, **over),
+                                                  **learner_kw)
         if alpha_smoothing is not None:   # beta_l, beta_r keep the map's penalty, alpha gets its own
             alpha_pen = default_features(extent, **{**over, "smoothing": alpha_smoothing}).penalty()
             learner.penalty = np.stack([learner.penalty, learner.penalty, alpha_pen])
@@ -386,6 +397,54 @@ def course_laps(ctx: Context, runs: list[dict[str, np.ndarray]]) -> list[float]:
     return [float(v) for v in errors.fleet_course()]
 
 
+def r2_budget(ctx: Context, strategy: str, runs: list[dict[str, np.ndarray]]) -> dict[str, list[float]]:
+    """Where the r^2 shortfall of a position-aware map against the true instantaneous slip of laps
+    3-5 goes. A map of the same kind (the strategy's learner: features, penalty, sample rules, 8
+    Huber rounds) is fitted after the run, scored like the model in use (laps 3-5, measured wheel
+    speeds and position, against the true slip):
+
+    - all_laps: on every measured sample of the run (laps 1-5), the data of the final model;
+    - same_laps: on the measured samples of laps 3-5 only, each robot predicted from a fit on the
+      other robots' samples (as ``input_ceiling`` predicts), so the map has seen the slip of the
+      closed loop it is scored on and nothing older;
+    - same_laps_every_sample: the same without the transient rule (max_wheel_accel), which keeps
+      the samples of fast wheel-speed changes out of the fit (a quarter of them at the former
+      20 rad/s^2, almost none at the default 100).
+
+    Between the model in use and same_laps lies what the map loses by having been fitted on
+    earlier laps, under other compensation; between same_laps and same_laps_every_sample what the
+    transient rule costs; between that and the ceiling what the map's features and smoothness
+    cannot follow."""
+    base = strategy.split("+")[0]
+    n = len(runs)
+    sel = [np.flatnonzero((r["lap"] >= 3) & (r["lap"] <= 5)) for r in runs]
+    truth = np.concatenate([np.stack([r["true_beta_l"][s], r["true_beta_r"][s], r["true_alpha"][s]])
+                            for r, s in zip(runs, sel)], axis=1)
+
+    def fit(robots: list[int], laps_from: int, transient_rule: bool = True) -> Any:
+        # the rule off: a threshold no wheel reaches (strategy options: learner_for)
+        learner = learner_for(ctx, base if transient_rule else
+                              base + ("," if ":" in base else ":") + "max_wheel_accel=1e12")
+        for i in robots:
+            r = runs[i]
+            k = np.flatnonzero((r["lap"] >= laps_from) & (r["lap"] <= 5))
+            learner.add_samples(i, r["t"][k], r["meas_x"][k], r["meas_y"][k], r["meas_wheel_l"][k],
+                                r["meas_wheel_r"][k], r["beta_l"][k], r["beta_r"][k], r["alpha"][k])
+        learner.update()
+        return learner.scoring_function()
+
+    def at(f: Any, i: int) -> np.ndarray:
+        r, s = runs[i], sel[i]
+        return f(r["meas_wheel_l"][s], r["meas_wheel_r"][s], r["meas_x"][s], r["meas_y"][s])
+
+    final = fit(list(range(n)), 1)
+    out = {"all_laps": _r2(np.concatenate([at(final, i) for i in range(n)], axis=1), truth)}
+    for name, rule in (("same_laps", True), ("same_laps_every_sample", False)):
+        pred = [at(fit([j for j in range(n) if j != i], 3, rule), i) for i in range(n)]
+        out[name] = _r2(np.concatenate(pred, axis=1), truth)
+    return out
+
+
 def input_ceiling(runs: list[dict[str, np.ndarray]], ks: tuple[int, ...] = (5, 10, 20),
                   wheel_scales: tuple[float, ...] = (0.5, 1.0, 2.0),
                   position_scales: tuple[float, ...] = (0.1, 0.2, 0.4),
@@ -472,6 +531,16 @@ def tables(metas: dict[tuple[str, int, str], dict[str, Any]], maps, seeds, strat
                     accel = f(me["acceleration_ceiling"]) if me.get("acceleration_ceiling") else "-"
                     lines.append(f"| {st} | {f(r['vs_instantaneous'])} | {f(r['vs_steady_state'])} | "
                                  f"{f(r['steady_state_vs_instantaneous'])} | {ceiling} | {accel} |")
+            budget = [(st, me) for st, me in r2rows if me.get("r2_budget")]
+            if budget:
+                lines += ["\n| strategy | r2 vs instantaneous, laps 3-5: model in use | same map fitted after "
+                          "the run on laps 1-5 | on laps 3-5 (other robots) | on laps 3-5, no transient rule "
+                          "(other robots) | ceiling |", "|---|---|---|---|---|---|"]
+                for st, me in budget:
+                    b = me["r2_budget"]
+                    lines.append(f"| {st} | {f3(me['r2']['vs_instantaneous'])} | {f3(b['all_laps'])} | "
+                                 f"{f3(b['same_laps'])} | {f3(b['same_laps_every_sample'])} | "
+                                 + (f3(me["input_ceiling"]) if me.get("input_ceiling") else "-") + " |")
     return "\n".join(lines)
 
 
@@ -627,6 +696,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--acceleration-ceiling", action="store_true",
                     help="also estimate, for position-aware runs, the r^2 ceiling of a map that knows the "
                          "one-step wheel accelerations too (input_ceiling; about a minute per run)")
+    ap.add_argument("--r2-budget", action="store_true",
+                    help="also fit, for position-aware runs, the same map after the run on laps 1-5 and on laps "
+                         "3-5 alone (r2_budget: where the r^2 shortfall goes; a minute or two per run)")
     ap.add_argument("--export-replay", action="store_true",
                     help="only write OUT/replay_<map>_s<seed>.npz per map and seed (running the steady-state "
                          "oracle if it is not cached): the ROS fleet's replay strategy, --strategy replay --set "
@@ -661,7 +733,10 @@ def main(argv: list[str] | None = None) -> int:
         needs_ceiling = "r2" in me and "input_ceiling" not in me and st.startswith("irls_position")
         needs_accel = (args.acceleration_ceiling and "r2" in me and st.startswith("irls_position")
                        and "acceleration_ceiling" not in me)
-        if "compensation_r2" not in me or "course" not in me or needs_ceiling or needs_accel:
+        needs_budget = (args.r2_budget and "r2" in me and st.startswith("irls_position")
+                        and not st.startswith("irls_position_transient") and "+ff" not in st
+                        and "same_laps_every_sample" not in me.get("r2_budget", {}))
+        if "compensation_r2" not in me or "course" not in me or needs_ceiling or needs_accel or needs_budget:
             path = out / "runs" / f"{m}_s{s}_{st}"
             runs = _load(path)[0]
             if "compensation_r2" not in me:
@@ -672,6 +747,8 @@ def main(argv: list[str] | None = None) -> int:
                 me["input_ceiling"] = input_ceiling(runs)
             if needs_accel:
                 me["acceleration_ceiling"] = input_ceiling(runs, acceleration_scales=(0.05, 0.2, 1.0))
+            if needs_budget:
+                me["r2_budget"] = r2_budget(ctxs[(m, s)], st, runs)
             Path(f"{path}.json").write_text(json.dumps(me, indent=1))
     text = tables(metas, args.maps, args.seeds, args.strategies)
     (out / "tables.md").write_text(text + "\n")
