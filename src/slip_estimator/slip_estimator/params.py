@@ -13,6 +13,7 @@ from slip_common.stamps import max_sensor_age_param
 from slip_sim.params import TERRAIN_PARAMS, VEHICLE_GEOMETRY_PARAMS
 
 from slip_estimator.irls import DEFAULT_MAX_CONDITION
+from slip_estimator.slip_map import DEFAULT_MAX_WHEEL_ACCEL
 
 CONSENSUS_MODES = ("distributed_irls", "one_shot")
 MAP_MODELS = ("per_patch", "position")     # issue 15: one model per announced patch, or one position-aware map
@@ -60,7 +61,8 @@ ESTIMATOR_PARAMS: tuple[Param, ...] = (
     max_sensor_age_param("estimator.max_sensor_age"),
     Param("warmup_time", 5.0, "Samples before this sim time since start are start-up transients (s)",
           non_negative, "estimator.warmup_time"),
-    Param("max_wheel_accel", 20.0, "Samples whose wheel speeds change faster are transients (rad/s^2)",
+    Param("max_wheel_accel", DEFAULT_MAX_WHEEL_ACCEL, "Samples whose wheel speeds change faster are kicks, "
+          "not driving (rad/s^2; above the feedback's own jitter, slip_map rule 5)",
           positive, "estimator.max_wheel_accel"),
     Param("max_condition", DEFAULT_MAX_CONDITION, "Condition-number bound of a patch's scaled F blocks (-)",
           positive, "estimator.max_condition"),

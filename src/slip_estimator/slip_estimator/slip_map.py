@@ -13,12 +13,17 @@ first reason that applies:
    transient, not a function of the wheel speeds.
 4. ``wheel_range``: a wheel speed outside ``wheel_range`` (the seed keeps [0, 11] rad/s).
 5. ``transient``: the measured wheel speeds changed faster than ``max_wheel_accel`` (rad/s^2)
-   since the previous finite sample: ``max(|d wl|, |d wr|) / dt``. Slip is modelled as a
-   quasi-static function of the wheel speeds; during fast speed changes it lags. The default
-   20 rad/s^2 is about 14 sigma of the differentiated encoder noise at 100 Hz (Table I:
-   0.01 rad/s) and 3x the largest feed-forward wheel acceleration on the seed loop, so it
-   removes start-up and recovery kicks, not normal driving. The test is skipped when the
-   gap to the previous sample exceeds ``rate_max_dt`` (no meaningful rate).
+   since the previous finite sample: ``max(|d wl|, |d wr|) / dt``. It removes start-up and
+   recovery kicks, not normal driving. Normal driving is not smooth: the controller's feedback
+   on the GPS noise moves the commanded wheels every step, so on the seed's loop at 50 Hz the
+   one-step wheel accelerations have a median of 13 rad/s^2 and a 99.9th percentile of about
+   60, with any strategy, no compensation included (issue 15). The default
+   ``DEFAULT_MAX_WHEEL_ACCEL`` = 100 rad/s^2 (2 rad/s in one 20 ms step) lets all of that
+   through. The former 20 rad/s^2 (14 sigma of the differentiated encoder noise alone)
+   dropped 27 % of normal driving: the fit then saw only the steps where the feedback happened
+   to be calm, and the controller, which predicts at every step, tracked 7-10 % worse in xy
+   (README, "The transient rule"). The test is skipped when the gap to the previous sample
+   exceeds ``rate_max_dt`` (no meaningful rate).
 
 Buffer policy (bounded memory): per patch, preallocated numpy arrays of
 ``max_samples_per_patch`` rows (time, wheel speeds, slips and the measured position, which
@@ -46,6 +51,8 @@ from slip_estimator.irls import (DEFAULT_MAX_CONDITION, FitResult, fit_irls,
 
 REJECT_REASONS = ("non_finite", "time", "warmup", "wheel_range", "transient")
 BUFFER_POLICIES = ("recent", "reservoir")
+# the transient rule's threshold (module docstring, rule 5): above the closed loop's own jitter
+DEFAULT_MAX_WHEEL_ACCEL = 100.0   # rad/s^2
 OUTPUT_LIMIT = 1.0  # seed: predictions clipped to [-1, 1] (m/s for beta, rad for alpha)
 
 
@@ -185,7 +192,7 @@ class SlipMap:
                  rng: Optional[np.random.Generator] = None,
                  wheel_range: tuple[float, float] = DEFAULT_WHEEL_RANGE,
                  warmup_time: float = 5.0, start_time: Optional[float] = None,
-                 max_wheel_accel: Optional[float] = 20.0, rate_max_dt: float = 0.5,
+                 max_wheel_accel: Optional[float] = DEFAULT_MAX_WHEEL_ACCEL, rate_max_dt: float = 0.5,
                  seed_iterations: int = 1, tol: float = 1e-8, max_iter: int = 100,
                  max_condition: float = DEFAULT_MAX_CONDITION, ridge: float = 0.0,
                  min_samples: Optional[int] = None,

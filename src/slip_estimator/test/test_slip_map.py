@@ -67,6 +67,25 @@ def test_rejection_counts_per_reason_vectorised():
     assert sm.buffer_sizes.sum() == len(accepted)
 
 
+def test_default_transient_rule_keeps_the_feedback_jitter_and_drops_a_kick():
+    """The default threshold (DEFAULT_MAX_WHEEL_ACCEL) sits above the closed loop's own wheel
+    jitter at 50 Hz (one-step changes up to about 1.2 rad/s on the seed's loop: 60 rad/s^2) and
+    below a kick; the former 20 rad/s^2 rejected most of such a stream."""
+    from slip_estimator.slip_map import DEFAULT_MAX_WHEEL_ACCEL
+
+    assert SlipMap(TERRAIN, FM).max_wheel_accel == DEFAULT_MAX_WHEEL_ACCEL
+    t = 1.0 + 0.02 * np.arange(200)
+    wl = 5.0 + np.where(np.arange(200) % 2, 0.6, -0.6)      # 1.2 rad/s per step: 60 rad/s^2
+    wr = np.full(200, 6.0)
+    wl[150:] += 4.0                                          # a kick: 2.8 rad/s in one step
+    zeros = np.zeros(200)
+    sm = SlipMap(TERRAIN, FM, warmup_time=0.0, start_time=0.0)
+    mask = sm.add_samples(t, zeros, zeros, wl, wr, zeros, zeros, zeros)
+    assert list(np.flatnonzero(~mask)) == [150] and sm.rejected["transient"] == 1 and sm.accepted == 199
+    old = SlipMap(TERRAIN, FM, warmup_time=0.0, start_time=0.0, max_wheel_accel=20.0)
+    assert np.count_nonzero(old.add_samples(t, zeros, zeros, wl, wr, zeros, zeros, zeros)) == 1
+
+
 @pytest.mark.parametrize("split", [1, 11, 15, 19, 23])
 def test_sequential_and_split_batches_agree_with_one_batch(split):
     rows, expected, accepted = _rejection_sequence()

@@ -135,8 +135,9 @@ estimator:
   max_sensor_age: 1.0
   # Samples before this sim time since start are start-up transients (s)
   warmup_time: 5.0
-  # Samples whose wheel speeds change faster are transients (rad/s^2)
-  max_wheel_accel: 20.0
+  # Samples whose wheel speeds change faster are kicks, not driving (rad/s^2; above the feedback's
+  # own jitter, slip_map rule 5)
+  max_wheel_accel: 100.0
   # Condition-number bound of a patch's scaled F blocks (-)
   max_condition: 10000000000.0
   # Wall seconds an update may take before the clock is released (s)

@@ -36,6 +36,7 @@ import numpy as np
 
 from slip_fleet.closed_loop import ClosedLoopResult, simulate_fleet
 from slip_controller.predictors import LearnedPredictor, NoCompensation, SlipPrediction
+from slip_estimator.slip_map import DEFAULT_MAX_WHEEL_ACCEL
 
 __all__ = ["UpdateSchedule", "FleetLearner", "PatchFleetLearner", "OnlineLearningFleet",
            "LearningRun", "UpdateRecord", "simulate_learning_fleet", "plan_from_config",
@@ -135,7 +136,7 @@ class PatchFleetLearner:
 
     def __init__(self, layout: Any, n_robots: int, *, feature_map: Any = None, rounds: int = 8,
                  max_samples_per_patch: int = 5000, warmup_time: float = 5.0,
-                 max_wheel_accel: float = 20.0, wheel_range: tuple[float, float] = (0.0, 11.0),
+                 max_wheel_accel: float = DEFAULT_MAX_WHEEL_ACCEL, wheel_range: tuple[float, float] = (0.0, 11.0),
                  max_condition: Optional[float] = None) -> None:
         from slip_estimator.features import FeatureMap
         from slip_estimator.irls import DEFAULT_MAX_CONDITION

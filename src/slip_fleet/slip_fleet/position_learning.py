@@ -20,6 +20,7 @@ from typing import Any, Optional
 import numpy as np
 
 from slip_controller.predictors import PositionAwarePredictor
+from slip_estimator.slip_map import DEFAULT_MAX_WHEEL_ACCEL
 from slip_fleet.learning_loop import information_bytes
 
 __all__ = ["PositionAwarePredictor", "PositionFleetLearner", "model_from_blob",
@@ -65,7 +66,7 @@ class PositionFleetLearner:
 
     def __init__(self, extent: tuple[float, float, float, float], n_robots: int, *,
                  features: Any = None, rounds: int = 8, storage_cells: tuple[int, int] = (1, 1),
-                 capacity: int = 45000, warmup_time: float = 5.0, max_wheel_accel: float = 20.0,
+                 capacity: int = 45000, warmup_time: float = 5.0, max_wheel_accel: float = DEFAULT_MAX_WHEEL_ACCEL,
                  wheel_range: tuple[float, float] = (0.0, 11.0),
                  max_condition: Optional[float] = None, measure_bytes: bool = True) -> None:
         from slip_estimator.irls import DEFAULT_MAX_CONDITION

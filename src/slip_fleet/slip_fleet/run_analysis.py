@@ -139,7 +139,7 @@ def generate_regression_data(config: dict[str, Any], mu: float, robots: int, lap
     sensor noise), and keep the samples the estimator would accept (``SlipMap`` rules)."""
     from slip_sim.sensors import SensorNoise
     from slip_sim.terrain import TerrainMap
-    from slip_estimator.slip_map import SlipMap
+    from slip_estimator.slip_map import DEFAULT_MAX_WHEEL_ACCEL, SlipMap
 
     from slip_fleet.closed_loop import simulate_fleet
     from slip_fleet.fleet_config import make_plan
@@ -167,7 +167,7 @@ def generate_regression_data(config: dict[str, Any], mu: float, robots: int, lap
     for i, res in enumerate(results):
         s = res.training_samples()
         sm = SlipMap(terrain, start_time=0.0, robot=i, warmup_time=float(est.get("warmup_time", 5.0)),
-                     max_wheel_accel=float(est.get("max_wheel_accel", 20.0)))
+                     max_wheel_accel=float(est.get("max_wheel_accel", DEFAULT_MAX_WHEEL_ACCEL)))
         acc = sm.add_samples(s["t"], s["x"], s["y"], s["wheel_l"], s["wheel_r"], s["beta_l"], s["beta_r"],
                              s["alpha"])
         rejected += int(np.count_nonzero(~acc))
