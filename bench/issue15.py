@@ -397,6 +397,16 @@ def course_laps(ctx: Context, runs: list[dict[str, np.ndarray]]) -> list[float]:
     return [float(v) for v in errors.fleet_course()]
 
 
+def wheel_accelerations(runs: list[dict[str, np.ndarray]], control_dt: float) -> dict[str, float]:
+    """The one-step changes of the measured wheel speeds over laps 3-5, max(|d wl|, |d wr|) / dt
+    as the estimator's transient rule (slip_map rule 5) computes them (rad/s^2): median, 99.9th
+    percentile, maximum and the share above 20 (the former threshold) and 100 (the default)."""
+    a = np.concatenate([np.maximum(np.abs(np.diff(r["meas_wheel_l"])), np.abs(np.diff(r["meas_wheel_r"])))
+                        [np.flatnonzero((r["lap"][1:] >= 3) & (r["lap"][1:] <= 5))] / control_dt for r in runs])
+    return {"median": float(np.median(a)), "p99_9": float(np.percentile(a, 99.9)), "max": float(a.max()),
+            "above_20": float(np.mean(a > 20.0)), "above_100": float(np.mean(a > 100.0))}
+
+
 def r2_budget(ctx: Context, strategy: str, runs: list[dict[str, np.ndarray]]) -> dict[str, list[float]]:
     """Where the r^2 shortfall of a position-aware map against the true instantaneous slip of laps
     3-5 goes. A map of the same kind (the strategy's learner: features, penalty, sample rules, 8
@@ -511,6 +521,11 @@ def tables(metas: dict[tuple[str, int, str], dict[str, Any]], maps, seeds, strat
             lines.append("\nmean |true alpha| per lap (lap 2-5), per strategy: "
                          + "; ".join(f"{st} " + " ".join(f"{a:.4f}" for a in me["mean_abs_alpha"][1:5])
                                      for st, me in rows if "mean_abs_alpha" in me) if alpha else "")
+            lines.append("\none-step measured wheel accelerations, laps 3-5 (rad/s^2: median, 99.9th percentile, "
+                         "max; share above 20 and 100, the transient rule's former and default threshold): "
+                         + "; ".join(f"{st} {w['median']:.1f} {w['p99_9']:.1f} {w['max']:.1f}; "
+                                     f"{100 * w['above_20']:.1f} % {100 * w['above_100']:.2f} %"
+                                     for st, me in rows if (w := me.get("wheel_accelerations"))))
             f3 = lambda v: ", ".join(f"{x:.3f}" for x in v)  # noqa: E731
             lines += ["\n| strategy | r2 of the compensated slip vs the slip that followed (bl, br, alpha) | "
                       "same, 0.5 s means |", "|---|---|---|"]
@@ -736,13 +751,17 @@ def main(argv: list[str] | None = None) -> int:
         needs_budget = (args.r2_budget and "r2" in me and st.startswith("irls_position")
                         and not st.startswith("irls_position_transient") and "+ff" not in st
                         and "same_laps_every_sample" not in me.get("r2_budget", {}))
-        if "compensation_r2" not in me or "course" not in me or needs_ceiling or needs_accel or needs_budget:
+        if ("compensation_r2" not in me or "course" not in me or "wheel_accelerations" not in me
+                or needs_ceiling or needs_accel or needs_budget):
             path = out / "runs" / f"{m}_s{s}_{st}"
             runs = _load(path)[0]
             if "compensation_r2" not in me:
                 me["compensation_r2"] = compensation_r2(runs)
             if "course" not in me:
                 me["course"] = course_laps(ctxs[(m, s)], runs)
+            if "wheel_accelerations" not in me:
+                me["wheel_accelerations"] = wheel_accelerations(
+                    runs, fleet_kwargs(ctxs[(m, s)].plan)["control_dt"])
             if needs_ceiling:
                 me["input_ceiling"] = input_ceiling(runs)
             if needs_accel:
