@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from slip_estimator.features import FeatureMap
-from slip_estimator.slip_map import PatchModel, SlipMap
+from slip_estimator.slip_map import DEFAULT_MAX_WHEEL_ACCEL, PatchModel, SlipMap
 from slip_sim.terrain import TerrainMap
 
 TERRAIN = TerrainMap.seed_default()          # 3 x 3 patches of 3 m, x, y in [-4.5, 4.5]
@@ -71,8 +71,6 @@ def test_default_transient_rule_keeps_the_feedback_jitter_and_drops_a_kick():
     """The default threshold (DEFAULT_MAX_WHEEL_ACCEL) sits above the closed loop's own wheel
     jitter at 50 Hz (one-step changes up to about 1.2 rad/s on the seed's loop: 60 rad/s^2) and
     below a kick; the former 20 rad/s^2 rejected most of such a stream."""
-    from slip_estimator.slip_map import DEFAULT_MAX_WHEEL_ACCEL
-
     assert SlipMap(TERRAIN, FM).max_wheel_accel == DEFAULT_MAX_WHEEL_ACCEL
     t = 1.0 + 0.02 * np.arange(200)
     wl = 5.0 + np.where(np.arange(200) % 2, 0.6, -0.6)      # 1.2 rad/s per step: 60 rad/s^2
