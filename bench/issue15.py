@@ -157,27 +157,35 @@ def _r2(pred: np.ndarray, truth: np.ndarray) -> list[float]:
     return out
 
 
+# options of a learner strategy, NAME:KEY=VALUE,... (module docstring), and their types
+FLOAT_OPTIONS = ("smoothing", "ridge", "alpha_smoothing", "max_wheel_accel")
+TEXT_OPTIONS = ("modulated",)
+
+
+def strategy_options(strategy: str) -> dict[str, Any]:
+    """The KEY=VALUE options after the strategy's ':' (floats, text or ints by key)."""
+    out: dict[str, Any] = {}
+    for item in filter(None, strategy.partition(":")[2].split(",")):
+        k, v = item.split("=")
+        out[k] = v if k in TEXT_OPTIONS else (float(v) if k in FLOAT_OPTIONS else int(v))
+    return out
+
+
 def learner_for(ctx: Context, strategy: str) -> Any:
     n = int(ctx.plan.config["robots"])
-    if strategy == "irls_patch" or strategy.startswith("irls_patch:"):
+    name, over = strategy.partition(":")[0], strategy_options(strategy)
+    if name == "irls_patch":
         # irls_patch:max_wheel_accel=A: the transient rule's threshold (rad/s^2)
-        kw = {k: float(v) for k, v in (item.split("=") for item in
-                                        filter(None, strategy.partition(":")[2].split(",")))}
-        if set(kw) - {"max_wheel_accel"}:
+        if set(over) - {"max_wheel_accel"}:
             raise ValueError(f"{strategy}: irls_patch takes only max_wheel_accel")
-        return PatchFleetLearner(ctx.layout, n, **kw)
+        return PatchFleetLearner(ctx.layout, n, **over)
     if strategy == "irls_global":
         x0, y0, x1 = ctx.layout.x_min, ctx.layout.y_min, ctx.layout.x_max
         return PatchFleetLearner(TerrainMap(x0, y0, x1 - x0, [[1.0]]), n)
-    if strategy == "irls_position" or strategy.startswith("irls_position:"):
+    if name == "irls_position":
         # irls_position:nx=6,ny=6,degree=1,smoothing=0.1 overrides position_learning.DEFAULT_SPATIAL
+        # (e.g. wheel_degree=4: the seed's second limitation, non-linear slip at the range's edges)
         from slip_fleet.position_learning import PositionFleetLearner, default_features
-        over: dict[str, Any] = {}
-        for item in filter(None, strategy.partition(":")[2].split(",")):
-            k, v = item.split("=")
-            over[k] = v if k == "modulated" else (float(v) if k in ("smoothing", "ridge", "alpha_smoothing",
-                                                                     "max_wheel_accel") else int(v))
-            # e.g. wheel_degree=4: the seed's second limitation, non-linear slip at the range's edges
         alpha_smoothing = over.pop("alpha_smoothing", None)
         learner_kw = {k: over.pop(k) for k in ("capacity", "max_wheel_accel") if k in over}
         extent = (ctx.layout.x_min, ctx.layout.y_min, ctx.layout.x_max, ctx.layout.y_max)
