@@ -76,6 +76,7 @@ def finite(v: Any) -> str | None:
 def one_of(*choices: str) -> Callable[[Any], str | None]:
     def check(v: Any) -> str | None:
         return None if v in choices else f"must be one of {', '.join(choices)}"
+    check.choices = choices     # type: ignore[attr-defined]  (coerce names them for a value of the wrong type)
     return check
 
 
@@ -143,6 +144,8 @@ def coerce(spec: Param, value: Any) -> Any:
         except TypeError:
             what = f"a list of {_TYPE_NAMES[kind].removeprefix('a ').removeprefix('an ')}s" if is_list \
                 else _TYPE_NAMES[kind]
+            if not is_list and getattr(spec.check, "choices", None):
+                what = "one of " + ", ".join(spec.check.choices)
             raise ParameterValidationError(f"must be {what}, got {value!r}") from None
     if spec.check is not None:
         try:

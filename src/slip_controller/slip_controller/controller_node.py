@@ -7,8 +7,9 @@ publishes it stamped t, with a tracking status. Strategies: `none` (unicycle bas
 slip model from the consensus node; before the first one arrives it behaves as `none`),
 `irls_position` (the same with issue 15's position-aware map: one model over wheel speeds and the
 measured position), `replay` (issue 15's floor: an earlier run's true slip, step by step, from
-`replay_file`; slip_controller.replay). With `compensated_inputs` a learned model is evaluated at
-the wheel speeds the compensated command will turn (slip_variants.CompensatedInputPredictor).
+`replay_file`; slip_controller.replay). With `compensated_inputs` beta (or all) a learned model's
+beta_l, beta_r (or all its slips) are evaluated at the wheel speeds the compensated command will
+turn (slip_variants.CompensatedInputPredictor).
 
 Topics (robot namespace): gps, imu in (sensor QoS, taken raw: slip_common.cdr); slip_model in
 (reliable, transient local); model_ack out (StepAck MODEL: the round of the model now in use);
@@ -70,7 +71,7 @@ class ControllerNode(Node):
         self.reference = ReferenceSampler(self.trajectory, self.phase, int(round(p["control_period"] * 1e9)))
         self.terrain = terrain_from(p)
         self.predictor = NoCompensation()
-        self.compensated_inputs = bool(p["compensated_inputs"])
+        self.compensated_inputs = p["compensated_inputs"]
         if self.strategy == "exponential":
             try:
                 table = load_constants(p["exponential_constants"])
@@ -218,8 +219,8 @@ class ControllerNode(Node):
                 # keeps the model this controller already holds for it.
                 merged = {**self.patch_models, **models}
                 predictor = LearnedPredictor(self.terrain, merged)
-            if self.compensated_inputs and predictor is not self.predictor:
-                predictor = CompensatedInputPredictor(predictor, self.r, 2)
+            if self.compensated_inputs != "none" and predictor is not self.predictor:
+                predictor = CompensatedInputPredictor(predictor, self.r, 2, components=self.compensated_inputs)
         except ValueError as exc:
             self._reject("slip_model", f"round {msg.round}: {exc}")
             return

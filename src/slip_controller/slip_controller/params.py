@@ -13,6 +13,7 @@ from slip_common.stamps import max_sensor_age_param
 from slip_sim.params import CONTROL_PERIOD_PARAM, TERRAIN_PARAMS, VEHICLE_GEOMETRY_PARAMS
 
 from slip_controller.exponential import DEFAULT_TABLE
+from slip_controller.slip_variants import CompensatedInputPredictor
 from slip_controller.trajectory import DEFAULT_LAP_TIME, DEFAULT_RAMP_TIME, SEED_VIA_POINTS, Trajectory
 
 # the slip compensation strategies of the seed's comparison (section V), in its order, and issue 15's
@@ -22,6 +23,8 @@ LEARNED_STRATEGIES = ("irls", "irls_position")     # compensate with the consens
 # issue 15 part 1: the tracking floor, an earlier run's true instantaneous slip replayed by step
 # (slip_controller.replay); a diagnostic, not one of the compared strategies
 ORACLE_STRATEGIES = ("replay",)
+# which slips of a learned model are evaluated at the compensated wheel speeds (slip_variants)
+COMPENSATED_INPUTS = ("none", *CompensatedInputPredictor.COMPONENTS)
 
 TRAJECTORY_PARAMS: tuple[Param, ...] = (
     Param("via_points_x", [float(p[0]) for p in SEED_VIA_POINTS],
@@ -45,10 +48,11 @@ CONTROLLER_PARAMS: tuple[Param, ...] = (
     max_sensor_age_param("controller.max_sensor_age"),
     CONTROL_PERIOD_PARAM,
     *VEHICLE_GEOMETRY_PARAMS,
-    Param("compensated_inputs", False, "Learned models: evaluate the slip at the wheel speeds the compensated "
-          "command will turn, w = w_ff + beta(w)/r (2 fixed-point steps, issue 15 part 3) instead of at w_ff: "
-          "lower position and course error, higher body-heading error (README, Heading or course)",
-          None, "controller.compensated_inputs"),
+    Param("compensated_inputs", "none", "Learned models: which slips are evaluated at the wheel speeds the "
+          "compensated command will turn, w = w_ff + beta(w)/r (2 fixed-point steps, issue 15 part 3), instead "
+          "of at the feedforward w_ff: none (the seed's), beta (beta_l and beta_r; alpha at w_ff) or all. "
+          "beta and all lower the position and course error and raise the body-heading error, all the most "
+          "(README, Heading or course)", one_of(*COMPENSATED_INPUTS), "controller.compensated_inputs"),
     Param("exponential_constants", DEFAULT_TABLE, "Exponential-model constants per friction (strategy "
           "exponential): a shipped table (loop: identified at the loop's speed and turning radii; seed: "
           "model.md 8's protocol) or a YAML path", None, "controller.exponential_constants"),

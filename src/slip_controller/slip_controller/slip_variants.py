@@ -30,11 +30,11 @@ class CompensatedInputPredictor:
     """Wraps a wheel-speed predictor: evaluate it at w = w_ff + beta(w)/r (``iterations`` fixed-
     point steps from w_ff), with the rates as given (the offset beta/r changes slowly).
 
-    components: "all" (the controller's `compensated_inputs`) or "beta": only beta_l, beta_r
+    components: "all" or "beta" (the controller's `compensated_inputs`): all slips, or only beta_l, beta_r
     from the compensated speeds, alpha and its rate from w_ff (issue 15's fourth round: the
     body heading rises with the better position either way, README "Heading or course")."""
 
-    COMPONENTS = ("all", "beta")
+    COMPONENTS = ("beta", "all")
 
     def __init__(self, inner: Any, sprocket_radius: float, iterations: int = 2,
                  components: str = "all") -> None:

@@ -100,10 +100,12 @@ controller:
   # Sensor messages stamped more than this before the clock are stale (replays, very late
   # deliveries) and rejected (s, sim time)
   max_sensor_age: 1.0
-  # Learned models: evaluate the slip at the wheel speeds the compensated command will turn, w =
-  # w_ff + beta(w)/r (2 fixed-point steps, issue 15 part 3) instead of at w_ff: lower position and
-  # course error, higher body-heading error (README, Heading or course)
-  compensated_inputs: false
+  # Learned models: which slips are evaluated at the wheel speeds the compensated command will turn,
+  # w = w_ff + beta(w)/r (2 fixed-point steps, issue 15 part 3), instead of at the feedforward w_ff:
+  # none (the seed's), beta (beta_l and beta_r; alpha at w_ff) or all. beta and all lower the
+  # position and course error and raise the body-heading error, all the most (README, Heading or
+  # course)
+  compensated_inputs: none
   # Exponential-model constants per friction (strategy exponential): a shipped table (loop:
   # identified at the loop's speed and turning radii; seed: model.md 8's protocol) or a YAML path
   exponential_constants: loop

@@ -1,0 +1,81 @@
+"""The controller's `compensated_inputs` (issue 15 part 3): a learned model arriving on slip_model is
+used at the feedforward wheel speeds (none), with beta_l, beta_r at the compensated ones (beta),
+or with all of its slips there (all); any other value is refused."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from rclpy.node import Node
+
+from slip_common.params import ParameterValidationError
+from slip_common.ros_util import parameter_overrides, qos_for
+from slip_common.topics import SLIP_MODEL
+from slip_controller.controller_node import ControllerNode
+from slip_controller.predictors import LearnedPredictor
+from slip_controller.slip_variants import CompensatedInputPredictor
+from slip_estimator.msg_conversions import patch_models_to_msg
+from slip_estimator.slip_map import PatchModel
+from slip_fleet.fleet_config import load_config
+from slip_msgs.msg import SlipModel
+
+from conftest import spin_until
+from test_trust import FEATURES
+
+R = 0.0856          # the default sprocket radius (m)
+
+
+def _model() -> PatchModel:
+    """One patch's model whose slips all grow with the wheel speeds (so where they are evaluated shows)."""
+    theta = np.zeros((3, FEATURES.num_features))
+    theta[:, 0] = [0.02, -0.01, 0.005]
+    theta[:, 1] = [0.01, 0.0, 0.004]     # d/d zl
+    theta[:, 2] = [0.0, 0.015, -0.003]   # d/d zr
+    return PatchModel(0, theta, FEATURES, np.array([[0.0, 12.0], [0.0, 12.0]]), 500)
+
+
+@pytest.mark.parametrize("mode", ["none", "beta", "all"])
+def test_compensated_inputs_choose_where_the_adopted_model_is_evaluated(ros_context, executor, mode):
+    ctl = ControllerNode(context=ros_context, namespace="/robot_0", parameter_overrides=parameter_overrides(
+        {"robot": 0, "strategy": "irls", "compensated_inputs": mode}))
+    probe = Node("compensation_probe", context=ros_context)
+    pub = probe.create_publisher(SlipModel, "/robot_0/slip_model", qos_for(SLIP_MODEL))
+    for n in (ctl, probe):
+        executor.add_node(n)
+    try:
+        assert spin_until(executor, lambda: pub.get_subscription_count() >= 1, 20)
+        pub.publish(patch_models_to_msg({0: _model()}, FEATURES, robot=0, round_id=3, update=1,
+                                        irls_iteration=0, contributors=[0], skipped=[]))
+        assert spin_until(executor, lambda: ctl.model_round == 3, 20), ctl.rejected
+        wl, wr = 4.4, 7.6
+        x, y = ctl.terrain.patch_center(0)
+        plain = LearnedPredictor(ctl.terrain, {0: _model()})
+        at_ff = plain.predict(wl, wr, 0.5, 0.3, x, y)
+        got = ctl.predictor.predict(wl, wr, 0.5, 0.3, x, y)
+        if mode == "none":
+            assert isinstance(ctl.predictor, LearnedPredictor)
+            assert got == at_ff
+            return
+        assert isinstance(ctl.predictor, CompensatedInputPredictor) and ctl.predictor.components == mode
+        p = at_ff       # two fixed-point steps from w_ff: w = w_ff + beta(w)/r
+        for _ in range(2):
+            p = plain.predict(wl + p.beta_l / R, wr + p.beta_r / R, 0.5, 0.3, x, y)
+        assert (got.beta_l, got.beta_r) == (p.beta_l, p.beta_r)
+        assert got.beta_l != at_ff.beta_l and got.beta_r != at_ff.beta_r
+        if mode == "beta":
+            assert (got.alpha, got.alpha_dot) == (at_ff.alpha, at_ff.alpha_dot)
+        else:
+            assert got.alpha == p.alpha and got.alpha != at_ff.alpha
+    finally:
+        for n in (ctl, probe):
+            executor.remove_node(n)
+            n.destroy_node()
+
+
+def test_compensated_inputs_refuse_other_values(ros_context):
+    with pytest.raises(ParameterValidationError, match="compensated_inputs"):
+        ControllerNode(context=ros_context, namespace="/robot_0", parameter_overrides=parameter_overrides(
+            {"robot": 0, "strategy": "irls", "compensated_inputs": "yes"}))
+    # the fleet config names the choices, also for the boolean this key was before
+    for value in ("yes", True):
+        with pytest.raises(ValueError, match="compensated_inputs.* must be one of none, beta, all"):
+            load_config(None, {"controller.compensated_inputs": value})
