@@ -31,9 +31,12 @@ alpha_smoothing=L: a penalty of its own for alpha; capacity=N: samples each robo
 most recent; max_wheel_accel=A: the transient rule's threshold, rad/s^2, also for irls_patch:
 irls_patch:max_wheel_accel=20 is the per-patch estimator before issue 15's fifth round);
 irls_position_transient fits six terms in the one-step measured wheel accelerations with the map
-and controls with its quasi-static part; a learner followed by +comp is evaluated at the
-compensated wheel speeds, +compbeta the same for beta only, +ff trains on the feedforward wheel
-speeds. A cached run is reused by its name: runs cached before the fifth round's default
+and controls with its quasi-static part; irls_position_history fits six terms in the wheel
+speeds' history (each side's speed minus its exponential averages over 0.1, 0.5, 2 s; a model of
+the instantaneous slip, scored whole) and controls with them at the reference's own wheel-speed
+rates, irls_position_history_static with its quasi-static part; a learner followed by +comp is
+evaluated at the compensated wheel speeds, +compbeta the same for beta only (the controller's
+compensated_inputs=beta), +ff trains on the feedforward wheel speeds. A cached run is reused by its name: runs cached before the fifth round's default
 (slip_map.DEFAULT_MAX_WHEEL_ACCEL) were made with 20 rad/s^2; give a fresh OUT.
 """
 from __future__ import annotations
@@ -197,6 +200,9 @@ def learner_for(ctx: Context, strategy: str) -> Any:
         return learner
     if strategy == "irls_position_transient":
         return transient_terms_learner(ctx.layout, n, float(ctx.plan.config["control_period"]))
+    if strategy in ("irls_position_history", "irls_position_history_static"):
+        return history_terms_learner(ctx.layout, n, float(ctx.plan.config["control_period"]),
+                                     control="static" if strategy.endswith("_static") else "rate")
     if strategy in EXTRA_STRATEGIES:
         return EXTRA_STRATEGIES[strategy](ctx)
     raise ValueError(f"not a learning strategy: {strategy}")
@@ -270,6 +276,110 @@ def transient_terms_learner(layout: Any, n_robots: int, control_dt: float) -> An
             return whole
 
     return TransientTermsLearner.for_extent(layout, n_robots)
+
+
+HISTORY_TAUS = (0.1, 0.5, 2.0)   # s: time constants of the high-passed wheel-speed history
+
+
+def wheel_history_terms(wl: np.ndarray, wr: np.ndarray, dt: float, state: np.ndarray | None = None,
+                        taus: tuple[float, ...] = HISTORY_TAUS) -> tuple[np.ndarray, np.ndarray]:
+    """High-passed measured wheel speeds, w_k - EMA_tau(w)_k for each tau and side ((N, 2 len(taus)),
+    rad/s), and the filters' state after the last step (to carry into the next batch). The EMA
+    runs causally over every step offered, a_tau = dt / tau; a fresh filter starts at the first
+    wheel speed. The track's ground speed lags the wheels by about a second, so the slip a wheel
+    change causes decays over that time: a few first-order memories represent it."""
+    w = np.stack([np.asarray(wl, float), np.asarray(wr, float)], axis=1)          # (N, 2)
+    a = np.array([dt / t for t in taus])                                            # (m,)
+    ema = np.repeat(w[:1], len(taus), axis=0).T.copy() if state is None else np.array(state, float)  # (2, m)
+    out = np.empty((w.shape[0], 2, len(taus)))
+    for k in range(w.shape[0]):
+        ema += a * (w[k][:, None] - ema)
+        out[k] = w[k][:, None] - ema
+    return out.reshape(w.shape[0], -1), ema
+
+
+def history_terms_learner(layout: Any, n_robots: int, control_dt: float, control: str = "rate") -> Any:
+    """The position-aware map fitted jointly with six global terms in the measured wheel speeds'
+    history (each side's speed minus its exponential average over 0.1, 0.5 and 2 s): a model of
+    the instantaneous slip, wheel speeds AND their recent change. The r^2 score is the whole model
+    against the instantaneous slip (issue 15, sixth round). What the controller gets:
+
+    - control="static": the map at a steady history (its quasi-static part: the terms at zero);
+    - control="rate": the terms at the history the REFERENCE's own wheel-speed rates give (a ramp
+      of rate w' leaves w - EMA_tau(w) = w' (tau - dt) behind it): the transient slip of the
+      path's accelerations, which the controller can anticipate, and none of the feedback's
+      jitter, which it cannot (the slip a wheel change causes decays over about a second)."""
+    from slip_controller.predictors import SlipPrediction
+    from slip_estimator.position_map import PositionSlipModel, centralised_position_irls
+    from slip_fleet.position_learning import PositionAwarePredictor, PositionFleetLearner
+
+    lags = np.array(HISTORY_TAUS) - control_dt      # s: w - EMA_tau(w) per unit of rate on a ramp
+
+    class RateHistoryPredictor(PositionAwarePredictor):
+        def __init__(self, model: Any, transient: np.ndarray) -> None:
+            super().__init__(model)
+            self.transient = transient
+
+        def predict(self, wheel_l_ff, wheel_r_ff, v_d, omega_d, x, y, *, wheel_l_rate=0.0, wheel_r_rate=0.0,
+                    **kwargs) -> SlipPrediction:
+            p = super().predict(wheel_l_ff, wheel_r_ff, v_d, omega_d, x, y, wheel_l_rate=wheel_l_rate,
+                                wheel_r_rate=wheel_r_rate, **kwargs)
+            h = np.r_[wheel_l_rate * lags, wheel_r_rate * lags]
+            d = self.transient @ h
+            return SlipPrediction(p.beta_l + float(d[0]), p.beta_r + float(d[1]), p.alpha + float(d[2]), p.alpha_dot)
+
+    class HistoryTermsLearner(PositionFleetLearner):
+        def __init__(self, *args: Any, **kwargs: Any) -> None:
+            super().__init__(*args, **kwargs)
+            self.kept: list[list[tuple]] = [[] for _ in self.maps]     # accepted samples with their terms
+            self.state: list[Any] = [None] * len(self.maps)            # each robot's filter state
+            self.transient = None
+
+        def add_samples(self, robot, t, x, y, wheel_l, wheel_r, beta_l, beta_r, alpha) -> np.ndarray:
+            ok = np.asarray(super().add_samples(robot, t, x, y, wheel_l, wheel_r, beta_l, beta_r, alpha), bool)
+            wl, wr = np.asarray(wheel_l, float), np.asarray(wheel_r, float)
+            fin = np.isfinite(wl) & np.isfinite(wr)
+            H = np.full((wl.size, 2 * len(HISTORY_TAUS)), np.nan)
+            if np.any(fin):      # a non-finite step is skipped by the filters (and refused by the map)
+                H[fin], self.state[robot] = wheel_history_terms(wl[fin], wr[fin], control_dt, self.state[robot])
+            self.kept[robot].append((wl[ok], wr[ok], np.asarray(x)[ok], np.asarray(y)[ok], H[ok],
+                                     np.stack([beta_l, beta_r, alpha], axis=1)[ok]))
+            return ok
+
+        def update(self) -> tuple[Any, dict[str, Any]]:
+            parts = [[np.concatenate([b[j] for b in k]) for j in range(6)] for k in self.kept if k]
+            if not parts:
+                return None, {"samples": 0}
+            wl, wr, x, y, H, Y = (np.concatenate([p[j] for p in parts]) for j in range(6))
+            X = np.hstack([self.features.transform(wl, wr, x, y), H])
+            P = self.features.num_features
+            pen = np.zeros((X.shape[1], X.shape[1]))
+            pen[:P, :P] = self.penalty
+            pen[P:, P:] = 1e-6 * np.eye(X.shape[1] - P)
+            g = centralised_position_irls(X, Y, self.rounds, pen, max_condition=self.max_condition)[-1]
+            details = {"samples": int(Y.shape[0]), "parameters": int(X.shape[1]),
+                       "kept": [] if g.theta is not None else ["all"]}
+            if g.theta is None:
+                return None, details
+            rng = np.array([[wl.min(), wl.max()], [wr.min(), wr.max()]])
+            self.model = PositionSlipModel(g.theta[:, :P], self.features, rng, int(Y.shape[0]))
+            self.transient = g.theta[:, P:]
+            if control == "rate":
+                return RateHistoryPredictor(self.model, self.transient), details
+            return PositionAwarePredictor(self.model), details
+
+        def scoring_function(self) -> Any:
+            model, tr = self.model, self.transient
+            if model is None:
+                return lambda wl, wr, x, y, **_: np.zeros((3, np.size(wl)))
+
+            def whole(wl, wr, x, y, history=None):   # history: the run's terms at these steps
+                return model.predict(wl, wr, x, y) + (history @ tr.T).T
+            whole.quasi_static = lambda wl, wr, x, y, **_: model.predict(wl, wr, x, y)
+            whole.history_terms = lambda wl, wr: wheel_history_terms(wl, wr, control_dt)[0]
+            return whole
+
+    return HistoryTermsLearner.for_extent(layout, n_robots)
 
 
 def run_one(ctx: Context, strategy: str, runs_dir: Path) -> dict[str, Any]:
@@ -352,10 +462,15 @@ def score(ctx: Context, results: list, updates: list, inputs: str = "measured") 
         if inputs == "feedforward":
             wl, wr = r.ff_wheel_l, r.ff_wheel_r
         p, q = np.zeros((3, sel.size)), np.zeros((3, sel.size))
+        history = None
         for u in np.unique(which[which >= 0]):
             m = sel[which == u]
             f = updates[u].learner_state
-            p[:, which == u] = f(wl[m], wr[m], x[m], y[m])
+            kw = {}
+            if hasattr(f, "history_terms"):    # terms of the run's history from its first step
+                history = f.history_terms(wl, wr) if history is None else history
+                kw = {"history": history[m]}
+            p[:, which == u] = f(wl[m], wr[m], x[m], y[m], **kw)
             q[:, which == u] = getattr(f, "quasi_static", f)(wl[m], wr[m], x[m], y[m])
         preds.append(p)
         quasi.append(q)
@@ -757,7 +872,8 @@ def main(argv: list[str] | None = None) -> int:
         needs_accel = (args.acceleration_ceiling and "r2" in me and st.startswith("irls_position")
                        and "acceleration_ceiling" not in me)
         needs_budget = (args.r2_budget and "r2" in me and st.startswith("irls_position")
-                        and not st.startswith("irls_position_transient") and "+ff" not in st
+                        and not st.startswith(("irls_position_transient", "irls_position_history"))
+                        and "+ff" not in st
                         and "same_laps_every_sample" not in me.get("r2_budget", {}))
         if ("compensation_r2" not in me or "course" not in me or "wheel_accelerations" not in me
                 or needs_ceiling or needs_accel or needs_budget):
