@@ -36,8 +36,10 @@ speeds' history (each side's speed minus its exponential averages over 0.1, 0.5,
 the instantaneous slip, scored whole) and controls with them at the reference's own wheel-speed
 rates, irls_position_history_static with its quasi-static part; a learner followed by +comp is
 evaluated at the compensated wheel speeds, +compbeta the same for beta only (the controller's
-compensated_inputs=beta), +ff trains on the feedforward wheel speeds. A cached run is reused by its name: runs cached before the fifth round's default
-(slip_map.DEFAULT_MAX_WHEEL_ACCEL) were made with 20 rad/s^2; give a fresh OUT.
+compensated_inputs=beta), +ff trains on the feedforward wheel speeds; irls_position_history_ff
+controls with the terms of the feedforward's own history. A cached run is reused by its name:
+runs cached before the fifth round's default (slip_map.DEFAULT_MAX_WHEEL_ACCEL) were made with
+20 rad/s^2; give a fresh OUT.
 """
 from __future__ import annotations
 
@@ -200,9 +202,10 @@ def learner_for(ctx: Context, strategy: str) -> Any:
         return learner
     if strategy == "irls_position_transient":
         return transient_terms_learner(ctx.layout, n, float(ctx.plan.config["control_period"]))
-    if strategy in ("irls_position_history", "irls_position_history_static"):
+    if strategy in ("irls_position_history", "irls_position_history_static", "irls_position_history_ff"):
         return history_terms_learner(ctx.layout, n, float(ctx.plan.config["control_period"]),
-                                     control="static" if strategy.endswith("_static") else "rate")
+                                     control={"irls_position_history": "rate"}.get(strategy,
+                                                                                   strategy.rsplit("_", 1)[1]))
     if strategy in EXTRA_STRATEGIES:
         return EXTRA_STRATEGIES[strategy](ctx)
     raise ValueError(f"not a learning strategy: {strategy}")
@@ -298,6 +301,62 @@ def wheel_history_terms(wl: np.ndarray, wr: np.ndarray, dt: float, state: np.nda
     return out.reshape(w.shape[0], -1), ema
 
 
+def history_offline(ctx: Context, runs: list[dict[str, np.ndarray]], control_dt: float) -> dict[str, list[float]]:
+    """Which extra inputs explain the instantaneous slip, offline on one run: the position-aware
+    map's features plus each candidate's terms, penalised least squares (the map's smoothness
+    prior) on the MEASURED slip of laps 1-3 of every robot, r^2 (beta_l, beta_r, alpha) on laps
+    4-5 against the TRUE instantaneous slip. The measured wheel speed of step k is the command of
+    step k-1 plus the encoder noise, so the commanded wheels are the same history without it."""
+    from slip_fleet.position_learning import PositionFleetLearner
+
+    lr = PositionFleetLearner.for_extent(ctx.layout, len(runs))
+    features, P = lr.features, lr.features.num_features
+
+    def lag(a: np.ndarray, n: int) -> np.ndarray:
+        return np.r_[np.full(n, a[0]), a[:-n]]
+
+    def terms(r: dict[str, np.ndarray], kind: str) -> np.ndarray:
+        wl, wr = r["meas_wheel_l"], r["meas_wheel_r"]
+        cl, cr = lag(r["cmd_wheel_l"], 1), lag(r["cmd_wheel_r"], 1)       # the wheels commanded for step k
+        if kind == "none":
+            return np.zeros((wl.size, 0))
+        if kind == "measured one-step accelerations":
+            return np.stack([wl - lag(wl, 1), wr - lag(wr, 1)], axis=1)
+        if kind == "commanded, last two one-step changes":
+            return np.stack([cl - lag(cl, 1), cr - lag(cr, 1), lag(cl, 1) - lag(cl, 2), lag(cr, 1) - lag(cr, 2)],
+                            axis=1)
+        if kind == "measured, history terms":
+            return wheel_history_terms(wl, wr, control_dt)[0]
+        if kind == "commanded, history terms":
+            return wheel_history_terms(cl, cr, control_dt)[0]
+        if kind == "commanded, history terms at six tau 0.05-2 s":
+            return wheel_history_terms(cl, cr, control_dt, taus=(0.05, 0.1, 0.25, 0.5, 1.0, 2.0))[0]
+        raise ValueError(kind)
+
+    kinds = ("none", "measured one-step accelerations", "commanded, last two one-step changes",
+             "measured, history terms", "commanded, history terms", "commanded, history terms at six tau 0.05-2 s")
+    out = {}
+    for kind in kinds:
+        fit_x, fit_y, test_x, test_t = [], [], [], []
+        for r in runs:
+            X = np.hstack([features.transform(r["meas_wheel_l"], r["meas_wheel_r"], r["meas_x"], r["meas_y"]),
+                           terms(r, kind)])
+            Y = np.stack([r["beta_l"], r["beta_r"], r["alpha"]], axis=1)
+            fit = (r["lap"] >= 1) & (r["lap"] <= 3) & np.all(np.isfinite(Y), axis=1) & (r["t"] > 2.0)
+            test = (r["lap"] >= 4) & (r["lap"] <= 5)
+            fit_x.append(X[fit])
+            fit_y.append(Y[fit])
+            test_x.append(X[test])
+            test_t.append(np.stack([r["true_beta_l"], r["true_beta_r"], r["true_alpha"]], axis=1)[test])
+        X, Y, Xt, T = (np.concatenate(a) for a in (fit_x, fit_y, test_x, test_t))
+        pen = np.zeros((X.shape[1], X.shape[1]))
+        pen[:P, :P] = lr.penalty
+        pen[P:, P:] = 1e-9 * np.eye(X.shape[1] - P)
+        theta = np.linalg.solve(X.T @ X + pen, X.T @ Y)
+        out[kind] = _r2((Xt @ theta).T, T.T)
+    return out
+
+
 def history_terms_learner(layout: Any, n_robots: int, control_dt: float, control: str = "rate") -> Any:
     """The position-aware map fitted jointly with six global terms in the measured wheel speeds'
     history (each side's speed minus its exponential average over 0.1, 0.5 and 2 s): a model of
@@ -316,15 +375,24 @@ def history_terms_learner(layout: Any, n_robots: int, control_dt: float, control
     lags = np.array(HISTORY_TAUS) - control_dt      # s: w - EMA_tau(w) per unit of rate on a ramp
 
     class RateHistoryPredictor(PositionAwarePredictor):
-        def __init__(self, model: Any, transient: np.ndarray) -> None:
+        def __init__(self, model: Any, transient: np.ndarray, state: Any = None) -> None:
             super().__init__(model)
-            self.transient = transient
+            self.transient, self.state = transient, state
 
         def predict(self, wheel_l_ff, wheel_r_ff, v_d, omega_d, x, y, *, wheel_l_rate=0.0, wheel_r_rate=0.0,
                     **kwargs) -> SlipPrediction:
             p = super().predict(wheel_l_ff, wheel_r_ff, v_d, omega_d, x, y, wheel_l_rate=wheel_l_rate,
                                 wheel_r_rate=wheel_r_rate, **kwargs)
-            h = np.r_[wheel_l_rate * lags, wheel_r_rate * lags]
+            if control == "ff":
+                # the feedforward's own history, filtered as the estimator filters the measured
+                # wheels; the pure loop calls the robots' predictors in order, once per step (no
+                # +comp wrapper), so the call count names the robot
+                i = self.state["calls"] % n_robots
+                self.state["calls"] += 1
+                h, self.state[i] = wheel_history_terms([wheel_l_ff], [wheel_r_ff], control_dt, self.state.get(i))
+                h = h[0]
+            else:
+                h = np.r_[wheel_l_rate * lags, wheel_r_rate * lags]
             d = self.transient @ h
             return SlipPrediction(p.beta_l + float(d[0]), p.beta_r + float(d[1]), p.alpha + float(d[2]), p.alpha_dot)
 
@@ -333,6 +401,7 @@ def history_terms_learner(layout: Any, n_robots: int, control_dt: float, control
             super().__init__(*args, **kwargs)
             self.kept: list[list[tuple]] = [[] for _ in self.maps]     # accepted samples with their terms
             self.state: list[Any] = [None] * len(self.maps)            # each robot's filter state
+            self.ff_state: dict[Any, Any] = {"calls": 0}               # control="ff": the feedforward's
             self.transient = None
 
         def add_samples(self, robot, t, x, y, wheel_l, wheel_r, beta_l, beta_r, alpha) -> np.ndarray:
@@ -364,8 +433,8 @@ def history_terms_learner(layout: Any, n_robots: int, control_dt: float, control
             rng = np.array([[wl.min(), wl.max()], [wr.min(), wr.max()]])
             self.model = PositionSlipModel(g.theta[:, :P], self.features, rng, int(Y.shape[0]))
             self.transient = g.theta[:, P:]
-            if control == "rate":
-                return RateHistoryPredictor(self.model, self.transient), details
+            if control in ("rate", "ff"):
+                return RateHistoryPredictor(self.model, self.transient, self.ff_state), details
             return PositionAwarePredictor(self.model), details
 
         def scoring_function(self) -> Any:
@@ -679,6 +748,12 @@ def tables(metas: dict[tuple[str, int, str], dict[str, Any]], maps, seeds, strat
                     lines.append(f"| {st} | {f3(me['r2']['vs_instantaneous'])} | {f3(b['all_laps'])} | "
                                  f"{f3(b['same_laps'])} | {f3(b['same_laps_every_sample'])} | "
                                  + (f3(me["input_ceiling"]) if me.get("input_ceiling") else "-") + " |")
+            for st, me in r2rows:
+                if me.get("history_offline"):
+                    lines += [f"\n{st}: offline, the map plus extra terms fitted on laps 1-3 (measured slip), r^2 "
+                              "on laps 4-5 against the instantaneous slip (history_offline)\n",
+                              "| extra terms | beta_l, beta_r, alpha |", "|---|---|"]
+                    lines += [f"| {kind} | {f3(v)} |" for kind, v in me["history_offline"].items()]
     return "\n".join(lines)
 
 
@@ -837,6 +912,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--r2-budget", action="store_true",
                     help="also fit, for position-aware runs, the same map after the run on laps 1-5 and on laps "
                          "3-5 alone (r2_budget: where the r^2 shortfall goes; a minute or two per run)")
+    ap.add_argument("--history-offline", action="store_true",
+                    help="also fit, offline on each position-aware run, the map with candidate terms in the wheel "
+                         "speeds' history on laps 1-3 and score them on laps 4-5 (history_offline; issue 15, sixth "
+                         "round)")
     ap.add_argument("--export-replay", action="store_true",
                     help="only write OUT/replay_<map>_s<seed>.npz per map and seed (running the steady-state "
                          "oracle if it is not cached): the ROS fleet's replay strategy, --strategy replay --set "
@@ -875,8 +954,10 @@ def main(argv: list[str] | None = None) -> int:
                         and not st.startswith(("irls_position_transient", "irls_position_history"))
                         and "+ff" not in st
                         and "same_laps_every_sample" not in me.get("r2_budget", {}))
+        needs_history = (args.history_offline and "r2" in me and st.startswith("irls_position")
+                         and "history_offline" not in me)
         if ("compensation_r2" not in me or "course" not in me or "wheel_accelerations" not in me
-                or needs_ceiling or needs_accel or needs_budget):
+                or needs_ceiling or needs_accel or needs_budget or needs_history):
             path = out / "runs" / f"{m}_s{s}_{st}"
             runs = _load(path)[0]
             if "compensation_r2" not in me:
@@ -892,6 +973,9 @@ def main(argv: list[str] | None = None) -> int:
                 me["acceleration_ceiling"] = input_ceiling(runs, acceleration_scales=(0.05, 0.2, 1.0))
             if needs_budget:
                 me["r2_budget"] = r2_budget(ctxs[(m, s)], st, runs)
+            if needs_history:
+                me["history_offline"] = history_offline(ctxs[(m, s)], runs,
+                                                        fleet_kwargs(ctxs[(m, s)].plan)["control_dt"])
             Path(f"{path}.json").write_text(json.dumps(me, indent=1))
     text = tables(metas, args.maps, args.seeds, args.strategies)
     (out / "tables.md").write_text(text + "\n")
