@@ -211,12 +211,38 @@ def learner_for(ctx: Context, strategy: str) -> Any:
     raise ValueError(f"not a learning strategy: {strategy}")
 
 
+def fit_map_with_terms(learner: Any, terms: Any) -> dict[str, Any]:
+    """Fit a position-aware learner's map jointly with extra global terms (the fleet's Huber rounds;
+    the map's smoothness prior on the map, a 1e-6 ridge on the terms) from ``learner.kept``, per
+    robot a list of (wl, wr, x, y, raw, Y) batches, ``terms(wl, wr, raw)`` the terms' columns.
+    Sets learner.model (the map) and learner.transient (the terms' coefficients, (3, m)); returns
+    the update's details, with kept = ["all"] when no fit could be made."""
+    from slip_estimator.position_map import PositionSlipModel, centralised_position_irls
+
+    parts = [[np.concatenate([b[j] for b in k]) for j in range(6)] for k in learner.kept if k]
+    if not parts:
+        return {"samples": 0, "kept": ["all"]}
+    wl, wr, x, y, raw, Y = (np.concatenate([p[j] for p in parts]) for j in range(6))
+    X = np.hstack([learner.features.transform(wl, wr, x, y), terms(wl, wr, raw)])
+    P = learner.features.num_features
+    pen = np.zeros((X.shape[1], X.shape[1]))
+    pen[:P, :P] = learner.penalty
+    pen[P:, P:] = 1e-6 * np.eye(X.shape[1] - P)
+    g = centralised_position_irls(X, Y, learner.rounds, pen, max_condition=learner.max_condition)[-1]
+    details = {"samples": int(Y.shape[0]), "parameters": int(X.shape[1]),
+               "kept": [] if g.theta is not None else ["all"]}
+    if g.theta is not None:
+        rng = np.array([[wl.min(), wl.max()], [wr.min(), wr.max()]])
+        learner.model = PositionSlipModel(g.theta[:, :P], learner.features, rng, int(Y.shape[0]))
+        learner.transient = g.theta[:, P:]
+    return details
+
+
 def transient_terms_learner(layout: Any, n_robots: int, control_dt: float) -> Any:
     """The position-aware map fitted jointly with six global terms in the one-step measured wheel
     accelerations (a_l, a_r, each also times zl and zr: the transient slip the feedback puts on
     the wheels); the controller gets the map at zero acceleration (its quasi-static part), the
     r^2 score the whole model. Part 3's transient candidate in the loop (docs/issue15.md)."""
-    from slip_estimator.position_map import PositionSlipModel, centralised_position_irls
     from slip_fleet.position_learning import PositionAwarePredictor, PositionFleetLearner
 
     accel_unit = 10.0   # rad/s^2 per unit of an acceleration feature (the features stay O(1))
@@ -247,24 +273,8 @@ def transient_terms_learner(layout: Any, n_robots: int, control_dt: float) -> An
             return np.hstack([A, A * W[:, 1:2], A * W[:, 2:3]])
 
         def update(self) -> tuple[Any, dict[str, Any]]:
-            parts = [[np.concatenate([b[j] for b in k]) for j in range(6)] for k in self.kept if k]
-            if not parts:
-                return None, {"samples": 0}
-            wl, wr, x, y, A, Y = (np.concatenate([p[j] for p in parts]) for j in range(6))
-            X = np.hstack([self.features.transform(wl, wr, x, y), self.terms(wl, wr, A)])
-            P = self.features.num_features
-            pen = np.zeros((X.shape[1], X.shape[1]))
-            pen[:P, :P] = self.penalty
-            pen[P:, P:] = 1e-6 * np.eye(X.shape[1] - P)
-            g = centralised_position_irls(X, Y, self.rounds, pen, max_condition=self.max_condition)[-1]
-            details = {"samples": int(Y.shape[0]), "parameters": int(X.shape[1]),
-                       "kept": [] if g.theta is not None else ["all"]}
-            if g.theta is None:
-                return None, details
-            rng = np.array([[wl.min(), wl.max()], [wr.min(), wr.max()]])
-            self.model = PositionSlipModel(g.theta[:, :P], self.features, rng, int(Y.shape[0]))
-            self.transient = g.theta[:, P:]
-            return PositionAwarePredictor(self.model), details
+            details = fit_map_with_terms(self, self.terms)
+            return (PositionAwarePredictor(self.model) if not details.get("kept") else None), details
 
         def scoring_function(self) -> Any:
             model, tr = self.model, self.transient
@@ -369,7 +379,6 @@ def history_terms_learner(layout: Any, n_robots: int, control_dt: float, control
       path's accelerations, which the controller can anticipate, and none of the feedback's
       jitter, which it cannot (the slip a wheel change causes decays over about a second)."""
     from slip_controller.predictors import SlipPrediction
-    from slip_estimator.position_map import PositionSlipModel, centralised_position_irls
     from slip_fleet.position_learning import PositionAwarePredictor, PositionFleetLearner
 
     lags = np.array(HISTORY_TAUS) - control_dt      # s: w - EMA_tau(w) per unit of rate on a ramp
@@ -416,23 +425,9 @@ def history_terms_learner(layout: Any, n_robots: int, control_dt: float, control
             return ok
 
         def update(self) -> tuple[Any, dict[str, Any]]:
-            parts = [[np.concatenate([b[j] for b in k]) for j in range(6)] for k in self.kept if k]
-            if not parts:
-                return None, {"samples": 0}
-            wl, wr, x, y, H, Y = (np.concatenate([p[j] for p in parts]) for j in range(6))
-            X = np.hstack([self.features.transform(wl, wr, x, y), H])
-            P = self.features.num_features
-            pen = np.zeros((X.shape[1], X.shape[1]))
-            pen[:P, :P] = self.penalty
-            pen[P:, P:] = 1e-6 * np.eye(X.shape[1] - P)
-            g = centralised_position_irls(X, Y, self.rounds, pen, max_condition=self.max_condition)[-1]
-            details = {"samples": int(Y.shape[0]), "parameters": int(X.shape[1]),
-                       "kept": [] if g.theta is not None else ["all"]}
-            if g.theta is None:
+            details = fit_map_with_terms(self, lambda wl, wr, H: H)
+            if details.get("kept"):
                 return None, details
-            rng = np.array([[wl.min(), wl.max()], [wr.min(), wr.max()]])
-            self.model = PositionSlipModel(g.theta[:, :P], self.features, rng, int(Y.shape[0]))
-            self.transient = g.theta[:, P:]
             if control in ("rate", "ff"):
                 return RateHistoryPredictor(self.model, self.transient, self.ff_state), details
             return PositionAwarePredictor(self.model), details
