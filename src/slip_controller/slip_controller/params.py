@@ -51,8 +51,9 @@ CONTROLLER_PARAMS: tuple[Param, ...] = (
     Param("compensated_inputs", "none", "Learned models: which slips are evaluated at the wheel speeds the "
           "compensated command will turn, w = w_ff + beta(w)/r (2 fixed-point steps, issue 15 part 3), instead "
           "of at the feedforward w_ff: none (the seed's), beta (beta_l and beta_r; alpha at w_ff) or all. "
-          "beta and all lower the position and course error and raise the body-heading error, all the most "
-          "(README, Heading or course)", one_of(*COMPENSATED_INPUTS), "controller.compensated_inputs"),
+          "Both lower the position and course error and raise the body-heading error; all moves both "
+          "further (README, Compensated inputs for beta only)", one_of(*COMPENSATED_INPUTS),
+          "controller.compensated_inputs"),
     Param("exponential_constants", DEFAULT_TABLE, "Exponential-model constants per friction (strategy "
           "exponential): a shipped table (loop: identified at the loop's speed and turning radii; seed: "
           "model.md 8's protocol) or a YAML path", None, "controller.exponential_constants"),

@@ -102,9 +102,9 @@ controller:
   max_sensor_age: 1.0
   # Learned models: which slips are evaluated at the wheel speeds the compensated command will turn,
   # w = w_ff + beta(w)/r (2 fixed-point steps, issue 15 part 3), instead of at the feedforward w_ff:
-  # none (the seed's), beta (beta_l and beta_r; alpha at w_ff) or all. beta and all lower the
-  # position and course error and raise the body-heading error, all the most (README, Heading or
-  # course)
+  # none (the seed's), beta (beta_l and beta_r; alpha at w_ff) or all. Both lower the position and
+  # course error and raise the body-heading error; all moves both further (README, Compensated
+  # inputs for beta only)
   compensated_inputs: none
   # Exponential-model constants per friction (strategy exponential): a shipped table (loop:
   # identified at the loop's speed and turning radii; seed: model.md 8's protocol) or a YAML path
