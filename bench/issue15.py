@@ -202,13 +202,21 @@ def learner_for(ctx: Context, strategy: str) -> Any:
         return learner
     if strategy == "irls_position_transient":
         return transient_terms_learner(ctx.layout, n, float(ctx.plan.config["control_period"]))
-    if strategy in ("irls_position_history", "irls_position_history_static", "irls_position_history_ff"):
+    if strategy in HISTORY_CONTROLS:
         return history_terms_learner(ctx.layout, n, float(ctx.plan.config["control_period"]),
-                                     control={"irls_position_history": "rate"}.get(strategy,
-                                                                                   strategy.rsplit("_", 1)[1]))
+                                     control=HISTORY_CONTROLS[strategy])
     if strategy in EXTRA_STRATEGIES:
         return EXTRA_STRATEGIES[strategy](ctx)
     raise ValueError(f"not a learning strategy: {strategy}")
+
+
+def penalty_with_terms(map_penalty: np.ndarray, columns: int, ridge: float) -> np.ndarray:
+    """The map's smoothness prior on its own columns and a ridge on the extra terms after them."""
+    P = map_penalty.shape[-1]
+    pen = np.zeros((columns, columns))
+    pen[:P, :P] = map_penalty
+    pen[P:, P:] = ridge * np.eye(columns - P)
+    return pen
 
 
 def fit_map_with_terms(learner: Any, terms: Any) -> dict[str, Any]:
@@ -225,9 +233,7 @@ def fit_map_with_terms(learner: Any, terms: Any) -> dict[str, Any]:
     wl, wr, x, y, raw, Y = (np.concatenate([p[j] for p in parts]) for j in range(6))
     X = np.hstack([learner.features.transform(wl, wr, x, y), terms(wl, wr, raw)])
     P = learner.features.num_features
-    pen = np.zeros((X.shape[1], X.shape[1]))
-    pen[:P, :P] = learner.penalty
-    pen[P:, P:] = 1e-6 * np.eye(X.shape[1] - P)
+    pen = penalty_with_terms(learner.penalty, X.shape[1], 1e-6)
     g = centralised_position_irls(X, Y, learner.rounds, pen, max_condition=learner.max_condition)[-1]
     details = {"samples": int(Y.shape[0]), "parameters": int(X.shape[1]),
                "kept": [] if g.theta is not None else ["all"]}
@@ -292,6 +298,9 @@ def transient_terms_learner(layout: Any, n_robots: int, control_dt: float) -> An
 
 
 HISTORY_TAUS = (0.1, 0.5, 2.0)   # s: time constants of the high-passed wheel-speed history
+# the wheel-history learner's strategies and how each controls with the terms (history_terms_learner)
+HISTORY_CONTROLS = {"irls_position_history": "rate", "irls_position_history_static": "static",
+                    "irls_position_history_ff": "ff"}
 
 
 def wheel_history_terms(wl: np.ndarray, wr: np.ndarray, dt: float, state: np.ndarray | None = None,
@@ -320,7 +329,7 @@ def history_offline(ctx: Context, runs: list[dict[str, np.ndarray]], control_dt:
     from slip_fleet.position_learning import PositionFleetLearner
 
     lr = PositionFleetLearner.for_extent(ctx.layout, len(runs))
-    features, P = lr.features, lr.features.num_features
+    base = [lr.features.transform(r["meas_wheel_l"], r["meas_wheel_r"], r["meas_x"], r["meas_y"]) for r in runs]
 
     def lag(a: np.ndarray, n: int) -> np.ndarray:
         return np.r_[np.full(n, a[0]), a[:-n]]
@@ -348,9 +357,8 @@ def history_offline(ctx: Context, runs: list[dict[str, np.ndarray]], control_dt:
     out = {}
     for kind in kinds:
         fit_x, fit_y, test_x, test_t = [], [], [], []
-        for r in runs:
-            X = np.hstack([features.transform(r["meas_wheel_l"], r["meas_wheel_r"], r["meas_x"], r["meas_y"]),
-                           terms(r, kind)])
+        for r, B in zip(runs, base):
+            X = np.hstack([B, terms(r, kind)])
             Y = np.stack([r["beta_l"], r["beta_r"], r["alpha"]], axis=1)
             fit = (r["lap"] >= 1) & (r["lap"] <= 3) & np.all(np.isfinite(Y), axis=1) & (r["t"] > 2.0)
             test = (r["lap"] >= 4) & (r["lap"] <= 5)
@@ -359,10 +367,7 @@ def history_offline(ctx: Context, runs: list[dict[str, np.ndarray]], control_dt:
             test_x.append(X[test])
             test_t.append(np.stack([r["true_beta_l"], r["true_beta_r"], r["true_alpha"]], axis=1)[test])
         X, Y, Xt, T = (np.concatenate(a) for a in (fit_x, fit_y, test_x, test_t))
-        pen = np.zeros((X.shape[1], X.shape[1]))
-        pen[:P, :P] = lr.penalty
-        pen[P:, P:] = 1e-9 * np.eye(X.shape[1] - P)
-        theta = np.linalg.solve(X.T @ X + pen, X.T @ Y)
+        theta = np.linalg.solve(X.T @ X + penalty_with_terms(lr.penalty, X.shape[1], 1e-9), X.T @ Y)
         out[kind] = _r2((Xt @ theta).T, T.T)
     return out
 
@@ -383,7 +388,7 @@ def history_terms_learner(layout: Any, n_robots: int, control_dt: float, control
 
     lags = np.array(HISTORY_TAUS) - control_dt      # s: w - EMA_tau(w) per unit of rate on a ramp
 
-    class RateHistoryPredictor(PositionAwarePredictor):
+    class HistoryTermsPredictor(PositionAwarePredictor):
         def __init__(self, model: Any, transient: np.ndarray, state: Any = None) -> None:
             super().__init__(model)
             self.transient, self.state = transient, state
@@ -429,7 +434,7 @@ def history_terms_learner(layout: Any, n_robots: int, control_dt: float, control
             if details.get("kept"):
                 return None, details
             if control in ("rate", "ff"):
-                return RateHistoryPredictor(self.model, self.transient, self.ff_state), details
+                return HistoryTermsPredictor(self.model, self.transient, self.ff_state), details
             return PositionAwarePredictor(self.model), details
 
         def scoring_function(self) -> Any:

@@ -21,8 +21,6 @@ from slip_msgs.msg import SlipModel
 from conftest import spin_until
 from test_trust import FEATURES
 
-R = 0.0856          # the default sprocket radius (m)
-
 
 def _model() -> PatchModel:
     """One patch's model whose slips all grow with the wheel speeds (so where they are evaluated shows)."""
@@ -58,7 +56,7 @@ def test_compensated_inputs_choose_where_the_adopted_model_is_evaluated(ros_cont
         assert isinstance(ctl.predictor, CompensatedInputPredictor) and ctl.predictor.components == mode
         p = at_ff       # two fixed-point steps from w_ff: w = w_ff + beta(w)/r
         for _ in range(2):
-            p = plain.predict(wl + p.beta_l / R, wr + p.beta_r / R, 0.5, 0.3, x, y)
+            p = plain.predict(wl + p.beta_l / ctl.r, wr + p.beta_r / ctl.r, 0.5, 0.3, x, y)
         assert (got.beta_l, got.beta_r) == (p.beta_l, p.beta_r)
         assert got.beta_l != at_ff.beta_l and got.beta_r != at_ff.beta_r
         if mode == "beta":
