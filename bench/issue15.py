@@ -164,7 +164,7 @@ def _r2(pred: np.ndarray, truth: np.ndarray) -> list[float]:
 
 # options of a learner strategy, NAME:KEY=VALUE,... (module docstring), and their types
 FLOAT_OPTIONS = ("smoothing", "ridge", "alpha_smoothing", "max_wheel_accel")
-TEXT_OPTIONS = ("modulated",)
+TEXT_OPTIONS = ("modulated", "taus")
 
 
 def strategy_options(strategy: str) -> dict[str, Any]:
@@ -202,9 +202,17 @@ def learner_for(ctx: Context, strategy: str) -> Any:
         return learner
     if strategy == "irls_position_transient":
         return transient_terms_learner(ctx.layout, n, float(ctx.plan.config["control_period"]))
-    if strategy in HISTORY_CONTROLS:
+    if name in HISTORY_CONTROLS or name == "irls_position_instantaneous":
+        # irls_position_instantaneous:taus=0.05-0.1-0.25-0.5-1-2: the history's time constants (s)
+        if set(over) - {"taus"}:
+            raise ValueError(f"{strategy}: the history strategies take only taus")
+        from slip_estimator.instantaneous import DEFAULT_HISTORY_TAUS
+        default = DEFAULT_HISTORY_TAUS if name == "irls_position_instantaneous" else HISTORY_TAUS
+        taus = tuple(float(v) for v in over["taus"].split("-")) if "taus" in over else default
+        if name == "irls_position_instantaneous":
+            return instantaneous_learner(ctx.layout, n, taus)
         return history_terms_learner(ctx.layout, n, float(ctx.plan.config["control_period"]),
-                                     control=HISTORY_CONTROLS[strategy])
+                                     control=HISTORY_CONTROLS[name], taus=taus)
     if strategy in EXTRA_STRATEGIES:
         return EXTRA_STRATEGIES[strategy](ctx)
     raise ValueError(f"not a learning strategy: {strategy}")
@@ -372,7 +380,31 @@ def history_offline(ctx: Context, runs: list[dict[str, np.ndarray]], control_dt:
     return out
 
 
-def history_terms_learner(layout: Any, n_robots: int, control_dt: float, control: str = "rate") -> Any:
+def instantaneous_learner(layout: Any, n_robots: int, taus: tuple[float, ...]) -> Any:
+    """The fleet's position-aware learner with ``history_taus`` (the estimator's default
+    instantaneous_model): the controller gets the map, exactly as irls_position; the r^2 score
+    is the model of the instantaneous slip solved from the same sums (slip_estimator.instantaneous),
+    its history terms filtered over each robot's measured wheel speeds from the run's first step."""
+    from slip_estimator.instantaneous import WheelHistory
+    from slip_fleet.position_learning import PositionFleetLearner
+
+    class InstantaneousScored(PositionFleetLearner):
+        def scoring_function(self) -> Any:
+            model = self.instantaneous
+            if model is None:
+                return lambda wl, wr, x, y, **_: np.zeros((3, np.size(wl)))
+
+            def whole(wl, wr, x, y, history=None):
+                return model.predict(wl, wr, x, y, history)
+            whole.quasi_static = super().scoring_function()
+            whole.history_terms = lambda t, wl, wr: WheelHistory(taus).steps(t, wl, wr)
+            return whole
+
+    return InstantaneousScored.for_extent(layout, n_robots, history_taus=taus)
+
+
+def history_terms_learner(layout: Any, n_robots: int, control_dt: float, control: str = "rate",
+                          taus: tuple[float, ...] = HISTORY_TAUS) -> Any:
     """The position-aware map fitted jointly with six global terms in the measured wheel speeds'
     history (each side's speed minus its exponential average over 0.1, 0.5 and 2 s): a model of
     the instantaneous slip, wheel speeds AND their recent change. The r^2 score is the whole model
@@ -386,7 +418,7 @@ def history_terms_learner(layout: Any, n_robots: int, control_dt: float, control
     from slip_controller.predictors import SlipPrediction
     from slip_fleet.position_learning import PositionAwarePredictor, PositionFleetLearner
 
-    lags = np.array(HISTORY_TAUS) - control_dt      # s: w - EMA_tau(w) per unit of rate on a ramp
+    lags = np.array(taus) - control_dt      # s: w - EMA_tau(w) per unit of rate on a ramp
 
     class HistoryTermsPredictor(PositionAwarePredictor):
         def __init__(self, model: Any, transient: np.ndarray, state: Any = None) -> None:
@@ -403,7 +435,8 @@ def history_terms_learner(layout: Any, n_robots: int, control_dt: float, control
                 # +comp wrapper), so the call count names the robot
                 i = self.state["calls"] % n_robots
                 self.state["calls"] += 1
-                h, self.state[i] = wheel_history_terms([wheel_l_ff], [wheel_r_ff], control_dt, self.state.get(i))
+                h, self.state[i] = wheel_history_terms([wheel_l_ff], [wheel_r_ff], control_dt, self.state.get(i),
+                                                        taus)
                 h = h[0]
             else:
                 h = np.r_[wheel_l_rate * lags, wheel_r_rate * lags]
@@ -422,9 +455,10 @@ def history_terms_learner(layout: Any, n_robots: int, control_dt: float, control
             ok = np.asarray(super().add_samples(robot, t, x, y, wheel_l, wheel_r, beta_l, beta_r, alpha), bool)
             wl, wr = np.asarray(wheel_l, float), np.asarray(wheel_r, float)
             fin = np.isfinite(wl) & np.isfinite(wr)
-            H = np.full((wl.size, 2 * len(HISTORY_TAUS)), np.nan)
+            H = np.full((wl.size, 2 * len(taus)), np.nan)
             if np.any(fin):      # a non-finite step is skipped by the filters (and refused by the map)
-                H[fin], self.state[robot] = wheel_history_terms(wl[fin], wr[fin], control_dt, self.state[robot])
+                H[fin], self.state[robot] = wheel_history_terms(wl[fin], wr[fin], control_dt, self.state[robot],
+                                                                 taus)
             self.kept[robot].append((wl[ok], wr[ok], np.asarray(x)[ok], np.asarray(y)[ok], H[ok],
                                      np.stack([beta_l, beta_r, alpha], axis=1)[ok]))
             return ok
@@ -445,7 +479,7 @@ def history_terms_learner(layout: Any, n_robots: int, control_dt: float, control
             def whole(wl, wr, x, y, history=None):   # history: the run's terms at these steps
                 return model.predict(wl, wr, x, y) + (history @ tr.T).T
             whole.quasi_static = lambda wl, wr, x, y, **_: model.predict(wl, wr, x, y)
-            whole.history_terms = lambda wl, wr: wheel_history_terms(wl, wr, control_dt)[0]
+            whole.history_terms = lambda t, wl, wr: wheel_history_terms(wl, wr, control_dt, taus=taus)[0]
             return whole
 
     return HistoryTermsLearner.for_extent(layout, n_robots)
@@ -537,7 +571,7 @@ def score(ctx: Context, results: list, updates: list, inputs: str = "measured") 
             f = updates[u].learner_state
             kw = {}
             if hasattr(f, "history_terms"):    # terms of the run's history from its first step
-                history = f.history_terms(wl, wr) if history is None else history
+                history = f.history_terms(r.t, wl, wr) if history is None else history
                 kw = {"history": history[m]}
             p[:, which == u] = f(wl[m], wr[m], x[m], y[m], **kw)
             q[:, which == u] = getattr(f, "quasi_static", f)(wl[m], wr[m], x[m], y[m])

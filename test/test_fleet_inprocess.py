@@ -167,8 +167,13 @@ def test_same_seed_gives_byte_identical_tracking_status_streams(ros_context):
 def test_position_aware_update_equals_centralised_penalised_fit(ros_context):
     """Issue 15: strategy irls_position on a smooth field. The estimators are told only the extent;
     the consensus adds the smoothness prior once at the solve, so both robots' global model equals
-    the centralised penalised fit on the pooled samples (to 1e-9), and the controllers use it."""
-    from slip_estimator.params import ESTIMATOR_PARAMS, position_features
+    the centralised penalised fit on the pooled samples (to 1e-9), and the controllers use it.
+    The same sums, with the wheel-history terms, give the model of the instantaneous slip (equal
+    to its centralised fit to 1e-9); the map is the one the map's own rounds give."""
+    from slip_estimator.instantaneous import (DEFAULT_HISTORY_TAUS, InstantaneousFeatureMap,
+                                              centralised_nested_irls)
+    from slip_estimator.msg_conversions import msg_to_instantaneous_model
+    from slip_estimator.params import ESTIMATOR_PARAMS, estimator_features
     from slip_estimator.position_map import centralised_position_irls
 
     rounds = 3
@@ -193,18 +198,29 @@ def test_position_aware_update_equals_centralised_penalised_fit(ros_context):
     m0, m1 = finals[0][0], finals[1][0]
     assert m0.spatial_map and [p.patch for p in m0.patches] == [0]
     assert list(m0.patches[0].coefficients) == list(m1.patches[0].coefficients)   # bit-identical
-    # the features an estimator builds from these parameters: 3 x 3 hats over the field's extent
+    assert list(m0.instantaneous_coefficients) == list(m1.instantaneous_coefficients)
+    # the features an estimator builds from these parameters: 3 x 3 hats over the field's extent,
+    # then the six wheel-history terms (the default instantaneous_model)
     values = {p.name: p.default for p in ESTIMATOR_PARAMS}
     values.update({"degree": 2, "spatial_nx": 3, "spatial_ny": 3})
-    features = position_features(values, (-4.5, -4.5, 4.5, 4.5))
+    nested = estimator_features(values, (-4.5, -4.5, 4.5, 4.5))
+    assert isinstance(nested, InstantaneousFeatureMap) and nested.num_history_terms == 2 * len(DEFAULT_HISTORY_TAUS)
+    features, P = nested.map, nested.num_map_features
     assert features.num_features == len(features.global_terms) + 3 * 16
     X = np.vstack([updates[1][r][0][0] for r in plan.robots])
     Y = np.vstack([updates[1][r][0][1] for r in plan.robots])
-    assert X.shape[1] == features.num_features
-    ref = centralised_position_irls(X, Y, rounds, features.penalty())[-1].theta
-    got = np.asarray(m0.patches[0].coefficients).reshape(ref.shape)
-    rel = np.max(np.abs(got - ref)) / np.max(np.abs(ref))
-    assert rel < 1e-9, f"relative difference {rel}"
+    assert X.shape[1] == nested.num_features
+    ref = centralised_nested_irls(X, Y, rounds, nested)[-1]
+    alone = centralised_position_irls(X[:, :P], Y, rounds, features.penalty())[-1].theta
+    inst = msg_to_instantaneous_model(m0)
+    assert inst.features == nested
+    # (the instantaneous model by its predictions: its history terms are nearly collinear)
+    for got, want in ((np.asarray(m0.patches[0].coefficients).reshape(alone.shape), alone),
+                      (np.asarray(m0.patches[0].coefficients).reshape(alone.shape), ref.theta),
+                      (X @ inst.theta.T, X @ ref.instantaneous.T)):
+        rel = np.max(np.abs(got - want)) / np.max(np.abs(want))
+        assert rel < 1e-9, f"relative difference {rel}"
+    assert np.any(np.abs(X[:, P:]) > 0.05), "the history terms never moved"
     for r in plan.robots:
         used = [s for s in status[r] if s.model_round == m0.round]
         assert used and any(abs(s.beta_l_compensation) > 1e-4 for s in used), "controller never used the map"

@@ -36,6 +36,7 @@ from rclpy.node import Node
 from std_msgs.msg import String
 
 from slip_estimator.msg_conversions import msg_to_local_information, patch_models_to_msg
+from slip_estimator.instantaneous import InstantaneousFeatureMap
 from slip_estimator.position_map import PositionFeatureMap
 from slip_estimator.slip_map import PatchModel
 from slip_msgs.msg import ConsensusStatus
@@ -238,21 +239,27 @@ class ConsensusNode(Node):
 
     def _publish_model(self, result, key: int) -> None:
         update, iteration = divmod(key, 1000)
-        # a position-aware map (issue 15): its smoothness prior is added once, here, at the solve
-        penalty = self.features.penalty() if isinstance(self.features, PositionFeatureMap) else None
+        # a position-aware map (issue 15): its smoothness prior is added once, here, at the solve;
+        # with the wheel-history terms the map is the leading block and the model of the
+        # instantaneous slip the whole (slip_estimator.instantaneous)
+        nested = self.features if isinstance(self.features, InstantaneousFeatureMap) else None
+        map_features = nested.map if nested is not None else self.features
+        penalty = map_features.penalty() if isinstance(self.features, PositionFeatureMap) else None
         rounds, its = combine_round(result.estimates, self.robot, self.p["weights"], self.ring_order,
-                                    self.p["consensus_tolerance"], penalty=penalty)
-        models, scales = {}, {}
+                                    self.p["consensus_tolerance"], penalty=penalty, nested=nested)
+        models, scales, instantaneous = {}, {}, None
         for patch, g in rounds.items():
             if g.theta is None or g.info.input_range is None:
                 continue
-            models[patch] = PatchModel(patch, g.theta, self.features, g.info.input_range, g.info.num_samples)
+            models[patch] = PatchModel(patch, g.theta, map_features, g.info.input_range, g.info.num_samples)
             if g.scale is not None:
                 scales[patch] = g.scale
+            if nested is not None and g.instantaneous is not None:
+                instantaneous = (nested, g.instantaneous)
         self.model_round += 1
-        msg = patch_models_to_msg(models, self.features, robot=self.robot, round_id=self.model_round,
+        msg = patch_models_to_msg(models, map_features, robot=self.robot, round_id=self.model_round,
                                   update=update, irls_iteration=iteration, contributors=result.contributors,
-                                  skipped=result.skipped, scales=scales)
+                                  skipped=result.skipped, scales=scales, instantaneous=instantaneous)
         msg.header.stamp = self.update_stamp
         self.model_pub.publish(msg)
         self.last_round_wall = time.monotonic() - self.key_since_wall

@@ -15,6 +15,7 @@ import numpy as np
 from slip_estimator.fleet_irls import NUM_BINS, GlobalRound, combine_contributions, histogram_scale
 from slip_estimator.information import NUM_OUTPUTS, LocalInformation, PatchInformation
 from slip_estimator.irls import DEFAULT_MAX_CONDITION, solve_information
+from slip_estimator.instantaneous import InstantaneousFeatureMap, combine_nested, solve_nested
 from slip_estimator.position_map import combine_penalised
 
 from slip_consensus.consensus import make_sum_agreement, ring_adjacency
@@ -39,22 +40,32 @@ def is_consistent(estimates: dict[int, LocalInformation], key: int) -> bool:
 def combine_round(estimates: dict[int, LocalInformation], me: int, scheme: str = "exact",
                   ring_order: Optional[list[int]] = None, tol: float = 1e-12,
                   max_condition: float = DEFAULT_MAX_CONDITION,
-                  penalty: Optional[np.ndarray] = None) -> tuple[dict[int, GlobalRound], int]:
+                  penalty: Optional[np.ndarray] = None,
+                  nested: Optional[InstantaneousFeatureMap] = None) -> tuple[dict[int, GlobalRound], int]:
     """Global round per patch from every robot's contribution; returns (rounds, consensus iterations).
 
     penalty: the position-aware map's smoothness prior (issue 15, position_map.PositionFeatureMap.
     penalty), added ONCE to the summed information at the solve (position_map.combine_penalised),
-    so the global model is the centralised penalised fit whoever contributed."""
+    so the global model is the centralised penalised fit whoever contributed.
+    nested: the information holds the map and the wheel-history terms (issue 15,
+    slip_estimator.instantaneous): each round solves the map from its leading block and the
+    model of the instantaneous slip from the whole (``instantaneous.solve_nested``; no penalty)."""
     if scheme not in WEIGHT_SCHEMES:
         raise ValueError(f"weights must be one of {WEIGHT_SCHEMES}, got {scheme!r}")
+    if nested is not None and penalty is not None:
+        raise ValueError("nested information carries its own priors: give no penalty")
     robots = sorted(estimates)
     patches = sorted({p for info in estimates.values() for p in info.patches})
     out: dict[int, GlobalRound] = {}
     if scheme == "exact":
         for patch in patches:
             contribs = [estimates[r].patches[patch] for r in robots if patch in estimates[r].patches]
-            out[patch] = (combine_contributions(contribs, max_condition) if penalty is None
-                          else combine_penalised(contribs, penalty, max_condition))
+            if nested is not None:
+                out[patch] = combine_nested(contribs, nested, max_condition)
+            elif penalty is None:
+                out[patch] = combine_contributions(contribs, max_condition)
+            else:
+                out[patch] = combine_penalised(contribs, penalty, max_condition)
         return out, 0
     order = [r for r in (ring_order or robots) if r in estimates]
     n = len(order)
@@ -78,6 +89,9 @@ def combine_round(estimates: dict[int, LocalInformation], me: int, scheme: str =
                                                 np.max([r[:, 1] for r in ranges], axis=0)], axis=1)
         hist = np.rint(np.maximum(h[mine], 0)).astype(np.int64) if with_hist else None
         info = PatchInformation(Fm, a[mine], int(round(c[mine])), hist, rng)
+        if nested is not None:
+            out[patch] = solve_nested(info, nested, max_condition)
+            continue
         solved = info if penalty is None else PatchInformation(Fm + np.asarray(penalty)[None], a[mine],
                                                                 info.num_samples)
         theta = solve_information(solved, max_condition) if info.num_samples > 0 else None

@@ -46,7 +46,8 @@ from slip_sim.terrain import TerrainMap
 from slip_estimator.features import FeatureMap
 from slip_estimator.fleet_irls import robot_contribution
 from slip_estimator.information import LocalInformation
-from slip_estimator.params import ESTIMATOR_PARAMS, position_features
+from slip_estimator.instantaneous import InstantaneousFeatureMap, WheelHistory
+from slip_estimator.params import ESTIMATOR_PARAMS, estimator_features
 from slip_estimator.msg_conversions import (local_information_to_msg, msg_to_patch_models,
                                             msg_to_scales)
 from slip_estimator.schedule import UpdateSchedule
@@ -72,7 +73,8 @@ class EstimatorNode(Node):
         self.features = (FeatureMap.seed(p["degree"]) if p["feature_set"] == "seed"
                          else FeatureMap.full(p["degree"], (lo, hi)))
         self.position = p["map_model"] == "position"
-        storage, capacity = self.terrain, p["max_samples_per_patch"]
+        self.history: Optional[WheelHistory] = None   # issue 15: the wheel-speed history terms
+        storage, capacity, extra = self.terrain, p["max_samples_per_patch"], 0
         try:
             if self.position:
                 # issue 15: told the map's extent, not its patches; the samples (with their
@@ -83,7 +85,12 @@ class EstimatorNode(Node):
                 if all(v == 0.0 for v in ext):
                     t = self.terrain
                     ext = [float(t.x_min), float(t.y_min), float(t.x_max), float(t.y_max)]
-                self.features = position_features(p, tuple(ext))
+                self.features = estimator_features(p, tuple(ext))
+                if isinstance(self.features, InstantaneousFeatureMap):
+                    # each sample keeps the history terms of its step: the information carries
+                    # the map and the model of the instantaneous slip (slip_estimator.instantaneous)
+                    self.history = WheelHistory(self.features.taus)
+                    extra = self.history.num_terms
                 storage = TerrainMap(ext[0], ext[1], ext[2] - ext[0], [[1.0]])
                 capacity = p["max_samples"]
             self.slip_map = SlipMap(storage, self._wheel_features, p["local_mode"], robot=self.robot,
@@ -91,7 +98,8 @@ class EstimatorNode(Node):
                                     buffer_policy=p["buffer_policy"], rng=np.random.default_rng(self.robot),
                                     wheel_range=(lo, hi), warmup_time=p["warmup_time"], start_time=0.0,
                                     max_wheel_accel=p["max_wheel_accel"],
-                                    seed_iterations=p["seed_iterations"], max_condition=p["max_condition"])
+                                    seed_iterations=p["seed_iterations"], max_condition=p["max_condition"],
+                                    extra_columns=extra)
         except ValueError as exc:
             raise ParameterValidationError(f"{self.get_fully_qualified_name()}: {exc}") from exc
         self.p = p
@@ -199,7 +207,9 @@ class EstimatorNode(Node):
         else:
             bl = br = al = float("nan")   # the slip map counts it as non_finite
         before = dict(self.slip_map.rejected)
-        accepted = self.slip_map.add_sample(t, x, y, wl, wr, bl, br, al)
+        # the history filter runs over every step with wheel speeds, whatever the map keeps
+        extra = self.history.step(t, float(wl), float(wr)) if self.history is not None else ()
+        accepted = self.slip_map.add_sample(t, x, y, wl, wr, bl, br, al, extra)
         reason = "" if accepted else next(
             (k for k in REJECT_REASONS if self.slip_map.rejected[k] != before[k]), "unknown")
         return float(wl), float(wr), bl, br, al, int(patch), reason
@@ -217,8 +227,13 @@ class EstimatorNode(Node):
             _, wl, wr, Y = self.slip_map.patch_data(patch)
             if Y.shape[0]:
                 rng = np.array([[wl.min(), wl.max()], [wr.min(), wr.max()]])
-                X = (self.features.transform(wl, wr, *self.slip_map.patch_positions(patch)) if self.position
-                     else self.features.transform(wl, wr))
+                if self.history is not None:
+                    X = self.features.transform(wl, wr, *self.slip_map.patch_positions(patch),
+                                                self.slip_map.patch_extra(patch))
+                elif self.position:
+                    X = self.features.transform(wl, wr, *self.slip_map.patch_positions(patch))
+                else:
+                    X = self.features.transform(wl, wr)
                 self.snapshot[patch] = (X, Y, rng)
         counts = {k: v[1].shape[0] for k, v in self.snapshot.items()}
         self.get_logger().info(f"update {self.update} at t = {t_ns * 1e-9:.2f} s: samples per patch {counts}")

@@ -85,6 +85,9 @@ class GlobalRound:
     info: PatchInformation                     # summed information (and histogram, input range)
     theta: Optional[np.ndarray]                # (3, p) or None: under-determined / ill-conditioned
     scale: Optional[np.ndarray]                # (3,) residual scale for the next round's weights
+    # issue 15: the model of the instantaneous slip solved from the same sums (instantaneous.py),
+    # (3, P + history terms), or None
+    instantaneous: Optional[np.ndarray] = None
 
 
 def robot_contribution(X: np.ndarray, Y: np.ndarray, theta: Optional[np.ndarray] = None,
@@ -94,11 +97,16 @@ def robot_contribution(X: np.ndarray, Y: np.ndarray, theta: Optional[np.ndarray]
 
     theta None: OLS information, no histogram (round 0). theta without scale: OLS information and
     the histogram of r(theta) (round 1). Both: robust weights of r(theta)/scale (round j >= 2).
+    A theta of fewer columns than X is a model of X's leading columns (issue 15: the map inside
+    the model of the instantaneous slip, slip_estimator.instantaneous): its residuals weigh all.
     """
     if theta is None:
         info = information(X, Y)
     else:
-        r = residuals_of(X, Y, theta)
+        theta = np.asarray(theta, dtype=float)
+        if theta.ndim != 2 or theta.shape[1] > np.shape(X)[1]:
+            raise ValueError(f"theta {theta.shape} has more columns than X {np.shape(X)}")
+        r = residuals_of(np.asarray(X)[:, :theta.shape[1]], Y, theta)
         w = None if scale is None else weights_for(r, np.asarray(scale, float), kind)
         info = information(X, Y, w)
         info.histogram = residual_histogram(r)

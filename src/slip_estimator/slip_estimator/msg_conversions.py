@@ -6,7 +6,7 @@ block travel), {patch: PatchModel} <-> slip_msgs/SlipModel.
 from __future__ import annotations
 
 import json
-from typing import Any
+from typing import Any, Optional
 
 import numpy as np
 
@@ -18,8 +18,11 @@ from slip_msgs.msg import SlipModel as SlipModelMsg
 from slip_estimator.features import FeatureMap
 from slip_estimator.fleet_irls import NUM_BINS
 from slip_estimator.information import NUM_OUTPUTS, LocalInformation, PatchInformation
+from slip_estimator.instantaneous import InstantaneousFeatureMap, InstantaneousSlipModel, features_from_dict
 from slip_estimator.position_map import PositionFeatureMap
 from slip_estimator.slip_map import PatchModel
+
+SPATIAL_FEATURES = (PositionFeatureMap, InstantaneousFeatureMap)   # what spatial_map describes
 
 
 def pack_upper(F: np.ndarray) -> np.ndarray:
@@ -44,13 +47,14 @@ def unpack_upper(flat: np.ndarray, p: int) -> np.ndarray:
 
 def _put_features(msg: Any, features: Any) -> None:
     """The feature fields of LocalInformation / SlipModel: the wheel FeatureMap, and for a
-    position-aware map (issue 15) the whole PositionFeatureMap as JSON in spatial_map."""
-    wheel = features.wheel if isinstance(features, PositionFeatureMap) else features
+    position-aware map (issue 15) the whole PositionFeatureMap (or, for the information of the
+    map with the wheel-history terms, the InstantaneousFeatureMap) as JSON in spatial_map."""
+    spatial = isinstance(features, SPATIAL_FEATURES)
+    wheel = features.wheel if spatial else features
     msg.feature_set, msg.degree = wheel.kind, int(wheel.degree)
     msg.input_offset = [float(v) for v in wheel.offset]
     msg.input_scale = [float(v) for v in wheel.scale]
-    msg.spatial_map = (json.dumps(features.to_dict(), sort_keys=True)
-                       if isinstance(features, PositionFeatureMap) else "")
+    msg.spatial_map = json.dumps(features.to_dict(), sort_keys=True) if spatial else ""
 
 
 def local_information_to_msg(info: LocalInformation, features: Any,
@@ -79,8 +83,8 @@ MAX_POSITION_FEATURES = 256
 
 
 def msg_to_features(msg) -> Any:
-    """The FeatureMap of a message, or its PositionFeatureMap when spatial_map is set; ValueError
-    when malformed or out of bounds."""
+    """The FeatureMap of a message, or its PositionFeatureMap (InstantaneousFeatureMap) when
+    spatial_map is set; ValueError when malformed or out of bounds."""
     if not 1 <= int(msg.degree) <= MAX_DEGREE:
         raise ValueError(f"degree {msg.degree} outside 1..{MAX_DEGREE}")
     wheel = FeatureMap(msg.feature_set, int(msg.degree), tuple(msg.input_offset), tuple(msg.input_scale))
@@ -88,7 +92,7 @@ def msg_to_features(msg) -> Any:
     if not spec:
         return wheel
     try:
-        features = PositionFeatureMap.from_dict(json.loads(spec))
+        features = features_from_dict(json.loads(spec))
     except (ValueError, TypeError, AttributeError) as exc:
         raise ValueError(f"spatial_map: {exc}".splitlines()[0]) from None
     if features.wheel.to_dict() != wheel.to_dict():
@@ -131,7 +135,9 @@ def msg_to_local_information(msg: LocalInformationMsg) -> tuple[LocalInformation
 def patch_models_to_msg(models: dict[int, PatchModel], features: Any, *, robot: int,
                         round_id: int, update: int, irls_iteration: int, contributors, skipped,
                         scales: dict[int, np.ndarray] | None = None,
-                        condition: dict[int, float] | None = None) -> SlipModelMsg:
+                        condition: dict[int, float] | None = None,
+                        instantaneous: tuple[InstantaneousFeatureMap, np.ndarray] | None = None) -> SlipModelMsg:
+    """``instantaneous``: (features, theta (3, P_i)) of the model of the instantaneous slip."""
     msg = SlipModelMsg()
     msg.robot, msg.round, msg.irls_iteration = int(robot), int(round_id), int(irls_iteration)
     msg.update = int(update)
@@ -151,7 +157,34 @@ def patch_models_to_msg(models: dict[int, PatchModel], features: Any, *, robot: 
         if scale is not None:
             m.residual_scale = [float(v) for v in scale]
         msg.patches.append(m)
+    if instantaneous is not None:
+        fi, theta = instantaneous
+        msg.instantaneous_map = json.dumps(fi.to_dict(), sort_keys=True)
+        msg.instantaneous_coefficients = np.asarray(theta, dtype=float).ravel().tolist()
     return msg
+
+
+def msg_to_instantaneous_model(msg: SlipModelMsg) -> Optional[InstantaneousSlipModel]:
+    """The model of the instantaneous slip a SlipModel carries (issue 15), or None; its input
+    range is the map's (patch 0). Raises ValueError when malformed."""
+    if not msg.instantaneous_map:
+        return None
+    try:
+        features = InstantaneousFeatureMap.from_dict(json.loads(msg.instantaneous_map))
+    except (ValueError, TypeError, AttributeError) as exc:
+        raise ValueError(f"instantaneous_map: {exc}".splitlines()[0]) from None
+    if features.num_features > MAX_POSITION_FEATURES:
+        raise ValueError(f"instantaneous_map has P = {features.num_features} > {MAX_POSITION_FEATURES}")
+    theta = np.asarray(msg.instantaneous_coefficients, dtype=float)
+    if theta.size != NUM_OUTPUTS * features.num_features:
+        raise ValueError(f"instantaneous_coefficients has {theta.size} entries, expected "
+                         f"{NUM_OUTPUTS * features.num_features}")
+    base = [m for m in msg.patches if m.valid and int(m.patch) == 0]
+    if not base:
+        raise ValueError("an instantaneous model needs the map's valid patch 0 (its input range)")
+    m = base[0]
+    rng = np.array([[m.input_min[0], m.input_max[0]], [m.input_min[1], m.input_max[1]]], dtype=float)
+    return InstantaneousSlipModel(theta.reshape(NUM_OUTPUTS, -1), features, rng, int(m.num_samples))
 
 
 def msg_to_patch_models(msg: SlipModelMsg) -> dict[int, PatchModel]:

@@ -12,6 +12,7 @@ from slip_common.params import (DERIVED, ROBOT_PARAM, WAIT_FOR_RECORDER_PARAM, P
 from slip_common.stamps import max_sensor_age_param
 from slip_sim.params import TERRAIN_PARAMS, VEHICLE_GEOMETRY_PARAMS
 
+from slip_estimator.instantaneous import DEFAULT_HISTORY_TAUS
 from slip_estimator.irls import DEFAULT_MAX_CONDITION
 from slip_estimator.slip_map import DEFAULT_MAX_WHEEL_ACCEL
 
@@ -32,6 +33,15 @@ def _map_extent(v: Any) -> str | None:
         return None          # the terrain's extent
     return None if v[2] > v[0] and v[3] > v[1] and abs((v[2] - v[0]) - (v[3] - v[1])) < 1e-9 else \
         "needs x_max > x_min, y_max > y_min and a square extent (or all 0: the terrain's extent)"
+
+
+def _history_taus(v: Any) -> str | None:
+    bad = finite_array(min_length=1)(v)
+    if bad:
+        return bad
+    if len(v) > 6 or min(v) <= 0:
+        return "needs 1 to 6 time constants, each > 0"
+    return None if len(set(v)) == len(v) else "needs distinct time constants"
 
 
 def _modulated(v: Any) -> str | None:
@@ -91,6 +101,12 @@ ESTIMATOR_PARAMS: tuple[Param, ...] = (
     Param("smoothing", 1.0, "position: lambda of the second-difference penalty, added once at the solve (-)",
           non_negative, "estimator.smoothing"),
     Param("ridge", 1e-6, "position: ridge on the spatial coefficients (-)", non_negative, "estimator.ridge"),
+    Param("instantaneous_model", True, "position: also learn a model of the instantaneous slip, the map's "
+          "features plus the wheel-speed history terms, from the same sums and robust weights (the map and the "
+          "control stay as without it; the information grows by 2 columns per time constant)", None,
+          "estimator.instantaneous_model"),
+    Param("history_taus", list(DEFAULT_HISTORY_TAUS), "position: time constants of the history terms, each "
+          "side's wheel speed minus its exponential average (s)", _history_taus, "estimator.history_taus"),
     Param("max_samples", 45000, "position: samples kept per robot over the whole map (9 patches x 5000)",
           at_least(10), "estimator.max_samples"),
     *TERRAIN_PARAMS,
@@ -111,3 +127,14 @@ def position_features(values: dict[str, Any], extent: tuple[float, float, float,
     return PositionFeatureMap(wheel, SpatialBasis(tuple(float(v) for v in extent), int(values["spatial_nx"]),
                                                   int(values["spatial_ny"]), int(values["spatial_degree"])),
                               mod, float(values["smoothing"]), float(values["ridge"]))
+
+
+def estimator_features(values: dict[str, Any], extent: tuple[float, float, float, float]) -> Any:
+    """What a position-aware estimator's information describes: the map (``position_features``),
+    or with ``instantaneous_model`` the map and the wheel-history terms (InstantaneousFeatureMap)."""
+    from slip_estimator.instantaneous import InstantaneousFeatureMap
+
+    fm = position_features(values, extent)
+    if not values.get("instantaneous_model", False):
+        return fm
+    return InstantaneousFeatureMap(fm, tuple(float(v) for v in values["history_taus"]))

@@ -266,6 +266,19 @@ def centralised_position_irls(X: np.ndarray, Y: np.ndarray, rounds: int, penalty
     return out
 
 
+def checked_model(theta: Any, num_features: int, input_range: Any) -> tuple[np.ndarray, np.ndarray]:
+    """(theta (3, num_features), input_range (2, 2)) as float arrays; ValueError if malformed."""
+    theta = np.asarray(theta, dtype=float)
+    rng = np.asarray(input_range, dtype=float)
+    if theta.shape != (NUM_OUTPUTS, num_features):
+        raise ValueError(f"theta must be (3, {num_features}), got {theta.shape}")
+    if not np.all(np.isfinite(theta)):
+        raise ValueError("theta must be finite")
+    if rng.shape != (2, 2) or np.any(rng[:, 1] < rng[:, 0]):
+        raise ValueError(f"input_range must be [[lo, hi], [lo, hi]], got {rng.tolist()}")
+    return theta, rng
+
+
 @dataclass
 class PositionSlipModel:
     """The fleet's global position-aware model: theta (3, P) on ``features``; wheel inputs clipped
@@ -279,14 +292,7 @@ class PositionSlipModel:
     output_limit: float = OUTPUT_LIMIT
 
     def __post_init__(self) -> None:
-        self.theta = np.asarray(self.theta, dtype=float)
-        self.input_range = np.asarray(self.input_range, dtype=float)
-        if self.theta.shape != (NUM_OUTPUTS, self.features.num_features):
-            raise ValueError(f"theta must be (3, {self.features.num_features}), got {self.theta.shape}")
-        if not np.all(np.isfinite(self.theta)):
-            raise ValueError("theta must be finite")
-        if self.input_range.shape != (2, 2) or np.any(self.input_range[:, 1] < self.input_range[:, 0]):
-            raise ValueError(f"input_range must be [[lo, hi], [lo, hi]], got {self.input_range.tolist()}")
+        self.theta, self.input_range = checked_model(self.theta, self.features.num_features, self.input_range)
 
     def _inputs(self, wheel_l: Any, wheel_r: Any, xs: Any, ys: Any):
         wl, wr, x, y = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (wheel_l, wheel_r, xs, ys)))

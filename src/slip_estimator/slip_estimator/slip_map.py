@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Optional
+from typing import Any, Optional, Sequence
 
 import numpy as np
 
@@ -196,7 +196,7 @@ class SlipMap:
                  seed_iterations: int = 1, tol: float = 1e-8, max_iter: int = 100,
                  max_condition: float = DEFAULT_MAX_CONDITION, ridge: float = 0.0,
                  min_samples: Optional[int] = None,
-                 output_limit: float = OUTPUT_LIMIT) -> None:
+                 output_limit: float = OUTPUT_LIMIT, extra_columns: int = 0) -> None:
         if terrain is None:
             from slip_sim.terrain import TerrainMap  # default map only; geometry stays there
             terrain = TerrainMap.seed_default()
@@ -217,6 +217,8 @@ class SlipMap:
             raise ValueError(f"wheel_range must be finite with hi > lo, got {wheel_range}")
         if not warmup_time >= 0 or not rate_max_dt > 0:
             raise ValueError("warmup_time must be >= 0 and rate_max_dt > 0")
+        if int(extra_columns) != extra_columns or extra_columns < 0:
+            raise ValueError(f"extra_columns must be an integer >= 0, got {extra_columns}")
         if max_wheel_accel is not None and not max_wheel_accel > 0:
             raise ValueError(f"max_wheel_accel must be > 0 or None, got {max_wheel_accel}")
         self.mode, self.weight, self.robot = mode, weight, int(robot)
@@ -239,6 +241,9 @@ class SlipMap:
         self._w = np.zeros((P, C, 2))                  # wheel_l, wheel_r (rad/s)
         self._y = np.zeros((P, C, NUM_OUTPUTS))        # beta_l, beta_r (m/s), alpha (rad)
         self._xy = np.zeros((P, C, 2))                 # measured position (m): position-aware models
+        # per-sample columns the caller computes (issue 15: the wheel-speed history terms)
+        self.extra_columns = int(extra_columns)
+        self._extra = np.zeros((P, C, self.extra_columns))
         self._seen = np.zeros(P, dtype=np.int64)       # samples ever accepted per patch
         self._size = np.zeros(P, dtype=np.int64)       # samples held per patch (<= capacity)
         self._prev: Optional[tuple[float, float, float]] = None  # last finite (t, wl, wr)
@@ -250,15 +255,19 @@ class SlipMap:
 
     # ---------------------------------------------------------------------------- samples
     def add_sample(self, t: float, x: float, y: float, wheel_l: float, wheel_r: float,
-                   beta_l: float, beta_r: float, alpha: float) -> bool:
-        """Offer one sample (s, m, m, rad/s, rad/s, m/s, m/s, rad); True if kept.
+                   beta_l: float, beta_r: float, alpha: float, extra: Sequence[float] = ()) -> bool:
+        """Offer one sample (s, m, m, rad/s, rad/s, m/s, m/s, rad); True if kept. ``extra``: its
+        ``extra_columns`` values, stored with it (a non-finite one makes the sample non_finite).
 
         The same rules as add_samples, in plain floats: a node offers one sample per step, and
         the array version costs ~0.2 ms of numpy overhead for one (test_slip_map checks that
         both keep the same samples, slots and counts)."""
         vals = tuple(float(v) for v in (t, x, y, wheel_l, wheel_r, beta_l, beta_r, alpha))
         t, x, y, wl, wr, bl, br, al = vals
-        if not all(math.isfinite(v) for v in vals):
+        extra = tuple(float(v) for v in extra)
+        if len(extra) != self.extra_columns:
+            raise ValueError(f"extra has {len(extra)} values, the map stores {self.extra_columns}")
+        if not all(math.isfinite(v) for v in vals + extra):
             self.rejected["non_finite"] += 1
             return False
         if self.start_time is None:
@@ -291,19 +300,24 @@ class SlipMap:
             self._w[patch, slot] = (wl, wr)
             self._y[patch, slot] = (bl, br, al)
             self._xy[patch, slot] = (x, y)
+            self._extra[patch, slot] = extra
         self._seen[patch] = seen + 1
         self._size[patch] = min(seen + 1, C)
         return True
 
-    def add_samples(self, t, x, y, wheel_l, wheel_r, beta_l, beta_r, alpha) -> np.ndarray:
-        """Vectorised ``add_sample`` for samples in time order; returns the accepted mask."""
+    def add_samples(self, t, x, y, wheel_l, wheel_r, beta_l, beta_r, alpha, extra=None) -> np.ndarray:
+        """Vectorised ``add_sample`` for samples in time order (``extra``: (N, extra_columns));
+        returns the accepted mask."""
         cols = [np.atleast_1d(np.asarray(v, dtype=float))
                 for v in (t, x, y, wheel_l, wheel_r, beta_l, beta_r, alpha)]
         n = cols[0].shape[0]
         if any(c.ndim != 1 or c.shape[0] != n for c in cols):
             raise ValueError("add_samples needs eight 1-D arrays of equal length")
         t, x, y, wl, wr, bl, br, al = cols
-        finite = np.all(np.isfinite(np.stack(cols)), axis=0)
+        ex = np.zeros((n, 0)) if extra is None else np.asarray(extra, dtype=float).reshape(n, -1)
+        if ex.shape[1] != self.extra_columns:
+            raise ValueError(f"extra has {ex.shape[1]} columns, the map stores {self.extra_columns}")
+        finite = np.all(np.isfinite(np.stack(cols)), axis=0) & np.all(np.isfinite(ex), axis=1)
         code = np.zeros(n, dtype=int)                  # 0 accepted, else 1 + reason index
         code[~finite] = 1
         fi = np.flatnonzero(finite)
@@ -338,11 +352,11 @@ class SlipMap:
             patches = np.asarray(self.terrain.patch_index(x[acc], y[acc]), dtype=np.intp)
             self._store(patches, t[acc], np.stack((wl[acc], wr[acc]), axis=1),
                         np.stack((bl[acc], br[acc], al[acc]), axis=1),
-                        np.stack((x[acc], y[acc]), axis=1))
+                        np.stack((x[acc], y[acc]), axis=1), ex[acc])
         return acc
 
     def _store(self, patches: np.ndarray, t: np.ndarray, w: np.ndarray, y: np.ndarray,
-               xy: np.ndarray) -> None:
+               xy: np.ndarray, extra: np.ndarray) -> None:
         C = self.capacity
         for patch in np.unique(patches):
             idx = np.flatnonzero(patches == patch)
@@ -370,6 +384,7 @@ class SlipMap:
             self._w[patch, slots] = w[keep]
             self._y[patch, slots] = y[keep]
             self._xy[patch, slots] = xy[keep]
+            self._extra[patch, slots] = extra[keep]
             self._seen[patch] = seen + m
             self._size[patch] = min(seen + m, C)
 
@@ -396,17 +411,23 @@ class SlipMap:
         return (self._t[patch, order].copy(), self._w[patch, order, 0].copy(),
                 self._w[patch, order, 1].copy(), self._y[patch, order].copy())
 
-    def patch_positions(self, patch: int) -> tuple[np.ndarray, np.ndarray]:
-        """(x, y) measured positions of the samples ``patch_data`` returns, in the same order."""
+    def _order(self, patch: int) -> np.ndarray:
+        """Slots of ``patch``'s samples, oldest first for "recent"."""
         patch = int(patch)
         if not 0 <= patch < self.num_patches:
             raise ValueError(f"patch {patch} out of range [0, {self.num_patches})")
-        n = int(self._size[patch])
         if self.buffer_policy == "recent" and self._seen[patch] > self.capacity:
-            order = (int(self._seen[patch]) + np.arange(self.capacity)) % self.capacity
-        else:
-            order = np.arange(n)
-        return self._xy[patch, order, 0].copy(), self._xy[patch, order, 1].copy()
+            return (int(self._seen[patch]) + np.arange(self.capacity)) % self.capacity
+        return np.arange(int(self._size[patch]))
+
+    def patch_positions(self, patch: int) -> tuple[np.ndarray, np.ndarray]:
+        """(x, y) measured positions of the samples ``patch_data`` returns, in the same order."""
+        order = self._order(patch)
+        return self._xy[int(patch), order, 0].copy(), self._xy[int(patch), order, 1].copy()
+
+    def patch_extra(self, patch: int) -> np.ndarray:
+        """(N, extra_columns) extra values of the samples ``patch_data`` returns, in the same order."""
+        return self._extra[int(patch), self._order(patch)].copy()
 
     def stats(self) -> dict[str, Any]:
         return {"accepted": self.accepted, "rejected": dict(self.rejected),

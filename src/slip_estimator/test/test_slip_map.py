@@ -109,17 +109,21 @@ def test_one_sample_path_keeps_exactly_what_the_batch_path_keeps(policy):
     Y[0, rng.random(n) < 0.02] = np.nan
     x[rng.random(n) < 0.01] = np.inf
     cols = (t, x, y, wl, wr, *Y)
-    one = _map(max_samples_per_patch=40, buffer_policy=policy, rng=np.random.default_rng(9), start_time=None)
-    batch = _map(max_samples_per_patch=40, buffer_policy=policy, rng=np.random.default_rng(9), start_time=None)
-    got = [one.add_sample(*(float(c[i]) for c in cols)) for i in range(n)]
+    E = rng.normal(size=(n, 2))                 # extra columns (the wheel-history terms), some NaN
+    E[rng.random(n) < 0.01, 1] = np.nan
+    one = _map(max_samples_per_patch=40, buffer_policy=policy, rng=np.random.default_rng(9), start_time=None,
+               extra_columns=2)
+    batch = _map(max_samples_per_patch=40, buffer_policy=policy, rng=np.random.default_rng(9), start_time=None,
+                 extra_columns=2)
+    got = [one.add_sample(*(float(c[i]) for c in cols), extra=E[i]) for i in range(n)]
     if policy == "recent":
-        want = list(batch.add_samples(*cols))
+        want = list(batch.add_samples(*cols, extra=E))
     else:   # a batch draws the reservoir's random slots patch by patch: compare sample by sample
-        want = [bool(batch.add_samples(*(c[i:i + 1] for c in cols))[0]) for i in range(n)]
+        want = [bool(batch.add_samples(*(c[i:i + 1] for c in cols), extra=E[i:i + 1])[0]) for i in range(n)]
     assert got == want
     assert one.rejected == batch.rejected and one.accepted == batch.accepted and sum(got) > 200
     # (_xy too: the position-aware model's features; the one-sample path once left it at zero)
-    for name in ("_t", "_w", "_y", "_xy", "_seen", "_size"):
+    for name in ("_t", "_w", "_y", "_xy", "_extra", "_seen", "_size"):
         np.testing.assert_array_equal(getattr(one, name), getattr(batch, name), err_msg=name)
 
 
@@ -182,13 +186,14 @@ def test_recent_buffer_never_exceeds_cap_and_keeps_latest():
 def test_positions_are_kept_with_their_samples_in_both_policies():
     for policy in ("recent", "reservoir"):
         sm = _map(max_samples_per_patch=30, buffer_policy=policy, rng=np.random.default_rng(3),
-                  max_wheel_accel=None)
+                  max_wheel_accel=None, extra_columns=1)
         n = 200
         t = 10.0 + 0.01 * np.arange(n)
         xs = -2.9 + 0.001 * np.arange(n)            # all inside patch 4 (centre cell)
         ys = 0.5 - 0.002 * np.arange(n)
         wl = 2.0 + 0.01 * np.arange(n)
-        sm.add_samples(t, xs, ys, wl, np.full(n, 5.0), np.zeros(n), np.zeros(n), np.zeros(n))
+        extra = 7.0 + np.arange(n)[:, None]
+        sm.add_samples(t, xs, ys, wl, np.full(n, 5.0), np.zeros(n), np.zeros(n), np.zeros(n), extra)
         patch = int(sm.terrain.patch_at(xs[0], ys[0]))
         held_t, held_wl, _, _ = sm.patch_data(patch)
         px, py = sm.patch_positions(patch)
@@ -196,8 +201,13 @@ def test_positions_are_kept_with_their_samples_in_both_policies():
         np.testing.assert_allclose(px, xs[k])
         np.testing.assert_allclose(py, ys[k])
         np.testing.assert_allclose(held_wl, wl[k])
+        np.testing.assert_array_equal(sm.patch_extra(patch), extra[k])
     with pytest.raises(ValueError, match="out of range"):
         sm.patch_positions(99)
+    with pytest.raises(ValueError, match="extra has 2"):
+        sm.add_sample(20.0, 0.0, 0.0, 5.0, 5.0, 0.0, 0.0, 0.0, extra=(1.0, 2.0))
+    with pytest.raises(ValueError, match="extra_columns"):
+        _map(extra_columns=-1)
 
 
 def test_reservoir_buffer_is_bounded_and_spans_history():

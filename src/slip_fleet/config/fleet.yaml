@@ -159,6 +159,13 @@ estimator:
   smoothing: 1.0
   # position: ridge on the spatial coefficients (-)
   ridge: 1.0e-06
+  # position: also learn a model of the instantaneous slip, the map's features plus the wheel-speed
+  # history terms, from the same sums and robust weights (the map and the control stay as without
+  # it; the information grows by 2 columns per time constant)
+  instantaneous_model: true
+  # position: time constants of the history terms, each side's wheel speed minus its exponential
+  # average (s)
+  history_taus: [0.05, 0.1, 0.25, 0.5, 1.0, 2.0]
   # position: samples kept per robot over the whole map (9 patches x 5000)
   max_samples: 45000
   # First fit at the end of this lap (seed: 1) (laps)

@@ -11,7 +11,9 @@
   bounded memory: ``capacity`` per cell). At an update the pooled samples of every robot are
   fitted by the fleet's robust rounds with the smoothness prior added once
   (``position_map.centralised_position_irls``), which is what the distributed IRLS on the ring
-  gives (``position_map`` docstring; tested equal to 1e-9).
+  gives (``position_map`` docstring; tested equal to 1e-9). With ``history_taus`` it also
+  learns the model of the instantaneous slip from the same sums, as the estimator node with
+  ``instantaneous_model`` (``slip_estimator.instantaneous``); the map is the same either way.
 """
 from __future__ import annotations
 
@@ -61,14 +63,17 @@ class PositionFleetLearner:
 
     features: a ``position_map.PositionFeatureMap`` (default ``default_features(extent)``);
     storage_cells: (rows, cols) of the sample buffer's cells over the extent (must be square
-    cells); capacity: samples kept per cell and robot ("recent").
+    cells); capacity: samples kept per cell and robot ("recent"); history_taus: also learn the
+    model of the instantaneous slip with these time constants (``self.instantaneous``).
     """
 
     def __init__(self, extent: tuple[float, float, float, float], n_robots: int, *,
                  features: Any = None, rounds: int = 8, storage_cells: tuple[int, int] = (1, 1),
                  capacity: int = 45000, warmup_time: float = 5.0, max_wheel_accel: float = DEFAULT_MAX_WHEEL_ACCEL,
                  wheel_range: tuple[float, float] = (0.0, 11.0),
-                 max_condition: Optional[float] = None, measure_bytes: bool = True) -> None:
+                 max_condition: Optional[float] = None, measure_bytes: bool = True,
+                 history_taus: Optional[tuple[float, ...]] = None) -> None:
+        from slip_estimator.instantaneous import InstantaneousFeatureMap, WheelHistory
         from slip_estimator.irls import DEFAULT_MAX_CONDITION
         from slip_estimator.slip_map import SlipMap
         from slip_sim.terrain import TerrainMap
@@ -83,15 +88,21 @@ class PositionFleetLearner:
         self.extent = (x0, y0, x1, y1)
         self.features = features if features is not None else default_features(self.extent)
         self.penalty = self.features.penalty()
+        # issue 15: the map's information with the wheel-history terms (one filter per robot)
+        self.nested = None if history_taus is None else InstantaneousFeatureMap(self.features, tuple(history_taus))
+        self.histories = [WheelHistory(history_taus) for _ in range(int(n_robots))] if self.nested else []
+        extra = self.nested.num_history_terms if self.nested else 0
         self.rounds = int(rounds)
         self.max_condition = DEFAULT_MAX_CONDITION if max_condition is None else float(max_condition)
         self.storage = TerrainMap(x0, y0, size, np.ones((rows, cols)))   # cells: geometry only
         self.maps = [SlipMap(self.storage, self.features.wheel, "robust", robot=i,
                              max_samples_per_patch=capacity, buffer_policy="recent",
                              rng=np.random.default_rng(i), wheel_range=wheel_range,
-                             warmup_time=warmup_time, start_time=0.0, max_wheel_accel=max_wheel_accel)
+                             warmup_time=warmup_time, start_time=0.0, max_wheel_accel=max_wheel_accel,
+                             extra_columns=extra)
                      for i in range(int(n_robots))]
         self.model: Any = None
+        self.instantaneous: Any = None
         self.measure_bytes = bool(measure_bytes)
 
     @classmethod
@@ -101,44 +112,54 @@ class PositionFleetLearner:
                    n_robots, **kwargs)
 
     def add_samples(self, robot, t, x, y, wheel_l, wheel_r, beta_l, beta_r, alpha) -> np.ndarray:
-        return self.maps[robot].add_samples(t, x, y, wheel_l, wheel_r, beta_l, beta_r, alpha)
+        extra = self.histories[robot].steps(t, wheel_l, wheel_r) if self.nested else None
+        return self.maps[robot].add_samples(t, x, y, wheel_l, wheel_r, beta_l, beta_r, alpha, extra)
 
     def robot_samples(self, robot: int) -> tuple[np.ndarray, ...]:
-        """(wl, wr, x, y, Y) held by one robot over all its cells."""
+        """(wl, wr, x, y, Y, history) held by one robot over all its cells (history: (N, 0)
+        without history_taus)."""
         sm = self.maps[robot]
         parts = []
         for c in range(sm.num_patches):
             _, wl, wr, Y = sm.patch_data(c)
             x, y = sm.patch_positions(c)
-            parts.append((wl, wr, x, y, Y))
-        return tuple(np.concatenate([p[j] for p in parts]) for j in range(5))
+            parts.append((wl, wr, x, y, Y, sm.patch_extra(c)))
+        return tuple(np.concatenate([p[j] for p in parts]) for j in range(6))
+
+    def _design(self, wl, wr, x, y, H) -> np.ndarray:
+        return (self.nested.transform(wl, wr, x, y, H) if self.nested
+                else self.features.transform(wl, wr, x, y))
 
     def update(self) -> tuple[Any, dict[str, Any]]:
         from slip_estimator.fleet_irls import robot_contribution
+        from slip_estimator.instantaneous import InstantaneousSlipModel, centralised_nested_irls
         from slip_estimator.position_map import PositionSlipModel, centralised_position_irls
 
         per_robot = [self.robot_samples(i) for i in range(len(self.maps))]
         per_robot = [s for s in per_robot if s[4].shape[0]]
         if not per_robot:
             return None, {"samples": 0}
-        wl, wr, x, y, Y = (np.concatenate([s[j] for s in per_robot]) for j in range(5))
-        X = self.features.transform(wl, wr, x, y)
-        rounds = centralised_position_irls(X, Y, self.rounds, self.penalty, max_condition=self.max_condition)
+        wl, wr, x, y, Y, H = (np.concatenate([s[j] for s in per_robot]) for j in range(6))
+        X = self._design(wl, wr, x, y, H)
+        rounds = (centralised_nested_irls(X, Y, self.rounds, self.nested, max_condition=self.max_condition)
+                  if self.nested else
+                  centralised_position_irls(X, Y, self.rounds, self.penalty, max_condition=self.max_condition))
         g = rounds[-1]
-        details: dict[str, Any] = {"samples": int(Y.shape[0]), "parameters": int(self.features.num_features),
+        details: dict[str, Any] = {"samples": int(Y.shape[0]), "parameters": int(X.shape[1]),
                                    "kept": [] if g.theta is not None else ["all"]}
         if self.measure_bytes:   # one robot's share of a robust round as it would travel
-            wl0, wr0, x0, y0, Y0 = per_robot[0]
+            wl0, wr0, x0, y0, Y0, H0 = per_robot[0]
             prev = rounds[-2] if len(rounds) > 1 else None
             theta, scale = (prev.theta, prev.scale) if prev is not None else (None, None)
             rng0 = np.array([[wl0.min(), wl0.max()], [wr0.min(), wr0.max()]])
-            c = robot_contribution(self.features.transform(wl0, wr0, x0, y0), Y0, theta, scale,
-                                   input_range=rng0)
+            c = robot_contribution(self._design(wl0, wr0, x0, y0, H0), Y0, theta, scale, input_range=rng0)
             details["bytes"] = information_bytes({0: c})
         if g.theta is None:
             return None, details
         rng = np.array([[wl.min(), wl.max()], [wr.min(), wr.max()]])
         self.model = PositionSlipModel(g.theta, self.features, rng, int(Y.shape[0]))
+        if g.instantaneous is not None:
+            self.instantaneous = InstantaneousSlipModel(g.instantaneous, self.nested, rng, int(Y.shape[0]))
         return PositionAwarePredictor(self.model), details
 
     def scoring_function(self) -> Any:

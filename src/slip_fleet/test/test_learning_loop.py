@@ -100,7 +100,7 @@ def test_position_learner_is_the_pooled_penalised_fit():
     assert max(sm.buffer_sizes.max() for sm in learner.maps) <= 400   # bounded per cell
     predictor, details = learner.update()
     parts = [learner.robot_samples(i) for i in range(2)]
-    wl, wr, x, y, Y = (np.concatenate([p[j] for p in parts]) for j in range(5))
+    wl, wr, x, y, Y, _ = (np.concatenate([p[j] for p in parts]) for j in range(6))
     fm = learner.features
     ref = centralised_position_irls(fm.transform(wl, wr, x, y), Y, 8, fm.penalty())[-1]
     np.testing.assert_allclose(learner.model.theta, ref.theta, rtol=0, atol=1e-9 * np.abs(ref.theta).max())

@@ -103,3 +103,71 @@ def test_combine_round_adds_the_penalty_once_and_equals_the_pooled_fit(scheme):
     assert np.max(np.abs(got - ref)) / np.max(np.abs(ref)) < (1e-9 if scheme == "exact" else 1e-6)
     unpenalised, _ = combine_round(est, 0, scheme, [0, 1, 2], tol=1e-13)
     assert np.max(np.abs(unpenalised[0].theta - ref)) / np.max(np.abs(ref)) > 1e-4   # the prior matters
+
+
+def _nested(nx: int = 3):
+    from slip_estimator.params import estimator_features
+    values = {p.name: p.default for p in ESTIMATOR_PARAMS}
+    values.update({"spatial_nx": nx, "spatial_ny": nx})
+    return estimator_features(values, EXTENT)
+
+
+def test_instantaneous_model_in_messages_round_trips_and_is_checked():
+    from slip_estimator.instantaneous import InstantaneousFeatureMap
+    from slip_estimator.msg_conversions import msg_to_instantaneous_model
+
+    fi = _nested()
+    assert isinstance(fi, InstantaneousFeatureMap) and fi.taus == (0.05, 0.1, 0.25, 0.5, 1.0, 2.0)
+    rng = np.random.default_rng(5)
+    n = 300
+    wl, wr = rng.uniform(2, 9, n), rng.uniform(2, 9, n)
+    x, y = rng.uniform(-4, 4, n), rng.uniform(-4, 4, n)
+    X = fi.transform(wl, wr, x, y, rng.normal(size=(n, fi.num_history_terms)))
+    c = robot_contribution(X, rng.normal(size=(n, 3)) * 0.01, input_range=np.array([[2, 9], [2, 9.0]]))
+    info, f2, _ = msg_to_local_information(local_information_to_msg(LocalInformation(1, 4, {0: c}), fi, 0))
+    assert f2 == fi and info.patches[0].num_features == fi.num_features
+    theta, inst = rng.normal(size=(3, fi.num_map_features)), rng.normal(size=(3, fi.num_features))
+    out = patch_models_to_msg({0: PatchModel(0, theta, fi.map, np.array([[2, 9], [2, 9.0]]), n)}, fi.map,
+                              robot=0, round_id=1, update=1, irls_iteration=0, contributors=[0], skipped=[],
+                              instantaneous=(fi, inst))
+    assert msg_to_patch_models(out)[0].feature_map == fi.map      # what the controller reads: the map
+    model = msg_to_instantaneous_model(out)
+    assert model.features == fi and model.num_samples == n
+    np.testing.assert_array_equal(model.theta, inst)
+    np.testing.assert_array_equal(model.input_range, [[2, 9], [2, 9]])
+    out.instantaneous_coefficients = list(out.instantaneous_coefficients)[:-1]
+    with pytest.raises(ValueError, match="instantaneous_coefficients"):
+        msg_to_instantaneous_model(out)
+    out.instantaneous_map = "{"
+    with pytest.raises(ValueError, match="instantaneous_map"):
+        msg_to_instantaneous_model(out)
+    out.instantaneous_map = ""
+    assert msg_to_instantaneous_model(out) is None
+
+
+@pytest.mark.parametrize("scheme", ["exact", "metropolis"])
+def test_combine_round_solves_the_map_and_the_instantaneous_model_from_one_sum(scheme):
+    from slip_estimator.instantaneous import centralised_nested_irls
+
+    fi = _nested()
+    P = fi.num_map_features
+    rng = np.random.default_rng(8)
+    parts = []
+    for n in (500, 800):
+        wl, wr = rng.uniform(1, 10, n), rng.uniform(1, 10, n)
+        x, y = rng.uniform(-4.5, 4.5, n), rng.uniform(-4.5, 4.5, n)
+        H = rng.normal(size=(n, fi.num_history_terms)) * 0.3
+        Y = np.stack([0.02 * np.sin(x) + 0.03 * H[:, 1], 0.015 * np.cos(y), 0.05 * (wr - wl) / 10], axis=1)
+        parts.append((fi.transform(wl, wr, x, y, H), Y + rng.normal(size=Y.shape) * 0.002))
+    X, Yall = np.vstack([p[0] for p in parts]), np.vstack([p[1] for p in parts])
+    ref = centralised_nested_irls(X, Yall, 1, fi)[0]
+    est = {r: LocalInformation(r, 1, {0: robot_contribution(Xr, Yr, input_range=np.array([[1, 10], [1, 10.0]]))})
+           for r, (Xr, Yr) in enumerate(parts)}
+    g = combine_round(est, 0, scheme, [0, 1], tol=1e-13, nested=fi)[0][0]
+    tol = 1e-9 if scheme == "exact" else 1e-6
+    for got, want in ((g.theta, ref.theta), (g.instantaneous, ref.instantaneous)):
+        assert np.max(np.abs(got - want)) / np.max(np.abs(want)) < tol
+    assert g.theta.shape == (3, P) and g.info.num_features == P
+    assert abs(g.instantaneous[0, P + 1] - 0.03) < 0.005        # the history term it was given
+    with pytest.raises(ValueError, match="no penalty"):
+        combine_round(est, 0, scheme, [0, 1], penalty=fi.penalty(), nested=fi)
