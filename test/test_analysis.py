@@ -182,7 +182,8 @@ def build_run(run_dir: Path) -> dict:
                             feature_set=features.kind, degree=features.degree,
                             input_offset=np.array(features.offset), input_scale=np.array(features.scale),
                             contributors=np.array([0, 1], dtype=np.uint32), skipped=np.array([], dtype=np.uint32),
-                            patches=patches, spatial_map=""))
+                            patches=patches, spatial_map="", instantaneous_map="",
+                            instantaneous_coefficients=np.zeros(0)))
                         write(f"{ns}/consensus_status", "slip_msgs/msg/ConsensusStatus", t,
                               T["slip_msgs/msg/ConsensusStatus"](
                                   header=_header(ts, t), robot=r, round=round_id, irls_iteration=it,
@@ -376,3 +377,70 @@ def test_analyze_script_writes_figures_and_report(synthetic_run, tmp_path):
 
     result = json.loads((out / "analysis.json").read_text())
     assert result["consensus"]["irls"]["max_distance"] == pytest.approx(PERTURB, rel=1e-6)
+
+
+def test_instantaneous_r2_scores_the_model_in_use_at_each_step():
+    """Issue 15: a run whose true slip IS the published model of the instantaneous slip in use at
+    each step (laps 3-5; garbage elsewhere), with a large wheel-history part the map lacks: the
+    model scores r^2 = 1 only if the analysis picks the model published before each step, the
+    laps, the positions and the history terms as the estimator has them; the map scores less."""
+    import json
+
+    from slip_estimator.instantaneous import WheelHistory
+    from slip_estimator.params import estimator_features
+    from slip_fleet.bag_data import ModelMessage, ModelPatch, RobotData, RunData
+    from slip_fleet.run_analysis import instantaneous_r2
+
+    cfg = load_config(None, {"robots": 2, "laps": 5, "seed": 3, "strategy": "irls_position", "control_period": DT,
+                             "trajectory.lap_time": 9.0, "trajectory.ramp_time": 1.0,
+                             "trajectory.start_gap": [2.0, 3.0]})
+    plan = make_plan(cfg)
+    est = robot_parameters(plan, 0)["estimator"]
+    ext = [float(plan.terrain.x_min), float(plan.terrain.y_min), float(plan.terrain.x_max), float(plan.terrain.y_max)]
+    fi = estimator_features(est, tuple(ext))
+    P, Q = fi.num_map_features, fi.num_features
+    rng = np.random.default_rng(11)
+    stamps = (12.0, 21.0, 33.0)                     # updates: laps 3-5 start at 18 s (lap_time 9 s)
+    models = []
+    for u, t_u in enumerate(stamps, start=1):
+        inst = rng.normal(0.0, 0.002, (3, Q))
+        inst[:, P:] = rng.normal(0.0, 0.02, (3, Q - P))   # the transient: most of the variance
+        models.append((t_u, u, inst))
+    B, r = float(est["track_spacing"]), float(est["sprocket_radius"])
+    robots = {}
+    for robot in (0, 1):
+        n = int(round(plan.duration / DT))
+        t = np.arange(n) * DT
+        wl = 5.0 + 2.0 * np.sin(0.9 * t + robot) + 0.8 * np.sign(np.sin(0.31 * t))
+        wr = 6.0 + 2.0 * np.cos(0.7 * t)
+        x, y = 3.0 * np.cos(0.2 * t + robot), 3.0 * np.sin(0.2 * t)
+        theta = 0.3 * t
+        H = WheelHistory(fi.taus).steps(t, wl, wr)
+        which = np.searchsorted(np.array(stamps), t - 1e-9, side="right") - 1
+        Y = np.full((3, n), 0.3)                       # before the first model, and outside laps 3-5
+        for k, (_, _, inst) in enumerate(models):
+            sel = which == k
+            Y[:, sel] = (fi.transform(wl[sel], wr[sel], x[sel], y[sel], H[sel]) @ inst.T).T
+        lap = np.asarray(plan.trajectory.lap_at(t))
+        Y[:, (lap < 3) | (lap > 5)] += 0.2
+        # the ground-truth motion whose slip at these wheel speeds is Y (seed eq. 12-16 inverted)
+        vl, vr = r * wl - Y[0], r * wr - Y[1]
+        u_b, om = 0.5 * (vl + vr), (vr - vl) / B
+        truth = {"t": t, "x": x, "y": y, "theta": theta, "u": u_b, "v": u_b * np.tan(Y[2]), "omega": om}
+        msgs = []
+        for t_u, u, inst in models:
+            mp = ModelPatch(0, True, inst[:, :P].copy(), 1000, np.array([0.0, 0.0]), np.array([11.0, 11.0]))
+            for it in (0, 1):                          # an earlier round: must not be the one used
+                msgs.append(ModelMessage(t_u, robot, 2 * u + it, u, it, "full", 3, (0.0, 0.0), (1.0, 1.0), (0, 1), (),
+                                         {0: mp}, json.dumps(fi.map.to_dict()), json.dumps(fi.to_dict()),
+                                         (inst if it == 1 else 2.0 * inst).ravel()))
+        samples = {"t": t, "wheel_l": wl, "wheel_r": wr}
+        robots[robot] = RobotData(robot, truth, samples, {}, {}, msgs)
+    run = RunData(Path("."), plan.config, plan, plan.phases, {"robot_0_estimator": est}, robots, {}, {})
+    score = instantaneous_r2(run)
+    assert score is not None and score.laps == (3, 5)
+    assert score.samples == 2 * int(np.count_nonzero((np.asarray(plan.trajectory.lap_at(np.arange(
+        int(round(plan.duration / DT))) * DT)) >= 3)))
+    np.testing.assert_allclose(score.r2_instantaneous, 1.0, atol=1e-9)
+    assert np.all(score.r2_map < 0.5), score.r2_map
+    assert score.series["truth"].shape == score.series["model"].shape == (3, score.samples // 2)

@@ -88,9 +88,10 @@ REJECTION_HINTS = {
     "bad_signature": "a peer signs with another fleet key: every host needs the same key file",
     "unsigned": "a peer runs without the fleet key: every host needs the same key file",
 }
-# 2 MiB: 5 robots x 9 patches x full cubic is about 0.2 MiB; the position-aware map of issue 15
-# (one block of P = 154) about 1.24 MB for 5 robots
-DEFAULT_MAX_BYTES = 2 << 20
+# 4 MiB: 5 robots x 9 patches x full cubic is about 0.2 MiB; the position-aware map of issue 15
+# (one block of P = 154) about 1.24 MB for 5 robots, with the wheel-history terms of its model of
+# the instantaneous slip (P = 166, dense columns) about 1.7 MB: room for 10 robots
+DEFAULT_MAX_BYTES = 4 << 20
 MAX_INT = (1 << 53) - 1      # ids, rounds, counts stay exact in any JSON reader (IEEE double)
 
 _REQUIRED = frozenset({"schema", "version", "kind", "round", "origin", "hop", "to", "sender",

@@ -193,7 +193,7 @@ consensus:
   # Wall seconds between protocol timer ticks (s)
   tick_period: 0.05
   # Largest token accepted (bytes)
-  max_token_bytes: 2097152
+  max_token_bytes: 4194304
   # File holding the fleet HMAC key ('' = $SLIP_FLEET_KEY, or unsigned)
   key_file: ''
   # Fault injection: fraction of outgoing ring messages dropped (-)

@@ -251,6 +251,30 @@ def fig_position_map(run, path: Path, n: int = 91) -> bool:
     return True
 
 
+def fig_instantaneous(score, label: str, path: Path, seconds: float = 12.0) -> None:
+    """Issue 15: the true instantaneous slip of one robot over a few seconds of the scored laps,
+    with the map's and the instantaneous model's predictions."""
+    s = score.series
+    t = s["t"]
+    sel = (t >= t[0] + 0.5 * (t[-1] - t[0])) & (t <= t[0] + 0.5 * (t[-1] - t[0]) + seconds)
+    fig, axes = plt.subplots(3, 1, figsize=(11, 7.5), sharex=True)
+    for k, ax in enumerate(axes):
+        ax.plot(t[sel], s["truth"][k, sel], "k-", lw=1.2, label="true (ground-truth motion)")
+        ax.plot(t[sel], s["map"][k, sel], "-", color="tab:blue", lw=1.0,
+                label=f"map, the controller's (r^2 = {score.r2_map[k]:.3f})")
+        ax.plot(t[sel], s["model"][k, sel], "--", color="tab:red", lw=1.0,
+                label=f"instantaneous model (r^2 = {score.r2_instantaneous[k]:.3f})")
+        ax.set_ylabel(OUT_LABELS[k])
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="upper right")
+    axes[-1].set_xlabel("sim time (s)")
+    fig.suptitle(f"{label}: robot {int(s['robot'])}, {seconds:g} s of laps {score.laps[0]}-{score.laps[1]} "
+                 "(r^2 over all robots and those laps)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+
+
 def moving_average(y: np.ndarray, n: int) -> np.ndarray:
     if y.size < n or n < 2:
         return y
@@ -559,6 +583,36 @@ def main(argv: list[str] | None = None) -> int:
         if fig_position_map(run, out / name):
             report += [f"Position-aware slip map of {label} (slip at wheels {TURN} rad/s over x, y, next to the "
                        "true friction):", "", f"![position map]({name})", ""]
+
+    # ---- issue 15: the fleet's models against the instantaneous slip ------------------------------
+    scored = [(run, label, ra.instantaneous_r2(run)) for run, label in zip(runs, labels)]
+    scored = [(run, label, sc) for run, label, sc in scored if sc is not None]
+    if scored:
+        report += ["## Models against the instantaneous slip (issue 15)", "",
+                   "r^2 of the models each robot's consensus had published before each step of laps "
+                   f"{scored[0][2].laps[0]}-{scored[0][2].laps[1]}, against the slip of the recorded ground-truth "
+                   "motion at the step's encoder wheel speeds (seed eq. 11-16), all robots pooled. The map is what "
+                   "the controller uses (the closed-loop slip expected at a wheel speed and place); the model of "
+                   "the instantaneous slip adds the wheel-speed history terms and is solved from the same sums "
+                   "(`slip_estimator.instantaneous`).", "",
+                   "| run | map: beta_l | beta_r | alpha | instantaneous model: beta_l | beta_r | alpha | steps |",
+                   "|---|---|---|---|---|---|---|---|"]
+        result["instantaneous_r2"] = {}
+        for run, label, sc in scored:
+            report.append(f"| {label} | " + " | ".join(f"{v:.3f}" for v in sc.r2_map) + " | "
+                          + " | ".join(f"{v:.3f}" for v in sc.r2_instantaneous) + f" | {sc.samples} |")
+            result["instantaneous_r2"][label] = {"map": sc.r2_map.tolist(),
+                                                 "instantaneous": sc.r2_instantaneous.tolist(),
+                                                 "samples": sc.samples, "laps": list(sc.laps)}
+        for run, label, sc in scored:
+            met = bool(np.all(sc.r2_instantaneous >= R2_TARGET))
+            name = f"instantaneous_slip_{label}.png".replace("/", "_").replace(" ", "_")
+            fig_instantaneous(sc, label, out / name)
+            report += ["", f"{label}: the model of the instantaneous slip against the target r^2 >= {R2_TARGET}: "
+                       + ("**met** for all three slips." if met else "**not met** (" + ", ".join(
+                           f"{n} {v:.3f}" for n, v in zip(OUT_NAMES, sc.r2_instantaneous) if v < R2_TARGET) + ")."),
+                       "", f"![instantaneous slip]({name})"]
+        report.append("")
 
     # ---- Fig. 4: trajectories --------------------------------------------------------------------
     max_laps = max(r.laps for r in runs)

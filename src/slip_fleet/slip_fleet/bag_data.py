@@ -294,6 +294,10 @@ class ModelMessage:
     skipped: tuple[int, ...]
     patches: dict[int, ModelPatch]
     spatial_map: str = ""        # issue 15: PositionFeatureMap JSON of a position-aware map, else ""
+    # issue 15: the model of the instantaneous slip solved beside the map (InstantaneousFeatureMap
+    # JSON, theta (3, P + history terms)), or "" / empty
+    instantaneous_map: str = ""
+    instantaneous_theta: np.ndarray = field(default_factory=lambda: np.zeros((3, 0)))
 
     def feature_map(self):
         """The message's features as slip_estimator.features.FeatureMap (ValueError if malformed, or
@@ -313,6 +317,20 @@ class ModelMessage:
         if not self.spatial_map:
             raise ValueError("not a position-aware map")
         return PositionFeatureMap.from_dict(json.loads(self.spatial_map))
+
+    def instantaneous_model(self):
+        """The recorded slip_estimator.instantaneous.InstantaneousSlipModel, or None (ValueError if
+        malformed); its wheel inputs clipped to the map's (patch 0) range."""
+        import json
+
+        from slip_estimator.instantaneous import InstantaneousFeatureMap, InstantaneousSlipModel
+
+        if not self.instantaneous_map or 0 not in self.patches:
+            return None
+        mp = self.patches[0]
+        features = InstantaneousFeatureMap.from_dict(json.loads(self.instantaneous_map))
+        return InstantaneousSlipModel(self.instantaneous_theta.reshape(3, -1), features,
+                                      np.stack([mp.input_min, mp.input_max], axis=1), mp.num_samples)
 
 
 @dataclass
@@ -339,7 +357,9 @@ def _model_message(robot: int, msg) -> ModelMessage:
                         tuple(float(v) for v in msg.input_offset),
                         tuple(float(v) for v in msg.input_scale),
                         tuple(int(c) for c in msg.contributors), tuple(int(s) for s in msg.skipped),
-                        patches, str(getattr(msg, "spatial_map", "")))
+                        patches, str(getattr(msg, "spatial_map", "")),
+                        str(getattr(msg, "instantaneous_map", "")),
+                        np.asarray(getattr(msg, "instantaneous_coefficients", ()), dtype=float))
 
 
 # Leaf fields read from the high-rate topics (FlatDecoder, or attribute access after full decoding)

@@ -467,3 +467,77 @@ def bytes_summary(run: RunData) -> dict[int, dict[str, float]]:
                       "retransmissions": int(c["retransmissions"].max()),
                       "mean_round_wall_s": float(np.mean(c["round_wall_time"]))}
     return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Issue 15: the fleet's models against the instantaneous slip
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class InstantaneousScore:
+    """r^2 (beta_l, beta_r, alpha) of the models in use against the instantaneous slip."""
+
+    r2_map: np.ndarray             # the position-aware map, what the controller uses
+    r2_instantaneous: np.ndarray   # the model of the instantaneous slip solved beside it
+    samples: int
+    laps: tuple[int, int]
+    # the first robot's scored steps: t (N,), truth, map and model (3, N) each, for a figure
+    series: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+def instantaneous_r2(run: RunData, laps: tuple[int, int] = (3, 5)) -> Optional[InstantaneousScore]:
+    """Score every step of ``laps`` (reference laps, inclusive) with the models each robot's
+    consensus had published before it (the last round of the latest update): at the step's
+    encoder wheel speeds, its true position (the estimator's were the GPS's) and its wheel-history
+    terms (filtered as the estimator filters them, over every step's encoder speeds), against the
+    slip of the recorded ground-truth motion at those wheel speeds (seed eq. 11-16; the encoders'
+    noise, 0.01 rad/s, stays in it). None when the run has no model of the instantaneous slip."""
+    from slip_estimator.instantaneous import WheelHistory
+    from slip_estimator.position_map import PositionSlipModel
+    from slip_sim.slip import slip_from_measurements
+
+    B = float(run.estimator_param("track_spacing", 0.0))
+    r = float(run.estimator_param("sprocket_radius", 0.0))
+    preds_map, preds_inst, truths, series = [], [], [], {}
+    for robot, data in sorted(run.robots.items()):
+        finals = sorted((m for m in data.models if m.instantaneous_map and 0 in m.patches and m.patches[0].valid),
+                        key=lambda m: (m.update, m.irls_iteration))
+        last: dict[int, ModelMessage] = {}
+        for m in finals:                       # the last round of each update
+            last[m.update] = m
+        models = sorted(last.values(), key=lambda m: m.t)
+        s, tr = data.samples, data.truth
+        if not models or s["t"].size == 0 or tr["t"].size == 0:
+            continue
+        inst0 = models[0].instantaneous_model()
+        history = WheelHistory(inst0.features.taus).steps(s["t"], s["wheel_l"], s["wheel_r"])
+        _, i_s, i_t = np.intersect1d(np.round(s["t"], 6), np.round(tr["t"], 6), return_indices=True)
+        lap = lap_of(run, s["t"][i_s])
+        keep = (lap >= laps[0]) & (lap <= laps[1]) & np.all(np.isfinite(history[i_s]), axis=1)
+        i_s, i_t = i_s[keep], i_t[keep]
+        t = s["t"][i_s]
+        stamps = np.array([m.t for m in models])
+        which = np.searchsorted(stamps, t - 1e-9, side="right") - 1     # published strictly before
+        wl, wr = s["wheel_l"][i_s], s["wheel_r"][i_s]
+        x, y, th = tr["x"][i_t], tr["y"][i_t], tr["theta"][i_t]
+        vx = tr["u"][i_t] * np.cos(th) - tr["v"][i_t] * np.sin(th)
+        vy = tr["u"][i_t] * np.sin(th) + tr["v"][i_t] * np.cos(th)
+        truth = np.vstack(slip_from_measurements(wl, wr, vx, vy, th, tr["omega"][i_t], B, r))
+        n_before = len(truths)
+        for u in np.unique(which[which >= 0]):
+            sel = which == u
+            m = models[u]
+            mp = m.patches[0]
+            pmap = PositionSlipModel(mp.theta, m.position_features(), np.stack([mp.input_min, mp.input_max], axis=1))
+            preds_map.append(pmap.predict(wl[sel], wr[sel], x[sel], y[sel]))
+            preds_inst.append(m.instantaneous_model().predict(wl[sel], wr[sel], x[sel], y[sel], history[i_s][sel]))
+            truths.append(truth[:, sel])
+        if not series and len(truths) > n_before:
+            used = which >= 0
+            series = {"robot": np.array(robot), "t": t[used],
+                      **{k: np.concatenate(v[n_before:], axis=1)
+                         for k, v in (("truth", truths), ("map", preds_map), ("model", preds_inst))}}
+    if not truths:
+        return None
+    T, PM, PI = (np.concatenate(a, axis=1) for a in (truths, preds_map, preds_inst))
+    return InstantaneousScore(np.array([r2_score(T[k], PM[k]) for k in range(3)]),
+                              np.array([r2_score(T[k], PI[k]) for k in range(3)]), int(T.shape[1]), laps, series)
