@@ -199,6 +199,8 @@ def test_position_aware_update_equals_centralised_penalised_fit(ros_context):
     assert m0.spatial_map and [p.patch for p in m0.patches] == [0]
     assert list(m0.patches[0].coefficients) == list(m1.patches[0].coefficients)   # bit-identical
     assert list(m0.instantaneous_coefficients) == list(m1.instantaneous_coefficients)
+    # the history columns travel in the update's last round only (the map's rounds need none)
+    assert all(not m.instantaneous_map for r in plan.robots for m in models[r] if m.irls_iteration < rounds - 1)
     # the features an estimator builds from these parameters: 3 x 3 hats over the field's extent,
     # then the six wheel-history terms (the default instantaneous_model)
     values = {p.name: p.default for p in ESTIMATOR_PARAMS}

@@ -244,12 +244,26 @@ class EstimatorNode(Node):
                 pi.input_range = self.snapshot[patch][2] if patch in self.snapshot else None
             self._publish_round(info.patches)
         else:
-            self._publish_round({k: robot_contribution(X, Y, input_range=rng)
+            self._publish_round({k: self._contribution(X, Y, None, None, rng)
                                  for k, (X, Y, rng) in self.snapshot.items()})
+
+    @property
+    def _nested_round(self) -> bool:
+        """This round's information carries the wheel-history terms: only the update's last round,
+        whose sums give the published models (the map's earlier rounds need only the map's
+        columns, and a token with the dense history columns is 40 % larger)."""
+        return self.history is not None and self.round_in_update + 1 >= self.rounds
+
+    def _contribution(self, X: np.ndarray, Y: np.ndarray, theta: Optional[np.ndarray],
+                      scale: Optional[np.ndarray], rng: np.ndarray):
+        if self.history is not None and not self._nested_round:
+            X = X[:, :self.features.num_map_features]
+        return robot_contribution(X, Y, theta, scale, input_range=rng)
 
     def _publish_round(self, patches) -> None:
         info = LocalInformation(self.robot, self.update, dict(patches))
-        msg = local_information_to_msg(info, self.features, self.round_in_update)
+        features = self.features if self.history is None or self._nested_round else self.features.map
+        msg = local_information_to_msg(info, features, self.round_in_update)
         msg.header.stamp = self.update_stamp
         self.info_pub.publish(msg)
 
@@ -270,8 +284,7 @@ class EstimatorNode(Node):
         patches = {}
         for k, (X, Y, rng) in self.snapshot.items():
             theta = models[k].theta if k in models else None
-            patches[k] = robot_contribution(X, Y, theta, scales.get(k) if theta is not None else None,
-                                            input_range=rng)
+            patches[k] = self._contribution(X, Y, theta, scales.get(k) if theta is not None else None, rng)
         self._publish_round(patches)
 
     def _on_ack(self, msg: StepAck) -> None:

@@ -17,12 +17,14 @@ side and each time constant tau (``WheelHistory``):
 
 and a model linear in its coefficients (``InstantaneousFeatureMap``): the map's P features, then
 the 2 len(taus) history terms. Its information form is the map's with 2 len(taus) more columns,
-so the map's own information is its leading block. The fleet therefore sums ONE information form
-per round and solves it twice (``combine_nested``): the map from the leading block with the
-map's smoothness prior (identical to the map learned alone, to rounding), the instantaneous model
-from the whole form with the map's prior and a small ridge on the history terms. Both use the
-map's robust weights (the Huber rounds run on the map's residuals), so the map, and the control
-that uses it, do not change; a message grows from P to P + 2 len(taus) columns.
+so the map's own information is its leading block. The fleet's Huber rounds run on the map
+alone; in an update's LAST round each robot sends the information with the history columns, and
+the fleet sums that ONE form and solves it twice (``combine_nested``): the map from the leading
+block with the map's smoothness prior (identical to the map learned alone, to rounding), the
+instantaneous model from the whole form with the map's prior and a small ridge on the history
+terms. Both use the map's robust weights (the residuals of the map of the round before), so the
+map, and the control that uses it, do not change; only the last round's messages grow, from P
+to P + 2 len(taus) columns (the history columns are dense: 40 % more bytes for P = 154 + 12).
 """
 from __future__ import annotations
 
@@ -220,7 +222,8 @@ def centralised_nested_irls(X: np.ndarray, Y: np.ndarray, rounds: int, features:
                             max_condition: float = DEFAULT_MAX_CONDITION) -> list[GlobalRound]:
     """The fleet's rounds on pooled samples X (N, P + 2 len(taus)): the map's Huber rounds, as
     position_map.centralised_position_irls on X[:, :P], with the instantaneous model solved
-    from the same weighted sums in every round."""
+    from the same weighted sums in every round (the fleet sends the history columns in its last
+    round only, whose sums are this function's last round)."""
     out: list[GlobalRound] = []
     prev: Optional[GlobalRound] = None
     for _ in range(int(rounds)):
