@@ -244,7 +244,7 @@ class ConsensusNode(Node):
         # instantaneous slip the whole (slip_estimator.instantaneous)
         nested = self.features if isinstance(self.features, InstantaneousFeatureMap) else None
         map_features = nested.map if nested is not None else self.features
-        penalty = map_features.penalty() if isinstance(self.features, PositionFeatureMap) else None
+        penalty = self.features.penalty() if isinstance(self.features, PositionFeatureMap) else None
         rounds, its = combine_round(result.estimates, self.robot, self.p["weights"], self.ring_order,
                                     self.p["consensus_tolerance"], penalty=penalty, nested=nested)
         models, scales, instantaneous = {}, {}, None
