@@ -1,25 +1,27 @@
 """tools/ros2/ros2_lite (the `ros2` command of the wheel install) against in-process publishers on
 this run's private domain: ros2cli's output formats of topic list/info/echo/hz, node list and
-bag info."""
+bag info; pkg list/executables and run."""
 from __future__ import annotations
 
-import re
 import importlib.util
+import re
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
 
 import pytest
-import yaml
-
 import rclpy  # noqa: F401  (fails loudly when the ROS environment is missing)
-from nav_msgs.msg import Odometry, Path as PathMsg  # noqa: E402
+import yaml
+from nav_msgs.msg import Odometry  # noqa: E402
+from nav_msgs.msg import Path as PathMsg
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
 from slip_msgs.msg import StepAck  # noqa: E402
-from slip_fleet.bag_writer import BagWriter, TopicSpec, make_qos  # noqa: E402
+from slip_recording.bag_writer import BagWriter, TopicSpec, make_qos  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 _spec = importlib.util.spec_from_file_location("ros2_lite", ROOT / "tools" / "ros2" / "ros2_lite.py")
@@ -210,3 +212,17 @@ def test_bag_info_format(tmp_path, capsys, monkeypatch):
         "Service information: \n")
     rc = ros2_lite.main(["bag", "info", str(tmp_path / "missing")])
     assert isinstance(rc, str) and "metadata" in rc
+
+
+def test_pkg_executables_and_run_start_an_installed_entry_point(capsys):
+    rc, out, _ = run(capsys, "pkg", "executables", "slip_bringup")
+    assert rc == 0 and "slip_bringup fleet" in out.splitlines()
+    rc, out, _ = run(capsys, "pkg", "list")
+    assert rc == 0 and {"slip_bringup", "slip_msgs", "std_msgs"} <= set(out.split())
+    assert ros2_lite.main(["run", "no_such_package", "fleet"]) == "Package not found"
+    assert ros2_lite.main(["run", "slip_bringup", "no_such_executable"]) == "No executable found"
+    # run replaces its process with the executable, so it runs in a child here
+    done = subprocess.run([sys.executable, str(ROOT / "tools" / "ros2" / "ros2"), "run", "slip_bringup", "fleet",
+                           "--help"], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "--robots" in done.stdout and "--config" in done.stdout

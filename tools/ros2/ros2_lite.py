@@ -9,6 +9,8 @@ Covers, with ros2cli's (Jazzy) output formats:
     ros2 topic hz TOPIC [--window N] [--use-sim-time] [--timeout S]
     ros2 node list [-a] [-c]
     ros2 bag info PATH
+    ros2 run PACKAGE EXECUTABLE [ARGS...]     (e.g. ros2 run slip_bringup fleet --robots 2)
+    ros2 pkg list | ros2 pkg executables [PACKAGE]
     ros2 bag reindex PATH        (a bag left by a dead recorder: salvage and rebuild metadata.yaml)
 
 It is built on rclpy's graph API and raw/typed subscriptions. There is no daemon: every call
@@ -514,7 +516,7 @@ def bag_info(args) -> int | str:
 
 def bag_reindex(args) -> int | str:
     try:
-        from slip_fleet.bag_writer import recover
+        from slip_recording.recovery import recover
     except ImportError:
         return "ros2 bag reindex needs the workspace (source scripts/env.sh)"
     try:
@@ -541,6 +543,44 @@ def _positive_int(text: str) -> int:
     if value <= 0:
         raise argparse.ArgumentTypeError("value must be a positive integer")
     return value
+
+
+def _executables(package: str) -> list[str]:
+    """The executables a package installs into <prefix>/lib/<package> (where ros2cli looks)."""
+    from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+    try:
+        libdir = Path(get_package_prefix(package)) / "lib" / package
+    except PackageNotFoundError:
+        raise CliError("Package not found") from None
+    return sorted(p.name for p in libdir.iterdir() if p.is_file() and os.access(p, os.X_OK)) \
+        if libdir.is_dir() else []
+
+
+def run(args) -> int | str:
+    if args.executable_name not in _executables(args.package_name):
+        raise CliError("No executable found")
+    from ament_index_python.packages import get_package_prefix
+    exe = Path(get_package_prefix(args.package_name)) / "lib" / args.package_name / args.executable_name
+    argv = list(args.argv)
+    if argv[:1] == ["--"]:
+        argv = argv[1:]
+    os.execv(str(exe), [str(exe), *argv])     # as ros2cli: the executable replaces this process
+
+
+def pkg_list(args) -> int:
+    from ament_index_python.packages import get_packages_with_prefixes
+    for name in sorted(get_packages_with_prefixes()):
+        print(name)
+    return 0
+
+
+def pkg_executables(args) -> int:
+    from ament_index_python.packages import get_packages_with_prefixes
+    packages = [args.package_name] if args.package_name else sorted(get_packages_with_prefixes())
+    for package in packages:
+        for exe in _executables(package):
+            print(f"{package} {exe}")
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -609,6 +649,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-a", "--all", action="store_true", help="Display all nodes even hidden ones")
     p.add_argument("-c", "--count-nodes", action="store_true", help="Only display the number of nodes discovered")
     p.set_defaults(func=node_list)
+
+    p = cmds.add_parser("run", help="Run a package specific executable")
+    p.add_argument("package_name", help="Name of the ROS package")
+    p.add_argument("executable_name", help="Name of the executable")
+    p.add_argument("argv", nargs=argparse.REMAINDER, help="Pass arbitrary arguments to the executable")
+    p.set_defaults(func=run)
+
+    pkg = cmds.add_parser("pkg", help="Various package related sub-commands")
+    verbs = pkg.add_subparsers(dest="verb", metavar="Call `ros2 pkg <command> -h` for more detailed usage.")
+    verbs.required = True
+    p = verbs.add_parser("list", help="Output a list of available packages")
+    p.set_defaults(func=pkg_list)
+    p = verbs.add_parser("executables", help="Output a list of package specific executables")
+    p.add_argument("package_name", nargs="?", help="Name of the ROS package")
+    p.set_defaults(func=pkg_executables)
 
     bag = cmds.add_parser("bag", help="Various rosbag related sub-commands")
     verbs = bag.add_subparsers(dest="verb", metavar="Call `ros2 bag <command> -h` for more detailed usage.")
