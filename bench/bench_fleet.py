@@ -7,7 +7,7 @@ Prints per robot count:
 - the real-time factor of the multi-process fleet (sim seconds per wall second from the first
   clock tick to the end, fleet.py's run.json);
 - the same robots and sim time run by the pure one-process closed loop
-  (slip_fleet.closed_loop.simulate_fleet: the same physics, controller and sensors, no
+  (slip_offline.closed_loop.simulate_fleet: the same physics, controller and sensors, no
   ROS, no estimator), measured in the same run, and the ratio of the two: the ratio does not
   depend on how fast the machine is, only on what the fleet pays around the physics;
 - CPU ms per robot per 20 ms step of each node kind and in all (from /proc, fleet.py's run.json:
@@ -38,9 +38,9 @@ KINDS = ("simulator", "controller", "estimator", "consensus", "world", "recorder
 
 
 def closed_loop_rtf(robots: int, laps: float, strategy_seed: int) -> float:
-    from slip_fleet.closed_loop import simulate_fleet
-    from slip_fleet.fleet_config import load_config, make_plan
+    from slip_bringup.fleet_config import load_config, make_plan
     from slip_controller.predictors import NoCompensation
+    from slip_offline.closed_loop import simulate_fleet
 
     plan = make_plan(load_config(None, {"robots": robots, "laps": laps, "seed": strategy_seed}))
     cfg = plan.config

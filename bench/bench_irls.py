@@ -31,12 +31,17 @@ import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from slip_estimator.fleet_irls import combine_contributions, next_round_inputs, robot_contribution  # noqa: E402
 from slip_consensus.consensus import (  # noqa: E402
-    convergence_factor, iterate_consensus,
-    laplacian_nulling_steps, max_degree_weights, metropolis_weights, one_shot_average,
-    ring_adjacency)
+    convergence_factor,
+    iterate_consensus,
+    laplacian_nulling_steps,
+    max_degree_weights,
+    metropolis_weights,
+    one_shot_average,
+    ring_adjacency,
+)
 from slip_estimator.features import FeatureMap  # noqa: E402
+from slip_estimator.fleet_irls import combine_contributions, next_round_inputs, robot_contribution  # noqa: E402
 from slip_estimator.irls import fit_irls  # noqa: E402
 
 try:

@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
-"""The fleet on three emulated hosts (issue 13): network namespaces on one bridge, A = world part,
-B = robots 0-1, C = robots 2-4 (slip_fleet.netns; needs root).
+"""The fleet on three emulated hosts: network namespaces on one bridge, A = world part,
+B = robots 0-1, C = robots 2-4 (netns; needs root).
 
     sudo ./bench/bench_multihost.py [--laps 1.5] [--realtime-laps 1]
 
@@ -95,7 +95,8 @@ def run_split(hosts, out: Path, args: list[str], domain: int) -> dict:
 def ring_figures(out: Path) -> dict:
     """Per update: round wall times and ring payload bytes from the bag's consensus_status."""
     from rosbags.highlevel import AnyReader
-    from slip_fleet.bag_writer import fleet_typestore
+
+    from slip_recording.typestore import fleet_typestore
     per_update: dict[int, dict] = {}
     with AnyReader([out / "A" / "bag"], default_typestore=fleet_typestore()) as reader:
         conns = [c for c in reader.connections if c.topic.endswith("/consensus_status")]
@@ -113,7 +114,7 @@ def main() -> int:
     ap.add_argument("--laps", type=float, default=1.5, help="laps of the lockstep irls run")
     ap.add_argument("--realtime-laps", type=float, default=1.0, help="laps of the realtime run")
     args = ap.parse_args()
-    from slip_fleet.netns import Hosts, namespaces_unavailable
+    from netns import Hosts, namespaces_unavailable
     reason = namespaces_unavailable()
     if reason:
         print(f"bench_multihost: cannot emulate hosts: {reason}", file=sys.stderr)

@@ -17,7 +17,7 @@ if __name__ == "__main__":
 
 import numpy as np
 
-from slip_sim.terrain import TerrainMap
+from slip_domain.terrain import TerrainMap
 from slip_sim.vehicle import TrackContact, TrackedVehicle, VehicleBatch, VehicleParams, VehicleState
 
 CONTROL_PERIOD = 0.01  # s, the recommended control period (= the physics step)

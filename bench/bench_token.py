@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Ring token size and codec speed (seed section II-A token; model.md section 9 payload).
+"""Ring token size and codec speed (seed section II-A token; docs/model.md section 9 payload).
 
 Prints, for the seed's features (p = 7) and the full cubic (p = 10): numbers and bytes per robot
 per patch on the wire (and what full symmetric matrices would cost), the size of a full
@@ -21,15 +21,12 @@ if __name__ == "__main__":
 
 import numpy as np
 
-
+from slip_consensus.token_codec import Token, canonical_json, decode_token, encode_token, local_information_to_wire  # noqa: E402
 from slip_estimator.features import FeatureMap  # noqa: E402
 from slip_estimator.information import LocalInformation, PatchInformation  # noqa: E402
 
-from slip_consensus.token_codec import (Token, canonical_json, decode_token,  # noqa: E402
-                                        encode_token, local_information_to_wire)
-
 ROBOTS = 5
-PATCHES = 9     # 3 x 3 grid (model.md)
+PATCHES = 9     # 3 x 3 grid (docs/model.md)
 SAMPLES = 500   # per robot per patch
 KEY = b"bench-key-32-bytes-long-000000000"
 

@@ -1,11 +1,11 @@
 #!/usr/bin/env python3
-"""Soak: a long run with memory and buffer sizes sampled every lap (issue 7). Prints, asserts nothing.
+"""Soak: a long run with memory and buffer sizes sampled every lap. Prints, asserts nothing.
 
     ./bench/soak.py                          # in-process: 2 robots, 20 laps of the 18 s ellipse
     ./bench/soak.py --laps 5 --tracemalloc   # + Python allocations per package (slower)
     ./bench/soak.py --fleet --laps 20        # scripts/fleet.py, resident memory of every node process
 
-In-process (slip_fleet.inprocess, one executor): every lap it prints the process's resident
+In-process (slip_bringup.inprocess, one executor): every lap it prints the process's resident
 memory (VmRSS), optionally tracemalloc's live Python allocations grouped by package, and the
 sizes of every buffer that could grow: samples held by each SlipMap (bounded by
 max_samples_per_patch), the estimator's and controller's unmatched-sensor buffers, the ring
@@ -28,9 +28,9 @@ import subprocess
 import sys
 import tempfile
 import time
+from pathlib import Path
 
 from project_env import enter_environment  # bench/project_env.py: a link to scripts/project_env.py
-from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 # the small loop of test/test_fleet_inprocess.py: a 2.0 x 1.2 m ellipse in the middle row of patches;
@@ -91,8 +91,8 @@ def python_allocations() -> dict[str, float]:
 
 
 def run_inprocess(args) -> int:
-    from slip_fleet.inprocess import InProcessFleet
-    from slip_fleet.fleet_config import load_config, make_plan
+    from slip_bringup.fleet_config import load_config, make_plan
+    from slip_bringup.inprocess import InProcessFleet
     from slip_msgs.msg import ConsensusStatus, TrackingStatus
 
     if args.tracemalloc:
@@ -182,8 +182,9 @@ class Probe:
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
         from rosgraph_msgs.msg import Clock as ClockMsg
-        from slip_msgs.msg import TrackingStatus
+
         from slip_common.ros_util import CLOCK_QOS, RELIABLE_QOS
+        from slip_msgs.msg import TrackingStatus
 
         self.context = rclpy.Context()
         rclpy.init(context=self.context)

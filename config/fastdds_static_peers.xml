@@ -1,7 +1,7 @@
 <?xml version="1.0" encoding="UTF-8" ?>
 <!--
-  Fast DDS profile for discovery through ROS_STATIC_PEERS (networks without multicast; README
-  "Running on several machines"). scripts/env.sh points FASTRTPS_DEFAULT_PROFILES_FILE here instead
+  Fast DDS profile for discovery through ROS_STATIC_PEERS (networks without multicast;
+  docs/multihost.md). scripts/env.sh points FASTRTPS_DEFAULT_PROFILES_FILE here instead
   of config/fastdds.xml when ROS_STATIC_PEERS is set and you have set no profile of your own.
 
   Why: a static peer is an address without a port, and Fast DDS then announces a participant to

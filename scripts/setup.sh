@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # One-command setup: a .venv with ROS 2 Jazzy (from Python wheels, or the system's /opt/ros/jazzy
-# when present) and a colcon build of the five packages into install/.
+# when present) and a colcon build of the workspace's packages into install/.
 # Idempotent and quiet: it does only what changed since the last run (stamps under .venv and
 # install/), prints nothing on success, and on failure prints a one-line reason plus the log tail.
 #   ./scripts/setup.sh            set up / bring up to date

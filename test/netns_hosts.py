@@ -1,7 +1,7 @@
-"""Emulated hosts for the multi-host tests (issue 13): hosts for pytest fixtures over
-slip_fleet.netns (test_multihost defines the fixtures), and the parts of one fleet run on them.
+"""Emulated hosts for the multi-host tests: hosts for pytest fixtures over
+netns (test_multihost defines the fixtures), and the parts of one fleet run on them.
 
-Three hosts on one bridge, as the issue asks: A (world + recorder + monitor), B (robots 0-1), C
+Three hosts on one bridge: A (world + recorder + monitor), B (robots 0-1), C
 (robots 2-4), each with its own address and its own /dev/shm, so the parts can only talk UDP.
 emulated_hosts() skips (one line) only where namespaces cannot be created (not root, no `ip`);
 it always tears the hosts down, also when a test fails or is interrupted, and remove what a crashed
@@ -18,9 +18,8 @@ from pathlib import Path
 
 import pytest
 
-from slip_fleet.netns import Hosts, namespaces_unavailable
-
-from conftest import wait_until
+from netns import Hosts, namespaces_unavailable
+from ros_testing import wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 FLEET = str(ROOT / "scripts" / "fleet.py")

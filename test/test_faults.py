@@ -1,8 +1,8 @@
-"""Faults the fleet survives (issue 7): a consensus node dying and coming back, a whole robot
+"""Faults the fleet survives: a consensus node dying and coming back, a whole robot
 dying in a multi-process run, ring token loss and duplication, malformed input on every
 subscribed topic, ill-conditioned or empty patches, Ctrl-C while recording, bounded buffers.
 
-In-process runs use slip_fleet.inprocess on the small ellipse of test_fleet_inprocess (18 s
+In-process runs use slip_bringup.inprocess on the small ellipse of test_fleet_inprocess (18 s
 laps, quadratic features: patch fits are well conditioned early) with early, frequent updates;
 multi-process runs start scripts/fleet.py on the small circle of test_fleet_orchestrator.
 Expected values come from the inputs (independent least squares, the number of lockstep steps),
@@ -19,7 +19,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 import rclpy  # noqa: F401  (fails loudly when the ROS environment is missing)
 from geometry_msgs.msg import Quaternion  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
@@ -29,13 +28,15 @@ from std_msgs.msg import String  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
-from slip_fleet.inprocess import InProcessFleet  # noqa: E402
+from slip_bringup.fleet_config import load_config, make_plan  # noqa: E402
+from slip_bringup.inprocess import InProcessFleet  # noqa: E402
+from slip_common.ros_util import ESTIMATE_QOS, RELIABLE_QOS, SENSOR_QOS, WHEEL_JOINTS, parameter_overrides  # noqa: E402
+from slip_common.stamps import DEFAULT_MAX_PENDING as MAX_PENDING  # noqa: E402
 from slip_consensus.consensus_node import ConsensusNode  # noqa: E402
 from slip_consensus.token_codec import DEFAULT_MAX_BYTES, Token, encode_token  # noqa: E402
 from slip_consensus.token_protocol import ProtocolConfig, RingNode  # noqa: E402
 from slip_controller.controller_node import ControllerNode  # noqa: E402
-from slip_fleet.fleet_config import load_config, make_plan  # noqa: E402
-from slip_common.stamps import DEFAULT_MAX_PENDING as MAX_PENDING  # noqa: E402
+from slip_domain.terrain import TerrainMap  # noqa: E402
 from slip_estimator.estimator_node import EstimatorNode  # noqa: E402
 from slip_estimator.fleet_irls import centralised_fleet_irls, robot_contribution  # noqa: E402
 from slip_estimator.information import LocalInformation  # noqa: E402
@@ -43,13 +44,10 @@ from slip_estimator.msg_conversions import local_information_to_msg, patch_model
 from slip_estimator.slip_map import PatchModel, SlipMap  # noqa: E402
 from slip_msgs.msg import ConsensusStatus, SlipModel  # noqa: E402
 from slip_msgs.msg import LocalInformation as LocalInformationMsg  # noqa: E402
-from slip_common.ros_util import ESTIMATE_QOS, RELIABLE_QOS, SENSOR_QOS, WHEEL_JOINTS, parameter_overrides  # noqa: E402
 from slip_sim.simulator_node import SimulatorNode  # noqa: E402
-from slip_sim.terrain import TerrainMap  # noqa: E402
 
-from conftest import capture_update_snapshots, record_messages, spin_until  # noqa: E402
-from test_trust import (FAST, FEATURES, ConsensusRing, coefficients, make_samples,  # noqa: E402
-                        pooled_fit, status_kinds)
+from ros_testing import capture_update_snapshots, record_messages, spin_until  # noqa: E402
+from test_trust import FAST, FEATURES, ConsensusRing, coefficients, make_samples, pooled_fit, status_kinds  # noqa: E402
 
 ELLIPSE = [(2.0 * math.cos(2 * math.pi * k / 8), 1.2 * math.sin(2 * math.pi * k / 8)) for k in range(8)]
 CIRCLE = [(1.5 * math.cos(2 * math.pi * k / 8), 1.5 * math.sin(2 * math.pi * k / 8)) for k in range(8)]
@@ -579,7 +577,8 @@ def test_ill_conditioned_or_empty_patch_keeps_the_previous_model(ros_context, ex
 @pytest.mark.slow
 def test_ctrl_c_during_recording_leaves_a_complete_bag(tmp_path, clock_watcher):
     from rosbags.highlevel import AnyReader
-    from slip_fleet.typestore import fleet_typestore
+
+    from slip_recording.typestore import fleet_typestore
     out = tmp_path / "run"
     proc = _start_fleet(out, "--strategy", "none", "--laps", "3")
     try:

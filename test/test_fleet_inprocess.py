@@ -1,4 +1,4 @@
-"""The whole fleet in one process (slip_fleet.inprocess): graph, lockstep, a model update
+"""The whole fleet in one process (slip_bringup.inprocess): graph, lockstep, a model update
 that equals the centralised fit on the pooled samples, and determinism for a seed (byte-identical
 serialised tracking status streams)."""
 from __future__ import annotations
@@ -11,11 +11,12 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
-from conftest import capture_update_snapshots, record_messages  # noqa: E402
-from slip_fleet.inprocess import InProcessFleet  # noqa: E402
-from slip_fleet.fleet_config import load_config, make_plan  # noqa: E402
+from slip_bringup.fleet_config import load_config, make_plan  # noqa: E402
+from slip_bringup.inprocess import InProcessFleet  # noqa: E402
 from slip_estimator.fleet_irls import centralised_fleet_irls  # noqa: E402
 from slip_msgs.msg import SlipModel, TrackingStatus  # noqa: E402
+
+from ros_testing import capture_update_snapshots, record_messages  # noqa: E402
 
 # A 2.0 x 1.2 m ellipse across the middle row of patches, 18 s per lap, 2 s ramp: the first
 # update (end of lap 1) comes at t = 19 s. Its speed and curvature vary, so the wheel speeds
@@ -125,8 +126,8 @@ def test_same_seed_gives_byte_identical_tracking_status_streams(ros_context):
     from rclpy.serialization import deserialize_message
 
     def run():
-        from rclpy.context import Context
         import rclpy
+        from rclpy.context import Context
         ctx = Context()
         rclpy.init(context=ctx)
         try:
@@ -165,13 +166,12 @@ def test_same_seed_gives_byte_identical_tracking_status_streams(ros_context):
 
 
 def test_position_aware_update_equals_centralised_penalised_fit(ros_context):
-    """Issue 15: strategy irls_position on a smooth field. The estimators are told only the extent;
+    """Strategy irls_position on a smooth field. The estimators are told only the extent;
     the consensus adds the smoothness prior once at the solve, so both robots' global model equals
     the centralised penalised fit on the pooled samples (to 1e-9), and the controllers use it.
     The same sums, with the wheel-history terms, give the model of the instantaneous slip (equal
     to its centralised fit to 1e-9); the map is the one the map's own rounds give."""
-    from slip_estimator.instantaneous import (DEFAULT_HISTORY_TAUS, InstantaneousFeatureMap,
-                                              centralised_nested_irls)
+    from slip_estimator.instantaneous import DEFAULT_HISTORY_TAUS, InstantaneousFeatureMap, centralised_nested_irls
     from slip_estimator.msg_conversions import msg_to_instantaneous_model
     from slip_estimator.params import ESTIMATOR_PARAMS, estimator_features
     from slip_estimator.position_map import centralised_position_irls
@@ -183,7 +183,8 @@ def test_position_aware_update_equals_centralised_penalised_fit(ros_context):
                              "trajectory.start_gap": [3.0, 4.0], "estimator.irls_rounds": rounds,
                              "estimator.spatial_nx": 3, "estimator.spatial_ny": 3,
                              "terrain.kind": "gaussian_bumps", "terrain.extent": [-4.5, -4.5, 4.5, 4.5],
-                             "terrain.base": 0.1, "terrain.bumps": [[1.0, 0.0, 1.5, 0.04]]})
+                             "terrain.base": 0.1, "terrain.bumps": [[1.0, 0.0, 1.5, 0.04]],
+                             "estimator.instantaneous_model": True})
     plan = make_plan(cfg)
     with InProcessFleet(plan, ros_context) as fleet:
         models = record_messages(fleet, SlipModel, "slip_model")
@@ -202,9 +203,9 @@ def test_position_aware_update_equals_centralised_penalised_fit(ros_context):
     # the history columns travel in the update's last round only (the map's rounds need none)
     assert all(not m.instantaneous_map for r in plan.robots for m in models[r] if m.irls_iteration < rounds - 1)
     # the features an estimator builds from these parameters: 3 x 3 hats over the field's extent,
-    # then the six wheel-history terms (the default instantaneous_model)
+    # then the six wheel-history terms (instantaneous_model)
     values = {p.name: p.default for p in ESTIMATOR_PARAMS}
-    values.update({"degree": 2, "spatial_nx": 3, "spatial_ny": 3})
+    values.update({"degree": 2, "spatial_nx": 3, "spatial_ny": 3, "instantaneous_model": True})
     nested = estimator_features(values, (-4.5, -4.5, 4.5, 4.5))
     assert isinstance(nested, InstantaneousFeatureMap) and nested.num_history_terms == 2 * len(DEFAULT_HISTORY_TAUS)
     features, P = nested.map, nested.num_map_features

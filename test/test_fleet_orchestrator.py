@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import wait_until
+from ros_testing import wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 # A small loop (2.0 x 1.2 m ellipse, 18 s per lap, 2 s ramp) so a run with a model update (end of

@@ -5,11 +5,10 @@ import importlib
 import pathlib
 
 import pytest
-
-from conftest import spin_until
-
 import rclpy  # noqa: F401
-from rclpy.qos import QoSProfile, ReliabilityPolicy, DurabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+from ros_testing import spin_until
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 MSG_DIR = ROOT / "src" / "slip_msgs" / "msg"
@@ -74,16 +73,16 @@ def test_round_trip_over_dds(name, ros_context, executor):
     assert received[0] == sent
 
 
-def test_the_readme_topic_table_is_the_topic_table_of_the_code():
-    from slip_common.topics import readme_table
-    readme = (ROOT / "README.md").read_text()
-    assert readme_table() in readme, "README's topic table differs from slip_common.topics.readme_table()"
+def test_the_documented_topic_table_is_the_topic_table_of_the_code():
+    from slip_common.topics import topic_table
+    doc = (ROOT / "docs" / "architecture.md").read_text()
+    assert topic_table() in doc, "docs/architecture.md's topic table differs from slip_common.topics.topic_table()"
 
 
 def test_every_topic_of_the_table_has_a_message_class_and_a_qos():
     from slip_common.ros_util import QOS_PROFILES, qos_for
     from slip_common.topics import TOPICS
-    from slip_fleet.recorder_node import fleet_topics, message_class
+    from slip_recording.recorder_node import fleet_topics, message_class
     for topic in TOPICS:
         assert message_class(topic.msg_type).__name__ == topic.msg_type.rsplit("/", 1)[1]
         assert qos_for(topic) is QOS_PROFILES[topic.qos]

@@ -1,4 +1,4 @@
-"""Robots on separate hosts (issue 13), on hosts emulated with network namespaces: A runs the
+"""Robots on separate hosts, on hosts emulated with network namespaces: A runs the
 world part (world, recorder, monitor), B robots 0-1, C robots 2-4; each host has its own address
 and its own /dev/shm, so the parts can only talk UDP (test/netns_hosts.py).
 
@@ -18,8 +18,8 @@ from pathlib import Path
 
 import pytest
 
-from conftest import wait_until
 from netns_hosts import FLEET, FleetParts, emulated_hosts, host_env
+from ros_testing import wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 ELLIPSE = [[round(2.0 * math.cos(2 * math.pi * k / 8), 4), round(1.2 * math.sin(2 * math.pi * k / 8), 4)]
@@ -95,7 +95,7 @@ else:
 
 
 def test_emulated_hosts_are_separate_hosts_and_always_torn_down(tmp_path):
-    from slip_fleet.netns import PREFIX, Hosts, cleanup_stale, namespaces_unavailable
+    from netns import PREFIX, Hosts, cleanup_stale, namespaces_unavailable
     if namespaces_unavailable():
         pytest.skip(f"cannot emulate hosts: {namespaces_unavailable()}")
     script = tmp_path / "echo.py"
@@ -139,7 +139,8 @@ def test_emulated_hosts_are_separate_hosts_and_always_torn_down(tmp_path):
 @pytest.mark.slow
 def test_split_run_equals_the_single_host_run_and_records_every_robot(tmp_path, three_hosts):
     from rosbags.highlevel import AnyReader
-    from slip_fleet.bag_writer import fleet_typestore
+
+    from slip_recording.typestore import fleet_typestore
     args = [*FIVE, *IRLS, "--laps", "0.6"]          # 12.8 s of sim time, one model update
     # the same run on one host (this suite's localhost discovery and domain)
     single = subprocess.run([FLEET, "--out", str(tmp_path / "single"), "--quiet", *args],

@@ -22,11 +22,11 @@ import time
 
 import numpy as np
 import pytest
-
 import rclpy  # noqa: F401  (fails loudly when the ROS environment is missing)
 from rclpy.node import Node  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 
+from slip_common.ros_util import ESTIMATE_QOS, RELIABLE_QOS, parameter_overrides  # noqa: E402
 from slip_consensus.consensus_node import ConsensusNode  # noqa: E402
 from slip_consensus.token_codec import Token, encode_token  # noqa: E402
 from slip_estimator.features import FeatureMap  # noqa: E402
@@ -35,9 +35,8 @@ from slip_estimator.information import NUM_OUTPUTS, LocalInformation, PatchInfor
 from slip_estimator.msg_conversions import local_information_to_msg  # noqa: E402
 from slip_msgs.msg import ConsensusStatus, SlipModel  # noqa: E402
 from slip_msgs.msg import LocalInformation as LocalInformationMsg  # noqa: E402
-from slip_common.ros_util import ESTIMATE_QOS, RELIABLE_QOS, parameter_overrides  # noqa: E402
 
-from conftest import spin_until  # noqa: E402
+from ros_testing import spin_until  # noqa: E402
 
 FEATURES = FeatureMap.full(3, (0.0, 11.0))
 P = FEATURES.num_features

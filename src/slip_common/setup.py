@@ -2,8 +2,6 @@
 from setuptools import find_packages, setup
 
 package_name = "slip_common"
-DESCRIPTION = ("What every node of the slip fleet shares: the topic table, QoS profiles, the lockstep READY "
-               "handshake, sensor stamp rules and CDR field readers.")
 
 setup(
     name=package_name,
@@ -15,10 +13,15 @@ setup(
     ],
     install_requires=["setuptools"],
     zip_safe=True,
-    maintainer="Slip fleet maintainers",
+    maintainer="slip-fleet maintainers",
     maintainer_email="maintainers@slipfleet.org",
-    description=DESCRIPTION,
+    description=("What every node of the slip fleet shares: parameter declarations (its own and the ones several "
+                 "nodes share), the topic table, QoS profiles, the lockstep READY handshake, sensor stamp rules, "
+                 "CDR field readers and the lookup of shipped files."),
     license="Apache-2.0",
     tests_require=["pytest"],
-    entry_points={"console_scripts": []},
+    entry_points={
+        "console_scripts": [
+        ],
+    },
 )

@@ -3,20 +3,17 @@
 <package format="3">
   <name>slip_controller</name>
   <version>0.1.0</version>
-  <description>Periodic-spline reference trajectory and Lyapunov tracking controller with slip compensation (none, exponential, IRLS).</description>
-  <maintainer email="maintainers@slipfleet.org">Slip fleet maintainers</maintainer>
+  <description>Periodic-spline reference trajectory (seed eq. 20-26) and Lyapunov tracking controller with slip compensation (seed eq. 7-10, 19): none, exponential, IRLS.</description>
+  <maintainer email="maintainers@slipfleet.org">slip-fleet maintainers</maintainer>
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
-  <exec_depend>std_msgs</exec_depend>
-  <exec_depend>sensor_msgs</exec_depend>
-  <exec_depend>nav_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
-  <exec_depend>builtin_interfaces</exec_depend>
-  <exec_depend>slip_msgs</exec_depend>
+  <exec_depend>nav_msgs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>slip_common</exec_depend>
-  <exec_depend>slip_sim</exec_depend>
   <exec_depend>slip_estimator</exec_depend>
+  <exec_depend>slip_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>

@@ -3,18 +3,16 @@
 <package format="3">
   <name>slip_estimator</name>
   <version>0.1.0</version>
-  <description>Per-patch robust IRLS slip estimation from wheel speeds, in information form.</description>
-  <maintainer email="maintainers@slipfleet.org">Slip fleet maintainers</maintainer>
+  <description>Robust IRLS slip estimation from wheel speeds in information form: per-patch and position-aware slip maps, distributed IRLS rounds, the update schedule; the estimator node.</description>
+  <maintainer email="maintainers@slipfleet.org">slip-fleet maintainers</maintainer>
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
-  <exec_depend>std_msgs</exec_depend>
-  <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
-  <exec_depend>builtin_interfaces</exec_depend>
-  <exec_depend>slip_msgs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>slip_common</exec_depend>
-  <exec_depend>slip_sim</exec_depend>
+  <exec_depend>slip_domain</exec_depend>
+  <exec_depend>slip_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
 

@@ -1,26 +1,22 @@
 """ament_python package slip_estimator."""
-from glob import glob
-
 from setuptools import find_packages, setup
 
 package_name = "slip_estimator"
-DESCRIPTION = "Per-patch robust IRLS slip estimation from wheel speeds, in information form."
 
 setup(
     name=package_name,
     version="0.1.0",
     packages=find_packages(exclude=["test"]),
-    package_data={package_name: ["data/*.yaml", "data/*.npz"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
-        ("share/" + package_name + "/config", glob("config/*.yaml")),
     ],
     install_requires=["setuptools"],
     zip_safe=True,
-    maintainer="Slip fleet maintainers",
+    maintainer="slip-fleet maintainers",
     maintainer_email="maintainers@slipfleet.org",
-    description=DESCRIPTION,
+    description=("Robust IRLS slip estimation from wheel speeds in information form: per-patch and position-aware "
+                 "slip maps, distributed IRLS rounds, the update schedule; the estimator node."),
     license="Apache-2.0",
     tests_require=["pytest"],
     entry_points={

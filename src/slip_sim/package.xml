@@ -3,20 +3,20 @@
 <package format="3">
   <name>slip_sim</name>
   <version>0.1.0</version>
-  <description>Tracked-vehicle terramechanics simulator, terrain friction map, sensor noise and slip-from-sensors (eq. 11-16) for the slip fleet.</description>
-  <maintainer email="maintainers@slipfleet.org">Slip fleet maintainers</maintainer>
+  <description>Tracked-vehicle terramechanics simulator (Wong, firm ground), sensor noise (seed Table I), ground-truth slip surfaces and the world's lockstep clock: the world and simulator nodes.</description>
+  <maintainer email="maintainers@slipfleet.org">slip-fleet maintainers</maintainer>
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
-  <exec_depend>std_msgs</exec_depend>
-  <exec_depend>sensor_msgs</exec_depend>
-  <exec_depend>nav_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
-  <exec_depend>visualization_msgs</exec_depend>
+  <exec_depend>nav_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
-  <exec_depend>builtin_interfaces</exec_depend>
-  <exec_depend>slip_msgs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>slip_common</exec_depend>
+  <exec_depend>slip_domain</exec_depend>
+  <exec_depend>slip_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>

@@ -1,27 +1,22 @@
 """ament_python package slip_sim."""
-from glob import glob
-
 from setuptools import find_packages, setup
 
 package_name = "slip_sim"
-DESCRIPTION = ("Tracked-vehicle terramechanics simulator, terrain friction map, sensor noise and slip-from-sensors "
-               "(eq. 11-16) for the slip fleet.")
 
 setup(
     name=package_name,
     version="0.1.0",
     packages=find_packages(exclude=["test"]),
-    package_data={package_name: ["data/*.yaml", "data/*.npz"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
-        ("share/" + package_name + "/config", glob("config/*.yaml")),
     ],
     install_requires=["setuptools"],
     zip_safe=True,
-    maintainer="Slip fleet maintainers",
+    maintainer="slip-fleet maintainers",
     maintainer_email="maintainers@slipfleet.org",
-    description=DESCRIPTION,
+    description=("Tracked-vehicle terramechanics simulator (Wong, firm ground), sensor noise (seed Table I), "
+                 "ground-truth slip surfaces and the world's lockstep clock: the world and simulator nodes."),
     license="Apache-2.0",
     tests_require=["pytest"],
     entry_points={

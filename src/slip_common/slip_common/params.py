@@ -3,9 +3,13 @@ fleet configuration key that sets it.
 
 Each node kind lists its parameters once, in a pure module of its package (e.g.
 `slip_controller.params.CONTROLLER_PARAMS`). The node declares that list
-(`slip_common.ros_util.declare_parameters`), the fleet configuration (`slip_fleet.config_schema`)
+(`slip_common.ros_util.declare_parameters`), the fleet configuration (`slip_bringup.config_schema`)
 validates `fleet.yaml` and `--set` against it and builds every node's parameters from it, and
 `docs/parameters.md` and the shipped `fleet.yaml` are generated from it.
+
+`Param.group` says who changes it: ``COMMON`` (the handful of keys people change), ``ADVANCED``
+(tuning; the default), ``SEED`` (the switches that reproduce the seed report's own methods; the
+shipped preset seed_paper sets them) or ``TESTING`` (fault injection, for tests and soak runs).
 
 `Param.config` says where a value comes from in a fleet run:
 - a dotted key of fleet.yaml ("controller.k_p", "control_period"): the key sets it;
@@ -24,6 +28,10 @@ import numpy as np
 
 DERIVED = "<derived>"     # Param.config of values the fleet plan computes
 
+# Param.group: who changes a key (the module docstring)
+COMMON, ADVANCED, SEED, TESTING = "common", "advanced", "seed reproduction", "testing"
+GROUPS = (COMMON, ADVANCED, SEED, TESTING)
+
 
 class ParameterValidationError(ValueError):
     """A parameter has a bad value; the message is the one line the node prints before it stops."""
@@ -35,7 +43,7 @@ class Param:
 
     The check returns None when the value is fine, else a short reason ("must be > 0"). The type is
     the default's (bool, int, float, str or a flat list of one of them); a float parameter also
-    takes an integer. `config`: see the module docstring.
+    takes an integer. `config` and `group`: see the module docstring.
     """
 
     name: str
@@ -43,6 +51,7 @@ class Param:
     description: str
     check: Callable[[Any], str | None] | None = None
     config: str | None = None
+    group: str = ADVANCED
 
 
 def positive(v: Any) -> str | None:

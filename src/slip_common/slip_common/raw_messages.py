@@ -1,4 +1,4 @@
-"""Messages published as prebuilt CDR bytes (issue 12): serialise once, rewrite numbers in place.
+"""Messages published as prebuilt CDR bytes: serialise once, rewrite numbers in place.
 
 ``Publisher.publish`` also takes the serialised bytes of a message; then rclpy neither converts the
 Python message to C nor serialises it. Measured here (an Odometry, three sensor-data readers in

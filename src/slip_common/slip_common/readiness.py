@@ -27,11 +27,10 @@ from typing import Sequence
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-
 from rosgraph_msgs.msg import Clock as ClockMsg
 
-from slip_msgs.msg import StepAck
 from slip_common.ros_util import CLOCK_QOS
+from slip_msgs.msg import StepAck
 
 RECORDER_NODE = "recorder"
 # rclpy's own publishers, never part of the fleet's data

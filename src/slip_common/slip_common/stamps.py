@@ -2,7 +2,7 @@
 
 Pure Python. The controller (GPS + IMU) and the estimator (encoders + GPS + IMU) both take the
 sensors of one step as separate messages with the same header stamp, and both reject stamps
-that cannot belong to the run (issue 7):
+that cannot belong to the run:
 
 - negative, or more than MAX_STAMP_LEAD_NS ahead of the node's clock: malformed or forged (for
   the estimator it would start an update early; the simulator would hold the controller's

@@ -1,8 +1,8 @@
 """The fleet's topic table: name, type, QoS and who talks to whom (pure: no rclpy).
 
 The nodes create their publishers and subscriptions from these entries (QoS by kind:
-slip_common.ros_util.qos_for), the recorder records exactly these topics, and the README's topic
-table is rendered from them (test/test_messages.py checks it). Names without a leading '/' are
+slip_common.ros_util.qos_for), the recorder records exactly these topics, and the topic table of
+docs/architecture.md is rendered from them (test/test_messages.py checks it). Names without a leading '/' are
 relative to a robot's namespace (/robot_<i>/...).
 """
 from __future__ import annotations
@@ -38,7 +38,7 @@ LOCKSTEP_ACK = Topic("/lockstep/ack", "slip_msgs/msg/StepAck", "reliable", "node
 TERRAIN_MARKERS = Topic("/world/terrain_markers", "visualization_msgs/msg/MarkerArray", "latched",
                         "world -> RViz (patches coloured by friction)")
 REFERENCE_PATH = Topic("/world/reference_path", "nav_msgs/msg/Path", "latched", "world -> RViz")
-# transient local: a part's watcher that matches the world late still gets "started" (issue 13)
+# transient local: a part's watcher that matches the world late still gets "started"
 WORLD_EVENTS = Topic("/world/events", "std_msgs/msg/String", "events",
                      "world -> orchestrator (JSON: started, dead, rejoined, finished; between the parts of a "
                      "split fleet also part_stopped, aborted)")
@@ -72,8 +72,8 @@ ROBOT_TOPICS = (ENCODERS, GPS, IMU, GROUND_TRUTH, WHEEL_CMD, TRACKING_STATUS, AC
 TOPICS = FLEET_TOPICS + ROBOT_TOPICS
 
 
-def readme_table() -> str:
-    """The README's topic table."""
+def topic_table() -> str:
+    """The topic table of docs/architecture.md, as Markdown."""
     rows = ["| topic | type | QoS | from -> to |", "|---|---|---|---|"]
     for t in TOPICS:
         package, _, name = t.msg_type.split("/")

@@ -11,8 +11,8 @@ from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState
 
-from slip_msgs.msg import StepAck
 from slip_common.cdr import read_clock, read_imu, read_joint_state, read_odometry, read_step_ack
+from slip_msgs.msg import StepAck
 
 RNG = np.random.default_rng(7)
 

@@ -1,8 +1,8 @@
 """Stamp rules and matching shared by the controller and the estimator."""
 import pytest
 
-from slip_common.stamps import MAX_STAMP_LEAD_NS, RejectCounts, StampMatcher, is_stale, out_of_range
 from slip_common.rotations import quaternion_from_yaw, yaw_from_quaternion
+from slip_common.stamps import MAX_STAMP_LEAD_NS, RejectCounts, StampMatcher, is_stale, out_of_range
 
 S = 1_000_000_000
 

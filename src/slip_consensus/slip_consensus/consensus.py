@@ -34,7 +34,7 @@ from typing import Callable, Optional, Sequence, Union
 import numpy as np
 
 from slip_estimator.information import NUM_OUTPUTS, LocalInformation, PatchInformation
-from slip_estimator.irls import (DEFAULT_MAX_CONDITION, fit_irls, relative_change, solve_information)
+from slip_estimator.irls import DEFAULT_MAX_CONDITION, fit_irls, relative_change, solve_information
 
 SCHEMES = ("exact", "max_degree", "metropolis", "nulling")
 Values = Union[np.ndarray, Sequence[np.ndarray]]

@@ -35,22 +35,26 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from std_msgs.msg import String
 
-from slip_estimator.msg_conversions import msg_to_local_information, patch_models_to_msg
-from slip_estimator.instantaneous import InstantaneousFeatureMap
-from slip_estimator.position_map import PositionFeatureMap
-from slip_estimator.slip_map import PatchModel
-from slip_msgs.msg import ConsensusStatus
-from slip_msgs.msg import LocalInformation as LocalInformationMsg
-from slip_msgs.msg import SlipModel, StepAck, TrackingStatus
 from slip_common.readiness import Readiness
+from slip_common.ros_util import (
+    LOCKSTEP_ACK_TOPIC,
+    RELIABLE_QOS,
+    ParameterValidationError,
+    declare_parameters,
+    qos_for,
+    run_node,
+)
 from slip_common.topics import CONSENSUS_STATUS, LOCAL_INFORMATION, RING_INBOX, SLIP_MODEL, TRACKING_STATUS
-from slip_common.ros_util import (LOCKSTEP_ACK_TOPIC, RELIABLE_QOS, declare_parameters, ParameterValidationError,
-                                  qos_for, run_node)
-
 from slip_consensus.fleet_round import combine_round, is_consistent, round_key
 from slip_consensus.params import CONSENSUS_PARAMS, KEY_ENV
 from slip_consensus.token_codec import ERROR_KINDS, REJECTION_HINTS
 from slip_consensus.token_protocol import ProtocolConfig, RingNode
+from slip_estimator.instantaneous import InstantaneousFeatureMap
+from slip_estimator.msg_conversions import msg_to_local_information, patch_models_to_msg
+from slip_estimator.position_map import PositionFeatureMap
+from slip_estimator.slip_map import PatchModel
+from slip_msgs.msg import ConsensusStatus, SlipModel, StepAck, TrackingStatus
+from slip_msgs.msg import LocalInformation as LocalInformationMsg
 
 DONE_KEYS_KEPT = 64
 
@@ -215,7 +219,7 @@ class ConsensusNode(Node):
             # Each robot times partial_after from its own start of the update, and the leader may
             # accept a partial round that a robot whose update started a little later still took
             # for young: with no later round of this key coming (the leader moved on), take the
-            # last one seen, the leader's (issue 13: robots cut off, the ring closed around them).
+            # last one seen, the leader's (robots cut off, the ring closed around them).
             results = [held[1]]
         for result in results:
             key = self.current_key
@@ -239,7 +243,7 @@ class ConsensusNode(Node):
 
     def _publish_model(self, result, key: int) -> None:
         update, iteration = divmod(key, 1000)
-        # a position-aware map (issue 15): its smoothness prior is added once, here, at the solve;
+        # a position-aware map: its smoothness prior is added once, here, at the solve;
         # with the wheel-history terms the map is the leading block and the model of the
         # instantaneous slip the whole (slip_estimator.instantaneous)
         nested = self.features if isinstance(self.features, InstantaneousFeatureMap) else None

@@ -12,13 +12,12 @@ from typing import Optional
 
 import numpy as np
 
+from slip_consensus.consensus import make_sum_agreement, ring_adjacency
 from slip_estimator.fleet_irls import NUM_BINS, GlobalRound, combine_contributions, histogram_scale
 from slip_estimator.information import NUM_OUTPUTS, LocalInformation, PatchInformation
-from slip_estimator.irls import DEFAULT_MAX_CONDITION, solve_information
 from slip_estimator.instantaneous import InstantaneousFeatureMap, combine_nested, solve_nested
+from slip_estimator.irls import DEFAULT_MAX_CONDITION, solve_information
 from slip_estimator.position_map import combine_penalised
-
-from slip_consensus.consensus import make_sum_agreement, ring_adjacency
 
 WEIGHT_SCHEMES = ("exact", "max_degree", "metropolis")
 
@@ -44,11 +43,11 @@ def combine_round(estimates: dict[int, LocalInformation], me: int, scheme: str =
                   nested: Optional[InstantaneousFeatureMap] = None) -> tuple[dict[int, GlobalRound], int]:
     """Global round per patch from every robot's contribution; returns (rounds, consensus iterations).
 
-    penalty: the position-aware map's smoothness prior (issue 15, position_map.PositionFeatureMap.
+    penalty: the position-aware map's smoothness prior (position_map.PositionFeatureMap.
     penalty), added ONCE to the summed information at the solve (position_map.combine_penalised),
     so the global model is the centralised penalised fit whoever contributed.
-    nested: the information holds the map and the wheel-history terms (issue 15,
-    slip_estimator.instantaneous): each round solves the map from its leading block and the
+    nested: the information holds the map and the wheel-history terms
+    (slip_estimator.instantaneous): each round solves the map from its leading block and the
     model of the instantaneous slip from the whole (``instantaneous.solve_nested``; no penalty)."""
     if scheme not in WEIGHT_SCHEMES:
         raise ValueError(f"weights must be one of {WEIGHT_SCHEMES}, got {scheme!r}")

@@ -1,16 +1,26 @@
 """Parameters of the consensus node, declared once (pure: no rclpy).
 
 The node declares CONSENSUS_PARAMS (slip_common.ros_util.declare_parameters); the fleet
-configuration (slip_fleet.config_schema) and docs/parameters.md read the same list. The ring
+configuration (slip_bringup.config_schema) and docs/parameters.md read the same list. The ring
 protocol's timing defaults are ProtocolConfig's, so the node, the fleet and the pure protocol agree.
 """
 from __future__ import annotations
 
 from typing import Any
 
-from slip_common.params import (DERIVED, ROBOT_PARAM, WAIT_FOR_RECORDER_PARAM, Param, at_least, one_of, positive,
-                                probability)
-
+from slip_common.params import (
+    COMMON,
+    DERIVED,
+    ROBOT_PARAM,
+    SEED,
+    TESTING,
+    WAIT_FOR_RECORDER_PARAM,
+    Param,
+    at_least,
+    one_of,
+    positive,
+    probability,
+)
 from slip_consensus.fleet_round import WEIGHT_SCHEMES
 from slip_consensus.token_protocol import ProtocolConfig
 
@@ -26,9 +36,9 @@ CONSENSUS_PARAMS: tuple[Param, ...] = (
     Param("ring", [0, 1, 2, 3, 4], "Robot ids in ring order (neighbours are adjacent entries; the fleet: "
           "0 .. robots - 1)", _ring, DERIVED),
     Param("weights", "exact", "Consensus on the collected set: exact (two-pass token sum), max_degree "
-          "(eq. 17) or metropolis", one_of(*WEIGHT_SCHEMES), "consensus.weights"),
+          "(eq. 17) or metropolis", one_of(*WEIGHT_SCHEMES), "consensus.weights", group=SEED),
     Param("consensus_tolerance", 1e-12, "Relative tolerance of iterated consensus (max_degree, metropolis) (-)",
-          positive, "consensus.consensus_tolerance"),
+          positive, "consensus.consensus_tolerance", group=SEED),
     Param("ack_timeout", ProtocolConfig.ack_timeout, "Wall seconds before an unacknowledged ring message is "
           "re-sent (s)", positive, "consensus.ack_timeout"),
     Param("max_retries", ProtocolConfig.max_retries, "Re-sends before a silent peer is skipped (count)",
@@ -45,11 +55,11 @@ CONSENSUS_PARAMS: tuple[Param, ...] = (
     Param("max_token_bytes", ProtocolConfig.max_token_bytes, "Largest token accepted (bytes)", at_least(256),
           "consensus.max_token_bytes"),
     Param("key_file", "", f"File holding the fleet HMAC key ('' = ${KEY_ENV}, or unsigned)", None,
-          "consensus.key_file"),
+          "consensus.key_file", group=COMMON),
     Param("fault_drop", 0.0, "Fault injection: fraction of outgoing ring messages dropped (-)", probability,
-          "consensus.fault_drop"),
+          "consensus.fault_drop", group=TESTING),
     Param("fault_duplicate", 0.0, "Fault injection: fraction of outgoing ring messages sent twice (-)",
-          probability, "consensus.fault_duplicate"),
+          probability, "consensus.fault_duplicate", group=TESTING),
     Param("fault_seed", 0, "Seed of the fault-injection generator (the fleet: seed x 1000 + robot)", None, DERIVED),
     WAIT_FOR_RECORDER_PARAM,
 )

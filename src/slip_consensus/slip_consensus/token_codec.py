@@ -31,7 +31,7 @@ so that ``decode(encode(x))`` is bit-exact)::
 F carries, per output block (beta_l, beta_r, alpha), only the independent entries of the
 symmetric p x p block: the upper triangle, row-major (``numpy.triu_indices`` order). The
 upper triangle is authoritative; the decoder mirrors it. So a patch costs 3 p(p+1)/2 + 3 p
-numbers (105 for the seed's p = 7, seed/model.md section 9; 195 for the full cubic p = 10).
+numbers (105 for the seed's p = 7, docs/model.md section 9; 195 for the full cubic p = 10).
 
 Control kinds: "ack" acknowledges one hop; "nack" answers a "distribute" whose set differs from
 the one the receiver already accepted for that round (it carries the accepted set) or, with an
@@ -83,12 +83,12 @@ ERROR_KINDS = ("too_large", "bad_json", "duplicate", "non_finite", "schema", "ve
                "unsigned", "bad_signature", "unknown_robot", "out_of_bounds", "stale_round",
                "protocol")
 # What a rejection most likely means, for the one log line a node writes per kind: a host whose
-# fleet key differs (or is missing) is refused by the ring, and should say why (issue 13).
+# fleet key differs (or is missing) is refused by the ring, and should say why.
 REJECTION_HINTS = {
     "bad_signature": "a peer signs with another fleet key: every host needs the same key file",
     "unsigned": "a peer runs without the fleet key: every host needs the same key file",
 }
-# 4 MiB: 5 robots x 9 patches x full cubic is about 0.2 MiB; the position-aware map of issue 15
+# 4 MiB: 5 robots x 9 patches x full cubic is about 0.2 MiB; the position-aware map
 # (one block of P = 154) about 1.24 MB for 5 robots, with the wheel-history terms of its model of
 # the instantaneous slip (P = 166, dense columns) about 1.7 MB: room for 10 robots
 DEFAULT_MAX_BYTES = 4 << 20
@@ -126,7 +126,7 @@ class PhysicalBounds:
     """Limits a decoded token must respect (see the module docstring for the inequalities)."""
 
     max_samples: int = 10_000_000     # n per patch per robot (about 28 h at 100 Hz)
-    max_features: int = 256           # p per block (full cubic: 10; position-aware map, issue 15: 154)
+    max_features: int = 256           # p per block (full cubic: 10; position-aware map: 154)
     max_patches: int = 4096           # patch ids 0 .. max_patches - 1
     max_robots: int = 256             # ring length and estimates per token
     max_bins: int = 1024              # residual-histogram bins per output

@@ -4,7 +4,7 @@ Seed scheme: the first robot puts its local estimate in a JSON message and passe
 next; each robot appends its own and forwards; the last robot then holds every estimate and a
 second pass carries the full set back through the ring, so every robot can form the global
 estimate (an exact average: seed eq. 17-18 need no iterations once every F_i, a_i is known;
-model.md section 9: 2(n-1) hops).
+docs/model.md section 9: 2(n-1) hops).
 
 ``RingNode`` runs that scheme for one robot. It has no ROS, no threads and no clock: the caller
 feeds events and sends what comes back.
@@ -70,12 +70,19 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Callable, Optional, Sequence, Union
 
+from slip_consensus.token_codec import (
+    DEFAULT_BOUNDS,
+    DEFAULT_MAX_BYTES,
+    ERROR_KINDS,
+    PhysicalBounds,
+    Token,
+    TokenError,
+    decode_token,
+    encode_token,
+    local_information_to_wire,
+    wire_to_local_information,
+)
 from slip_estimator.information import LocalInformation
-
-from slip_consensus.token_codec import (DEFAULT_BOUNDS, DEFAULT_MAX_BYTES, ERROR_KINDS,
-                                        PhysicalBounds, Token, TokenError, decode_token,
-                                        encode_token, local_information_to_wire,
-                                        wire_to_local_information)
 
 STAT_KEYS = (
     "sent", "received", "acks_sent", "retransmissions", "duplicates", "forks", "implicit_acks",

@@ -3,12 +3,24 @@
 import numpy as np
 import pytest
 
-from slip_consensus.consensus import (consensus_information, consensus_local_information,
-                                      consensus_step, convergence_factor,
-                                      distributed_median_abs, exact_average, global_estimate,
-                                      is_connected, iterate_consensus, laplacian_nulling_steps,
-                                      make_sum_agreement, max_consensus, max_degree_weights,
-                                      metropolis_weights, one_shot_average, ring_adjacency)
+from slip_consensus.consensus import (
+    consensus_information,
+    consensus_local_information,
+    consensus_step,
+    convergence_factor,
+    distributed_median_abs,
+    exact_average,
+    global_estimate,
+    is_connected,
+    iterate_consensus,
+    laplacian_nulling_steps,
+    make_sum_agreement,
+    max_consensus,
+    max_degree_weights,
+    metropolis_weights,
+    one_shot_average,
+    ring_adjacency,
+)
 from slip_estimator.features import FeatureMap
 from slip_estimator.information import LocalInformation, PatchInformation
 from slip_estimator.irls import fit_irls, information

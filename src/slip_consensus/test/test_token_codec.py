@@ -7,13 +7,19 @@ import json
 import numpy as np
 import pytest
 
+from slip_consensus.token_codec import (
+    ERROR_KINDS,
+    PhysicalBounds,
+    Token,
+    TokenError,
+    decode_token,
+    encode_token,
+    local_information_to_wire,
+    wire_to_local_information,
+)
+from slip_consensus.token_protocol import ProtocolConfig
 from slip_estimator.features import FeatureMap
 from slip_estimator.information import LocalInformation, PatchInformation
-
-from slip_consensus.token_codec import (ERROR_KINDS, PhysicalBounds, Token, TokenError,
-                                        decode_token, encode_token, local_information_to_wire,
-                                        wire_to_local_information)
-from slip_consensus.token_protocol import ProtocolConfig
 
 KEY = b"test-key-\x00\x01\x02-0123456789abcdef"
 RING = (0, 1, 2, 3, 4)

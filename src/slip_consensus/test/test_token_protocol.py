@@ -11,12 +11,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from slip_estimator.features import FeatureMap
-from slip_estimator.information import LocalInformation, PatchInformation
-
 from slip_consensus.token_codec import ERROR_KINDS, Token, encode_token
 from slip_consensus.token_protocol import Outgoing, ProtocolConfig, RingNode, RoundResult
-
+from slip_estimator.features import FeatureMap
+from slip_estimator.information import LocalInformation, PatchInformation
 
 
 def make_info(robot, seed=0, patches=(0, 4), fit_index=3, n=200):
@@ -542,7 +540,7 @@ def test_fuzzed_tokens_never_escape_and_are_all_counted(key):
 
 def test_leading_round_and_why_a_round_in_flight_must_not_be_preempted():
     """leading_round is the leader's round until it is back. A new round started over it (what
-    the consensus node's resync did, issue 12) gives the robots the old round has passed its
+    the consensus node's resync once did) gives the robots the old round has passed its
     result, while those it has not reached refuse its second pass as stale: the fleet splits
     between IRLS rounds and the update stalls. The node therefore resyncs only when
     leading_round is None."""

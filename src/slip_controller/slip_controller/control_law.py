@@ -2,15 +2,14 @@
 
 Shared by the controller node and the pure closed-loop simulation so both run the same law:
 the slip predictor is evaluated at the feedforward wheel speeds of the reference (v_d, omega_d)
-(model.md 8b: feeding measured slip back diverges), alpha and its rate enter the Lyapunov law
+(docs/model.md 8b: feeding measured slip back diverges), alpha and its rate enter the Lyapunov law
 (seed eq. 8-9), and beta compensates the wheel command (seed eq. 19).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-from slip_controller.lyapunov import (ControllerGains, TrackingErrors, compensate, lyapunov_control,
-                                      wheel_speeds)
+from slip_controller.lyapunov import ControllerGains, TrackingErrors, compensate, lyapunov_control, wheel_speeds
 from slip_controller.predictors import SlipPrediction, SlipPredictor
 from slip_controller.trajectory import ReferenceSample
 

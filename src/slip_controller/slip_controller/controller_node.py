@@ -3,13 +3,13 @@
 For every GPS + IMU pair with the same stamp t it samples the robot's reference at t (with its
 phase offset), computes the compensated wheel command (control_law, seed eq. 7-10 and 19) and
 publishes it stamped t, with a tracking status. Strategies: `none` (unicycle baseline),
-`exponential` (constants of the patch the robot is on, model.md 8), `irls` (the latest global
+`exponential` (constants of the patch the robot is on, docs/model.md 8), `irls` (the latest global
 slip model from the consensus node; before the first one arrives it behaves as `none`),
-`irls_position` (the same with issue 15's position-aware map: one model over wheel speeds and the
-measured position), `replay` (issue 15's floor: an earlier run's true slip, step by step, from
+`irls_position` (the same with the position-aware map: one model over wheel speeds and the
+measured position), `replay` (the tracking floor: an earlier run's true slip, step by step, from
 `replay_file`; slip_controller.replay). With `compensated_inputs` beta (or all) a learned model's
 beta_l, beta_r (or all its slips) are evaluated at the wheel speeds the compensated command will
-turn (slip_variants.CompensatedInputPredictor).
+turn (compensated_inputs.CompensatedInputPredictor).
 
 Topics (robot namespace): gps, imu in (sensor QoS, taken raw: slip_common.cdr); slip_model in
 (reliable, transient local); model_ack out (StepAck MODEL: the round of the model now in use);
@@ -26,25 +26,33 @@ from sensor_msgs.msg import Imu, JointState
 
 from slip_common.cdr import ImuFields, OdometryFields, read_imu, read_odometry
 from slip_common.raw_messages import RawMessage
-from slip_common.rotations import yaw_from_quaternion
-from slip_common.stamps import RejectCounts, StampMatcher, is_stale, out_of_range
-from slip_estimator.msg_conversions import msg_to_patch_models
-from slip_estimator.position_map import PositionSlipModel
-from slip_msgs.msg import SlipModel, StepAck, TrackingStatus
 from slip_common.readiness import Readiness
-from slip_sim.params import terrain_from
+from slip_common.ros_util import (
+    LOCKSTEP_ACK_TOPIC,
+    RELIABLE_QOS,
+    WHEEL_JOINTS,
+    ParameterValidationError,
+    all_finite,
+    declare_parameters,
+    from_ns,
+    qos_for,
+    run_node,
+)
+from slip_common.rotations import yaw_from_quaternion
+from slip_common.shared_params import terrain_from
+from slip_common.stamps import RejectCounts, StampMatcher, is_stale, out_of_range
 from slip_common.topics import ACTUAL_PATH, GPS, IMU, MODEL_ACK, SLIP_MODEL, TRACKING_STATUS, WHEEL_CMD
-from slip_common.ros_util import (LOCKSTEP_ACK_TOPIC, RELIABLE_QOS, WHEEL_JOINTS, all_finite, declare_parameters,
-                                  from_ns, ParameterValidationError, qos_for, run_node)
-
+from slip_controller.compensated_inputs import CompensatedInputPredictor
 from slip_controller.control_law import compute_wheel_command
 from slip_controller.exponential import load_constants
 from slip_controller.lyapunov import ControllerGains, wrap_angle
-from slip_controller.predictors import ExponentialPredictor, LearnedPredictor, NoCompensation, PositionAwarePredictor
 from slip_controller.params import CONTROLLER_PARAMS, LEARNED_STRATEGIES, trajectory_from
+from slip_controller.predictors import ExponentialPredictor, LearnedPredictor, NoCompensation, PositionAwarePredictor
 from slip_controller.replay import ReplayPredictor, load_replay
-from slip_controller.slip_variants import CompensatedInputPredictor
 from slip_controller.trajectory import ReferenceSampler
+from slip_estimator.msg_conversions import msg_to_patch_models
+from slip_estimator.position_map import PositionSlipModel
+from slip_msgs.msg import SlipModel, StepAck, TrackingStatus
 
 PATH_EVERY = 50           # steps between actual_path updates
 # what changes in tracking_status from step to step, in the order _control packs it (robot,
@@ -71,7 +79,7 @@ class ControllerNode(Node):
         self.reference = ReferenceSampler(self.trajectory, self.phase, int(round(p["control_period"] * 1e9)))
         self.terrain = terrain_from(p)
         self.predictor = NoCompensation()
-        self.compensated_inputs = p["compensated_inputs"]
+        self.beta_at_commanded_speeds = bool(p["beta_at_commanded_speeds"])
         if self.strategy == "exponential":
             try:
                 table = load_constants(p["exponential_constants"])
@@ -219,8 +227,8 @@ class ControllerNode(Node):
                 # keeps the model this controller already holds for it.
                 merged = {**self.patch_models, **models}
                 predictor = LearnedPredictor(self.terrain, merged)
-            if self.compensated_inputs != "none" and predictor is not self.predictor:
-                predictor = CompensatedInputPredictor(predictor, self.r, 2, components=self.compensated_inputs)
+            if self.beta_at_commanded_speeds and predictor is not self.predictor:
+                predictor = CompensatedInputPredictor(predictor, self.r, 2, components="beta")
         except ValueError as exc:
             self._reject("slip_model", f"round {msg.round}: {exc}")
             return

@@ -1,4 +1,4 @@
-"""Exponential slip approximation as a function of the turning radius (model.md section 8).
+"""Exponential slip approximation as a function of the turning radius (docs/model.md section 8).
 
 The seed's second baseline (the "exponential estimation" of Focchi and Palopoli, seed I-A, V):
 with turning radius ``R = v / omega`` (``|omega| < 1e-5``: ``R = 1e8 sign(v)``, so every term
@@ -9,26 +9,27 @@ vanishes on straights)
 - right turn (R < 0): ``beta_R = a_ir exp(b_ir R)`` (inner), ``beta_L = a_or exp(b_or R)`` (outer)
 
 One set of constants per friction value, identified on our simulator by
-:mod:`slip_controller.identify_exponential`. Two tables are shipped (``CONSTANT_TABLES``):
+:mod:`slip_offline.identify_exponential`. Two tables are shipped (``CONSTANT_TABLES``):
 
 - ``loop`` (the default): identified at the operating point of the fleet's loop (its median speed,
   turning radii between the 10th and 90th percentile of the loop's), because these constants are
   only good near the speeds and radii they were identified at;
-- ``seed``: model.md section 8's protocol (0.2 m/s, R = 0.1..0.6 m), as the seed identified them.
+- ``seed``: docs/model.md section 8's protocol (0.2 m/s, R = 0.1..0.6 m), as the seed identified them.
   On our loop (0.34-0.89 m/s, R mostly 0.9-13 m) that table extrapolates badly: in the pure closed
-  loop it removes ~5 % of the uncompensated error, the ``loop`` table ~70 % (numbers in the README).
+  loop it removes ~5 % of the uncompensated error, the ``loop`` table ~70 % (numbers in docs/results.md).
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
 import yaml
 from scipy.optimize import least_squares
+
+from slip_common.share import share_path
 
 __all__ = ["ExponentialConstants", "exponential_slip", "fit_exponential", "load_constants",
            "save_constants", "constants_for_friction", "default_constants_path", "CONSTANT_TABLES",
@@ -48,11 +49,7 @@ def default_constants_path(table: str = DEFAULT_TABLE) -> Path:
     """A shipped table: ``loop`` (default) or ``seed`` (see the module docstring)."""
     if table not in CONSTANT_TABLES:
         raise ValueError(f"unknown shipped constants table {table!r}; one of {sorted(CONSTANT_TABLES)}")
-    name = "data/" + CONSTANT_TABLES[table]
-    try:
-        return Path(str(resources.files("slip_controller").joinpath(name)))
-    except (ModuleNotFoundError, TypeError):  # pragma: no cover
-        return Path(__file__).resolve().parent / name
+    return share_path("slip_controller", "data", CONSTANT_TABLES[table])
 
 
 def _pair(value: Any, name: str) -> tuple[float, float]:
@@ -113,13 +110,13 @@ class ExponentialConstants:
         return cls(data["C1"], data["C2"], *(data[k] for k in _PAIRS))
 
 
-# Locosim's constants at mu = 0.1 (model.md section 8): a sanity anchor, not our model.
+# Locosim's constants at mu = 0.1 (docs/model.md section 8): a sanity anchor, not our model.
 LOCOSIM_MU_0_1 = ExponentialConstants(-1.1280, -8.2517, (-0.0476, -1.8231), (0.3244, -9.3033),
                                       (-0.0477, 1.8240), (0.3232, 9.2790))
 
 
 def turning_radius(v: Any, omega: Any) -> np.ndarray:
-    """R = v / omega, with R = 1e8 sign(v) (sign(0) = +1) when |omega| < 1e-5 (model.md 8)."""
+    """R = v / omega, with R = 1e8 sign(v) (sign(0) = +1) when |omega| < 1e-5 (docs/model.md 8)."""
     v = np.asarray(v, dtype=float)
     omega = np.asarray(omega, dtype=float)
     straight = np.abs(omega) < OMEGA_STRAIGHT

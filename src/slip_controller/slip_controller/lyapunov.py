@@ -1,9 +1,9 @@
 """Lyapunov tracking controller with slip (seed eq. 3-10) and wheel compensation (seed eq. 19).
 
-Model (model.md 7, seed eq. 2 corrected): xdot = v (cos th - sin th tan a),
+Model (docs/model.md 7, seed eq. 2 corrected): xdot = v (cos th - sin th tan a),
 ydot = v (sin th + cos th tan a), thdot = omega, with side-slip angle a = alpha.
 
-Heading arithmetic (model.md 7): e_theta is wrapped to [-pi, pi) and
+Heading arithmetic (docs/model.md 7): e_theta is wrapped to [-pi, pi) and
 Delta = 2 theta_d + e_theta rather than theta + theta_d with raw angles; a 2 pi
 offset between an unwrapped heading and theta_d would otherwise flip the sign of
 sin(psi - (alpha + Delta)/2) and the loop diverges.
@@ -65,7 +65,7 @@ class TrackingErrors:
 
 def tracking_errors(x: ArrayLike, y: ArrayLike, theta: ArrayLike,
                     x_d: ArrayLike, y_d: ArrayLike, theta_d: ArrayLike) -> TrackingErrors:
-    """Errors of seed eq. 3-6 with the model.md 7 heading arithmetic."""
+    """Errors of seed eq. 3-6 with the docs/model.md 7 heading arithmetic."""
     if _all_floats(x, y, theta, x_d, y_d, theta_d):
         # one robot, one step (the controller node): the same operations on Python floats; the
         # transcendental ones stay numpy's (math.atan2 and math.hypot may differ in the last bit)
@@ -78,7 +78,7 @@ def tracking_errors(x: ArrayLike, y: ArrayLike, theta: ArrayLike,
     e_theta = wrap_angle(np.subtract(theta, theta_d))             # seed eq. 3, wrapped
     e_xy = np.hypot(e_x, e_y)                                     # seed eq. 6
     psi = np.arctan2(e_y, e_x)                                    # seed eq. 4
-    delta = 2.0 * np.asarray(theta_d, dtype=float) + e_theta      # seed eq. 5, model.md 7
+    delta = 2.0 * np.asarray(theta_d, dtype=float) + e_theta      # seed eq. 5, docs/model.md 7
     return TrackingErrors(e_x, e_y, e_theta, e_xy, psi, delta)
 
 
@@ -156,7 +156,7 @@ def lyapunov_derivative(e_xy: ArrayLike, psi: ArrayLike, theta: ArrayLike, e_the
 
 def wheel_speeds(v: ArrayLike, omega: ArrayLike, track_spacing: float,
                  sprocket_radius: float) -> tuple[ArrayLike, ArrayLike]:
-    """Sprocket speeds (rad/s) of a skid-steer unicycle: qdot_{L,R} = (v -/+ omega B/2) / r (model.md 7)."""
+    """Sprocket speeds (rad/s) of a skid-steer unicycle: qdot_{L,R} = (v -/+ omega B/2) / r (docs/model.md 7)."""
     if not (track_spacing > 0 and sprocket_radius > 0):
         raise ValueError("track_spacing and sprocket_radius must be positive")
     if _all_floats(v, omega):

@@ -1,30 +1,38 @@
 """Parameters of the controller node, declared once (pure: no rclpy), and the trajectory they describe.
 
 The node declares CONTROLLER_PARAMS (slip_common.ros_util.declare_parameters); the fleet
-configuration (slip_fleet.config_schema) and docs/parameters.md read the same list.
+configuration (slip_bringup.config_schema) and docs/parameters.md read the same list.
 """
 from __future__ import annotations
 
 from typing import Any
 
-from slip_common.params import (DERIVED, ROBOT_PARAM, WAIT_FOR_RECORDER_PARAM, Param, ParameterValidationError,
-                                finite, finite_array, non_negative, one_of, positive)
+from slip_common.params import (
+    COMMON,
+    DERIVED,
+    ROBOT_PARAM,
+    SEED,
+    WAIT_FOR_RECORDER_PARAM,
+    Param,
+    ParameterValidationError,
+    finite,
+    finite_array,
+    non_negative,
+    one_of,
+    positive,
+)
+from slip_common.shared_params import CONTROL_PERIOD_PARAM, TERRAIN_PARAMS, VEHICLE_GEOMETRY_PARAMS
 from slip_common.stamps import max_sensor_age_param
-from slip_sim.params import CONTROL_PERIOD_PARAM, TERRAIN_PARAMS, VEHICLE_GEOMETRY_PARAMS
-
 from slip_controller.exponential import DEFAULT_TABLE
-from slip_controller.slip_variants import CompensatedInputPredictor
 from slip_controller.trajectory import DEFAULT_LAP_TIME, DEFAULT_RAMP_TIME, SEED_VIA_POINTS, Trajectory
 
-# the slip compensation strategies of the seed's comparison (section V), in its order, and issue 15's
+# the slip compensation strategies of the seed's comparison (section V), in its order, and the
 # position-aware map (the fleet's IRLS over wheel speeds and position, told only the map's extent)
 STRATEGIES = ("none", "exponential", "irls", "irls_position")
 LEARNED_STRATEGIES = ("irls", "irls_position")     # compensate with the consensus node's global model
-# issue 15 part 1: the tracking floor, an earlier run's true instantaneous slip replayed by step
+# the tracking floor, an earlier run's true instantaneous slip replayed by step
 # (slip_controller.replay); a diagnostic, not one of the compared strategies
 ORACLE_STRATEGIES = ("replay",)
-# which slips of a learned model are evaluated at the compensated wheel speeds (slip_variants)
-COMPENSATED_INPUTS = ("none", *CompensatedInputPredictor.COMPONENTS)
 
 TRAJECTORY_PARAMS: tuple[Param, ...] = (
     Param("via_points_x", [float(p[0]) for p in SEED_VIA_POINTS],
@@ -32,33 +40,32 @@ TRAJECTORY_PARAMS: tuple[Param, ...] = (
     Param("via_points_y", [float(p[1]) for p in SEED_VIA_POINTS],
           "y of the loop's via points (m)", finite_array(min_length=3), DERIVED),
     Param("lap_time", float(DEFAULT_LAP_TIME), "Time for one lap of the loop, t_tot (s)", positive,
-          "trajectory.lap_time"),
+          "trajectory.lap_time", group=COMMON),
     Param("ramp_time", float(DEFAULT_RAMP_TIME), "Start-up ramp from rest (s)", non_negative, "trajectory.ramp_time"),
     Param("exact_omega_dot", True, "Feedforward d(omega_d)/dt from the spline instead of the seed's "
-          "omega_dot = 0 (eq. 26)", None, "trajectory.exact_omega_dot"),
+          "omega_dot = 0 (eq. 26)", None, "trajectory.exact_omega_dot", group=SEED),
 )
 
 CONTROLLER_PARAMS: tuple[Param, ...] = (
     ROBOT_PARAM,
     Param("strategy", "irls", "Slip compensation: " + ", ".join(STRATEGIES + ORACLE_STRATEGIES),
-          one_of(*STRATEGIES, *ORACLE_STRATEGIES), "strategy"),
+          one_of(*STRATEGIES, *ORACLE_STRATEGIES), "strategy", group=COMMON),
     Param("phase", 0.0, "Start phase of this robot on the loop, spline time (s)", finite, DERIVED),
-    Param("k_p", 10.0, "Position gain k_p of seed eq. 9 (1/s)", positive, "controller.k_p"),
-    Param("k_theta", 1.0, "Heading gain k_theta of seed eq. 9 (1/s)", positive, "controller.k_theta"),
+    Param("k_p", 10.0, "Position gain k_p of seed eq. 9 (1/s)", positive, "controller.k_p", group=COMMON),
+    Param("k_theta", 1.0, "Heading gain k_theta of seed eq. 9 (1/s)", positive, "controller.k_theta", group=COMMON),
     max_sensor_age_param("controller.max_sensor_age"),
     CONTROL_PERIOD_PARAM,
     *VEHICLE_GEOMETRY_PARAMS,
-    Param("compensated_inputs", "none", "Learned models: which slips are evaluated at the wheel speeds the "
-          "compensated command will turn, w = w_ff + beta(w)/r (2 fixed-point steps, issue 15 part 3), instead "
-          "of at the feedforward w_ff: none (the seed's), beta (beta_l and beta_r; alpha at w_ff) or all. "
-          "Both lower the position and course error and raise the body-heading error; all moves both "
-          "further (README, Compensated inputs for beta only)", one_of(*COMPENSATED_INPUTS),
-          "controller.compensated_inputs"),
+    Param("beta_at_commanded_speeds", False, "Learned models: evaluate beta_l, beta_r at the wheel speeds the "
+          "compensated command will turn, w = w_ff + beta(w)/r (two fixed-point steps), instead of at the "
+          "feedforward speeds w_ff of seed eq. 19; alpha stays at w_ff. Lowers the position and course error, raises "
+          "the body-heading error (docs/research/compensated_inputs.md)", None, "controller.beta_at_commanded_speeds",
+          group=COMMON),
     Param("exponential_constants", DEFAULT_TABLE, "Exponential-model constants per friction (strategy "
           "exponential): a shipped table (loop: identified at the loop's speed and turning radii; seed: "
-          "model.md 8's protocol) or a YAML path", None, "controller.exponential_constants"),
-    Param("replay_file", "", "Strategy replay: the .npz of true slip per step to feed forward "
-          "(slip_controller.replay; bench/issue15.py --export-replay writes one)", None, "controller.replay_file"),
+          "docs/model.md 8's protocol) or a YAML path", None, "controller.exponential_constants", group=COMMON),
+    Param("replay_file", "", "Strategy replay: the .npz of true slip per step to feed forward (slip_controller.replay; "
+          "export_replay of slip_offline writes one)", None, "controller.replay_file"),
     *TRAJECTORY_PARAMS,
     *TERRAIN_PARAMS,
     WAIT_FOR_RECORDER_PARAM,

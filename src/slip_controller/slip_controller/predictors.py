@@ -1,7 +1,7 @@
 """Pluggable slip predictors for the compensating controller (seed Sec. III-D).
 
 Every predictor is evaluated at the *feedforward* operating point, i.e. the wheel
-speeds of the reference (v_d, omega_d), never at the measured slip: model.md 8b
+speeds of the reference (v_d, omega_d), never at the measured slip: docs/model.md 8b
 found that feeding the last measured beta straight back into the wheel command
 diverges, because the compensation then chases its own effect.
 
@@ -117,7 +117,7 @@ class NoCompensation:
 
 
 class ExponentialPredictor:
-    """Exponential slip approximation (model.md 8) with the constants of the patch under the robot.
+    """Exponential slip approximation (docs/model.md 8) with the constants of the patch under the robot.
 
     constants_table: {mu: ExponentialConstants}, as returned by exponential.load_constants();
     the set for each patch is chosen once by exponential.constants_for_friction.
@@ -231,8 +231,8 @@ class OraclePredictor:
 
 
 class PositionAwarePredictor:
-    """Slip from the fleet's global position-aware model (slip_estimator.position_map.PositionSlipModel,
-    issue 15) at (feedforward wheel speeds, measured x, y); alpha_dot along the feedforward
+    """Slip from the fleet's global position-aware model (slip_estimator.position_map.PositionSlipModel)
+    at (feedforward wheel speeds, measured x, y); alpha_dot along the feedforward
     wheel-speed rates at that position (the robot's own motion across the map is not
     differentiated: like the per-patch predictor, which ignores a patch boundary ahead, it stays
     stateless)."""

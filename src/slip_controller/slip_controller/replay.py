@@ -1,10 +1,10 @@
-"""Replayed slip (issue 15, part 1): an earlier run's true instantaneous slip fed forward by step.
+"""Replayed slip (the tracking floor): an earlier run's true instantaneous slip fed forward by step.
 
-The tracking floor of issue 15 is measured with the simulator's true slip. Fed back at the step
-it belongs to, that slip makes the loop diverge (docs/issue15.md, section 1), so it is replayed:
+The tracking floor is measured with the simulator's true slip. Fed back at the step
+it belongs to, that slip makes the loop diverge (docs/research/tracking_floor.md), so it is replayed:
 the true slip of an earlier run (the steady-state oracle's, same seeds and noise) is given to the
 controller by time, for the command of step k the slip that run's command of step k produced.
-``slip_fleet.oracles.replay_predictions`` computes the table from a run and ``save_replay``
+``slip_offline.oracles.replay_predictions`` computes the table from a run and ``save_replay``
 writes it; the controller's ``replay`` strategy reads it (``controller.replay_file``).
 
 File: an .npz with ``control_period`` (s), ``robots`` and, per robot r, ``beta_l_r``, ``beta_r_r``

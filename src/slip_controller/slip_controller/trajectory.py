@@ -24,12 +24,12 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 from scipy.integrate import cumulative_trapezoid
+from scipy.interpolate import CubicSpline
 
 ArrayLike = float | np.ndarray
 
-# model.md 6 / seed Sec. IV-A: 17 via points, counter-clockwise; the first point
+# docs/model.md 6 / seed Sec. IV-A: 17 via points, counter-clockwise; the first point
 # is repeated at the end inside Trajectory to close the loop.
 SEED_VIA_POINTS: tuple[tuple[float, float], ...] = (
     (-4.0, 1.0), (-3.5, -0.7), (-3.0, -3.0), (-1.5, -3.5), (-0.3, -4.0),
@@ -263,7 +263,7 @@ def seeded_phases(n_robots: int, seed: int | np.random.Generator, min_gap: float
                   max_gap: float = 10.0, lap_time: float = DEFAULT_LAP_TIME) -> np.ndarray:
     """Start phases (spline time, s) for n robots; robot 0 at 0, gaps U(min_gap, max_gap).
 
-    Seed (model.md 6): robots start at seeded offsets of 5 to 10 s between robots.
+    Seed (docs/model.md 6): robots start at seeded offsets of 5 to 10 s between robots.
     Requires (n - 1) max_gap + min_gap <= lap_time so the last robot cannot lap
     around onto the first (the closing gap is then at least min_gap too).
     """

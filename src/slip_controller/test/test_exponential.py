@@ -1,16 +1,23 @@
-"""Exponential slip approximation (model.md section 8) and its identification."""
+"""Exponential slip approximation (docs/model.md section 8) and its identification."""
 import math
 
 import numpy as np
 import pytest
 
-from slip_controller.exponential import (LOCOSIM_MU_0_1, ExponentialConstants, constants_for_friction,
-                                         exponential_slip, fit_exponential, load_constants,
-                                         save_constants, turning_radius)
-from slip_controller.identify_exponential import fit_constants, steady_state_sweep
-from slip_sim.terrain import TerrainMap
+from slip_controller.exponential import (
+    LOCOSIM_MU_0_1,
+    ExponentialConstants,
+    constants_for_friction,
+    exponential_slip,
+    fit_exponential,
+    load_constants,
+    save_constants,
+    turning_radius,
+)
+from slip_domain.terrain import TerrainMap
+from slip_offline.identify_exponential import fit_constants, steady_state_sweep
 
-# Locosim's mu = 0.1 constants typed from model.md section 8
+# Locosim's mu = 0.1 constants typed from docs/model.md section 8
 LOCO = dict(C1=-1.1280, C2=-8.2517, inner_left=(-0.0476, -1.8231), outer_left=(0.3244, -9.3033),
             inner_right=(-0.0477, 1.8240), outer_right=(0.3232, 9.2790))
 

@@ -5,9 +5,15 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from slip_controller.lyapunov import (ControllerGains, compensate, lyapunov_control,
-                                      lyapunov_derivative, lyapunov_value, tracking_errors,
-                                      wheel_speeds)
+from slip_controller.lyapunov import (
+    ControllerGains,
+    compensate,
+    lyapunov_control,
+    lyapunov_derivative,
+    lyapunov_value,
+    tracking_errors,
+    wheel_speeds,
+)
 from slip_controller.trajectory import ReferenceSample, Trajectory
 
 
@@ -21,7 +27,7 @@ def _alpha_wave(t):
 
 
 def _run(alpha_fn, gains, x0_offset, dt=0.01, t_end=30.0):
-    """RK4 of the side-slip kinematic model (model.md 7) with the control law at every stage."""
+    """RK4 of the side-slip kinematic model (docs/model.md 7) with the control law at every stage."""
     tr = Trajectory(ramp_time=0.0)
     n = int(round(t_end / dt))
     half = tr.sample(np.arange(2 * n + 1) * (dt / 2))  # reference at every RK4 stage time

@@ -2,9 +2,8 @@
 import numpy as np
 import pytest
 
-from slip_controller.predictors import (LearnedPredictor, NoCompensation, OraclePredictor,
-                                        SlipPrediction, SlipPredictor)
-from slip_sim.terrain import TerrainMap
+from slip_controller.predictors import LearnedPredictor, NoCompensation, OraclePredictor, SlipPrediction, SlipPredictor
+from slip_domain.terrain import TerrainMap
 
 
 def _quad_model(wl, wr):

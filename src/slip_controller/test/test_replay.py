@@ -1,4 +1,4 @@
-"""The replay file of issue 15's floor: written, read back, refused with a reason, looked up by stamp."""
+"""The replay file of the tracking floor: written, read back, refused with a reason, looked up by stamp."""
 import numpy as np
 import pytest
 

@@ -18,8 +18,8 @@ do not depend on machine speed.
 """
 from __future__ import annotations
 
-import time
 import math
+import time
 from typing import Optional
 
 import numpy as np
@@ -28,30 +28,35 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
 
-from slip_common.cdr import (ImuFields, JointStateFields, OdometryFields, read_imu, read_joint_state,
-                             read_odometry)
+from slip_common.cdr import ImuFields, JointStateFields, OdometryFields, read_imu, read_joint_state, read_odometry
 from slip_common.raw_messages import RawMessage
-from slip_common.rotations import yaw_from_quaternion
-from slip_common.stamps import RejectCounts, StampMatcher, is_stale, out_of_range
-from slip_msgs.msg import LocalInformation as LocalInformationMsg
-from slip_msgs.msg import SlipModel, SlipSample, StepAck
 from slip_common.readiness import Readiness
-from slip_sim.params import terrain_from
+from slip_common.ros_util import (
+    LOCKSTEP_ACK_TOPIC,
+    RELIABLE_QOS,
+    WHEEL_JOINTS,
+    ParameterValidationError,
+    declare_parameters,
+    from_ns,
+    qos_for,
+    run_node,
+)
+from slip_common.rotations import yaw_from_quaternion
+from slip_common.shared_params import terrain_from
+from slip_common.stamps import RejectCounts, StampMatcher, is_stale, out_of_range
 from slip_common.topics import ENCODERS, GPS, IMU, LOCAL_INFORMATION, MODEL_ACK, SLIP_MODEL, SLIP_SAMPLES
-from slip_common.ros_util import (LOCKSTEP_ACK_TOPIC, RELIABLE_QOS, WHEEL_JOINTS, declare_parameters, from_ns,
-                                  ParameterValidationError, qos_for, run_node)
-from slip_sim.slip import slip_from_measurements
-from slip_sim.terrain import TerrainMap
-
+from slip_domain.slip import slip_from_measurements
+from slip_domain.terrain import TerrainMap
 from slip_estimator.features import FeatureMap
 from slip_estimator.fleet_irls import robot_contribution
 from slip_estimator.information import LocalInformation
 from slip_estimator.instantaneous import InstantaneousFeatureMap, WheelHistory
+from slip_estimator.msg_conversions import local_information_to_msg, msg_to_patch_models, msg_to_scales
 from slip_estimator.params import ESTIMATOR_PARAMS, estimator_features
-from slip_estimator.msg_conversions import (local_information_to_msg, msg_to_patch_models,
-                                            msg_to_scales)
 from slip_estimator.schedule import UpdateSchedule
 from slip_estimator.slip_map import REJECT_REASONS, SlipMap
+from slip_msgs.msg import LocalInformation as LocalInformationMsg
+from slip_msgs.msg import SlipModel, SlipSample, StepAck
 
 # what changes in slip_samples from step to step, in the order _file_sample returns it; accepted
 # and reject_reason pick the template (a string cannot be rewritten in place)
@@ -73,11 +78,11 @@ class EstimatorNode(Node):
         self.features = (FeatureMap.seed(p["degree"]) if p["feature_set"] == "seed"
                          else FeatureMap.full(p["degree"], (lo, hi)))
         self.position = p["map_model"] == "position"
-        self.history: Optional[WheelHistory] = None   # issue 15: the wheel-speed history terms
+        self.history: Optional[WheelHistory] = None   # the wheel-speed history terms
         storage, capacity, extra = self.terrain, p["max_samples_per_patch"], 0
         try:
             if self.position:
-                # issue 15: told the map's extent, not its patches; the samples (with their
+                # told the map's extent, not its patches; the samples (with their
                 # positions) go into one storage cell over the extent, the fit is one model
                 if p["consensus_mode"] == "one_shot":
                     raise ValueError("map_model position needs consensus_mode distributed_irls")

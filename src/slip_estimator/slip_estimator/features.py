@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-DEFAULT_WHEEL_RANGE = (0.0, 11.0)  # rad/s, seed's valid sprocket-speed range (model.md s. 9)
+DEFAULT_WHEEL_RANGE = (0.0, 11.0)  # rad/s, seed's valid sprocket-speed range (docs/model.md s. 9)
 KINDS = ("seed", "full")
 
 

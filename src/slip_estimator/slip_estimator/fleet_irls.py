@@ -3,7 +3,7 @@
 Every robot keeps its own samples. In each round it sends, per patch, the information of its
 samples (F_i, a_i, n_i) and a histogram of its absolute residuals; the ring gives every robot
 every robot's contribution, so each sums them exactly (in robot-id order, so every robot gets
-bit-identical floats) and solves theta = F^-1 a (seed eq. 18 reaches the same sum; model.md 9).
+bit-identical floats) and solves theta = F^-1 a (seed eq. 18 reaches the same sum; docs/model.md 9).
 
 The robust scale must be agreed too, and a median is not a sum. The fleet therefore uses the
 median of the *pooled histogram* of |r| over fixed log-spaced bins (`SCALE_EDGES`), with
@@ -29,8 +29,15 @@ from typing import Optional, Sequence
 import numpy as np
 
 from slip_estimator.information import NUM_OUTPUTS, PatchInformation
-from slip_estimator.irls import (DEFAULT_MAX_CONDITION, MAD_NORMAL, SCALE_FLOOR, information,
-                                 residuals_of, solve_information, weights_for)
+from slip_estimator.irls import (
+    DEFAULT_MAX_CONDITION,
+    MAD_NORMAL,
+    SCALE_FLOOR,
+    information,
+    residuals_of,
+    solve_information,
+    weights_for,
+)
 
 # |r| histogram edges: 96 log-spaced bins from 1e-6 to 1 (m/s for beta, rad for alpha; slip
 # residuals are 1e-3..1e-1), plus an underflow bin [0, 1e-6) and an overflow bin [1, inf).
@@ -85,7 +92,7 @@ class GlobalRound:
     info: PatchInformation                     # summed information (and histogram, input range)
     theta: Optional[np.ndarray]                # (3, p) or None: under-determined / ill-conditioned
     scale: Optional[np.ndarray]                # (3,) residual scale for the next round's weights
-    # issue 15: the model of the instantaneous slip solved from the same sums (instantaneous.py),
+    # the model of the instantaneous slip solved from the same sums (instantaneous.py),
     # (3, P + history terms), or None
     instantaneous: Optional[np.ndarray] = None
 
@@ -97,7 +104,7 @@ def robot_contribution(X: np.ndarray, Y: np.ndarray, theta: Optional[np.ndarray]
 
     theta None: OLS information, no histogram (round 0). theta without scale: OLS information and
     the histogram of r(theta) (round 1). Both: robust weights of r(theta)/scale (round j >= 2).
-    A theta of fewer columns than X is a model of X's leading columns (issue 15: the map inside
+    A theta of fewer columns than X is a model of X's leading columns (the map inside
     the model of the instantaneous slip, slip_estimator.instantaneous): its residuals weigh all.
     """
     if theta is None:

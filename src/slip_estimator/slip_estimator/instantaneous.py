@@ -1,13 +1,14 @@
-"""A model of the instantaneous slip beside the position-aware map (issue 15, r^2 target).
+"""A model of the instantaneous slip beside the position-aware map (target r^2 >= 0.95).
 
 The position-aware map (``position_map``) learns the closed-loop slip *expected* at each wheel
 speed and place: the mean transient is in it, and that is what the controller needs, because it
 knows the wheel speeds it will command but not the slip their change will cause. Against the
 slip of each step its r^2 stays near 0.80 / 0.83 / 0.93 (beta_l, beta_r, alpha): no function of
-the wheel speeds and the position explains more than 0.91 / 0.91 / 1.00 of it (docs/issue15.md,
-fifth round). What is missing is the recent change of the wheels: the sprocket follows its
-command within a step, the track's ground speed over about a second, so the instantaneous slip
-is the slip of steady wheels plus what recent wheel changes have not yet passed to the ground.
+the wheel speeds and the position explains more than 0.91 / 0.91 / 1.00 of it
+(docs/research/instantaneous_model.md). What is missing is the recent change of the wheels: the
+sprocket follows its command within a step, the track's ground speed over about a second, so the
+instantaneous slip is the slip of steady wheels plus what recent wheel changes have not yet passed
+to the ground.
 
 This module adds that as a high-pass of each robot's measured wheel-speed history, for each
 side and each time constant tau (``WheelHistory``):
@@ -42,7 +43,7 @@ from slip_estimator.position_map import OUTPUT_LIMIT, PositionFeatureMap, checke
 __all__ = ["DEFAULT_HISTORY_TAUS", "WheelHistory", "InstantaneousFeatureMap", "InstantaneousSlipModel",
            "features_from_dict", "combine_nested", "centralised_nested_irls"]
 
-# s: first-order memories spread over the ~1 s ground response (docs/issue15.md, seventh round:
+# s: first-order memories spread over the ~1 s ground response (docs/research/instantaneous_model.md:
 # six give r^2 0.96 / 0.97 / 0.98 where three, 0.1 / 0.5 / 2 s, give 0.95 / 0.97 / 0.97)
 DEFAULT_HISTORY_TAUS = (0.05, 0.1, 0.25, 0.5, 1.0, 2.0)
 HISTORY_RIDGE = 1e-6                     # on the history coefficients (the map keeps its own prior)

@@ -10,17 +10,16 @@ from typing import Any, Optional
 
 import numpy as np
 
-from slip_msgs.msg import LocalInformation as LocalInformationMsg
-from slip_msgs.msg import PatchInformation as PatchInformationMsg
-from slip_msgs.msg import PatchModel as PatchModelMsg
-from slip_msgs.msg import SlipModel as SlipModelMsg
-
 from slip_estimator.features import FeatureMap
 from slip_estimator.fleet_irls import NUM_BINS
 from slip_estimator.information import NUM_OUTPUTS, LocalInformation, PatchInformation
 from slip_estimator.instantaneous import InstantaneousFeatureMap, InstantaneousSlipModel, features_from_dict
 from slip_estimator.position_map import PositionFeatureMap
 from slip_estimator.slip_map import PatchModel
+from slip_msgs.msg import LocalInformation as LocalInformationMsg
+from slip_msgs.msg import PatchInformation as PatchInformationMsg
+from slip_msgs.msg import PatchModel as PatchModelMsg
+from slip_msgs.msg import SlipModel as SlipModelMsg
 
 SPATIAL_FEATURES = (PositionFeatureMap, InstantaneousFeatureMap)   # what spatial_map describes
 
@@ -47,7 +46,7 @@ def unpack_upper(flat: np.ndarray, p: int) -> np.ndarray:
 
 def _put_features(msg: Any, features: Any) -> None:
     """The feature fields of LocalInformation / SlipModel: the wheel FeatureMap, and for a
-    position-aware map (issue 15) the whole PositionFeatureMap (or, for the information of the
+    position-aware map the whole PositionFeatureMap (or, for the information of the
     map with the wheel-history terms, the InstantaneousFeatureMap) as JSON in spatial_map."""
     spatial = isinstance(features, SPATIAL_FEATURES)
     wheel = features.wheel if spatial else features
@@ -77,7 +76,7 @@ def local_information_to_msg(info: LocalInformation, features: Any,
 
 
 MAX_DEGREE = 6   # the estimator's 'degree' range; p grows as degree^2, so bound it before use
-# a position-aware map's P (issue 15: 154 for the default 6 x 6 hats); bounded before any (3, P, P)
+# a position-aware map's P (154 for the default 6 x 6 hats); bounded before any (3, P, P)
 # block is allocated, as the token codec's PhysicalBounds.max_features
 MAX_POSITION_FEATURES = 256
 
@@ -165,7 +164,7 @@ def patch_models_to_msg(models: dict[int, PatchModel], features: Any, *, robot: 
 
 
 def msg_to_instantaneous_model(msg: SlipModelMsg) -> Optional[InstantaneousSlipModel]:
-    """The model of the instantaneous slip a SlipModel carries (issue 15), or None; its input
+    """The model of the instantaneous slip a SlipModel carries, or None; its input
     range is the map's (patch 0). Raises ValueError when malformed."""
     if not msg.instantaneous_map:
         return None

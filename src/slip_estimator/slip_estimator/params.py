@@ -1,23 +1,34 @@
 """Parameters of the estimator node, declared once (pure: no rclpy).
 
 The node declares ESTIMATOR_PARAMS (slip_common.ros_util.declare_parameters); the fleet
-configuration (slip_fleet.config_schema) and docs/parameters.md read the same list.
+configuration (slip_bringup.config_schema) and docs/parameters.md read the same list.
 """
 from __future__ import annotations
 
 from typing import Any
 
-from slip_common.params import (DERIVED, ROBOT_PARAM, WAIT_FOR_RECORDER_PARAM, Param, at_least, finite_array,
-                                in_range, non_negative, one_of, positive)
+from slip_common.params import (
+    COMMON,
+    DERIVED,
+    ROBOT_PARAM,
+    SEED,
+    WAIT_FOR_RECORDER_PARAM,
+    Param,
+    at_least,
+    finite_array,
+    in_range,
+    non_negative,
+    one_of,
+    positive,
+)
+from slip_common.shared_params import TERRAIN_PARAMS, VEHICLE_GEOMETRY_PARAMS
 from slip_common.stamps import max_sensor_age_param
-from slip_sim.params import TERRAIN_PARAMS, VEHICLE_GEOMETRY_PARAMS
-
 from slip_estimator.instantaneous import DEFAULT_HISTORY_TAUS
 from slip_estimator.irls import DEFAULT_MAX_CONDITION
 from slip_estimator.slip_map import DEFAULT_MAX_WHEEL_ACCEL
 
 CONSENSUS_MODES = ("distributed_irls", "one_shot")
-MAP_MODELS = ("per_patch", "position")     # issue 15: one model per announced patch, or one position-aware map
+MAP_MODELS = ("per_patch", "position")     # one model per announced patch, or one position-aware map
 LOCAL_MODES = ("robust", "seed", "ols")
 
 
@@ -53,17 +64,19 @@ ESTIMATOR_PARAMS: tuple[Param, ...] = (
     ROBOT_PARAM,
     *VEHICLE_GEOMETRY_PARAMS,
     Param("feature_set", "full", "Regressors: full (bivariate polynomial with cross terms) or seed "
-          "(Algorithm 1's set)", one_of("full", "seed"), "estimator.feature_set"),
+          "(Algorithm 1's set)", one_of("full", "seed"), "estimator.feature_set", group=SEED),
     Param("degree", 3, "Polynomial degree of the features", in_range(1, 6), "estimator.degree"),
     Param("wheel_range", [0.0, 11.0], "Valid wheel-speed range; also fixes the feature scaling (rad/s)",
           _wheel_range, "estimator.wheel_range"),
     Param("consensus_mode", "distributed_irls", "distributed_irls (pooled robust fit over the ring) or "
-          "one_shot (seed: average of local fits)", one_of(*CONSENSUS_MODES), "estimator.consensus_mode"),
+          "one_shot (seed: average of local fits)", one_of(*CONSENSUS_MODES), "estimator.consensus_mode",
+          group=SEED),
     Param("local_mode", "robust", "Local fit of one_shot: robust, seed (Algorithm 1) or ols",
-          one_of(*LOCAL_MODES), "estimator.local_mode"),
-    Param("seed_iterations", 1, "Algorithm 1 iterations in local_mode seed", at_least(1), "estimator.seed_iterations"),
+          one_of(*LOCAL_MODES), "estimator.local_mode", group=SEED),
+    Param("seed_iterations", 1, "Algorithm 1 iterations in local_mode seed", at_least(1),
+          "estimator.seed_iterations", group=SEED),
     Param("irls_rounds", 8, "Ring rounds (reweightings) per update in distributed_irls", in_range(1, 100),
-          "estimator.irls_rounds"),
+          "estimator.irls_rounds", group=COMMON),
     Param("max_samples_per_patch", 5000, "Samples kept per robot and patch (bounded memory)", at_least(10),
           "estimator.max_samples_per_patch"),
     Param("buffer_policy", "recent", "Which samples a full patch keeps: recent or reservoir",
@@ -85,7 +98,7 @@ ESTIMATOR_PARAMS: tuple[Param, ...] = (
     Param("wait_for_controller", True, "Hold the clock until the controller holds the new model (the fleet: "
           "strategy irls)", None, DERIVED),
     Param("lockstep", True, "Hold the lockstep ack during updates (the fleet: false when realtime)", None, DERIVED),
-    # ---- the position-aware map (issue 15, slip_estimator.position_map; defaults: docs/issue15.md) ----
+    # ---- the position-aware map (slip_estimator.position_map; defaults: docs/research/position_map.md) ----
     Param("map_model", "per_patch", "per_patch (one model per announced patch) or position (one map over wheel "
           "speeds and position, told only the extent; the fleet: strategy irls_position)", one_of(*MAP_MODELS),
           DERIVED),
@@ -101,7 +114,7 @@ ESTIMATOR_PARAMS: tuple[Param, ...] = (
     Param("smoothing", 1.0, "position: lambda of the second-difference penalty, added once at the solve (-)",
           non_negative, "estimator.smoothing"),
     Param("ridge", 1e-6, "position: ridge on the spatial coefficients (-)", non_negative, "estimator.ridge"),
-    Param("instantaneous_model", True, "position: also learn a model of the instantaneous slip, the map's "
+    Param("instantaneous_model", False, "position: also learn a model of the instantaneous slip, the map's "
           "features plus the wheel-speed history terms, from the same sums and robust weights (the map and the "
           "control stay as without it; the information grows by 2 columns per time constant)", None,
           "estimator.instantaneous_model"),

@@ -1,5 +1,5 @@
 """Position-aware slip map: one model over the whole terrain, inputs wheel speeds and position
-(issue 15; the seed's first limitation, VI: "incorporating the robot's positional data into the
+(the seed's first limitation, VI: "incorporating the robot's positional data into the
 input ... could eliminate the need for separate regressors for each patch").
 
 The robots are told the map's extent, never its patches. The model is linear in its parameters,
@@ -36,8 +36,7 @@ import numpy as np
 from scipy.interpolate import BSpline
 
 from slip_estimator.features import FeatureMap
-from slip_estimator.fleet_irls import (GlobalRound, histogram_scale, next_round_inputs,
-                                       robot_contribution)
+from slip_estimator.fleet_irls import GlobalRound, histogram_scale, next_round_inputs, robot_contribution
 from slip_estimator.information import NUM_OUTPUTS, PatchInformation
 from slip_estimator.irls import DEFAULT_MAX_CONDITION, solve_information
 

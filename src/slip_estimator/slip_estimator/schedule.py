@@ -15,7 +15,7 @@ class UpdateSchedule:
     many this robot took, so every robot of the fleet gives one instant the same number (the ring
     combines only estimates of one update). With `skip_after_ns`, an instant passed by more than
     that while not busy is skipped instead of taken late: in lockstep that is a clock jump, a
-    robot the world declared dead and went on without (issue 13: a host cut off and back). The
+    robot the world declared dead and went on without (a host cut off and back). The
     rest of the fleet ran that update without it, and a late update of its own would only wait
     for estimates nobody sends.
     """

@@ -1,7 +1,7 @@
 """Per-patch slip map: sample buffers, local IRLS fits and the models the controller uses.
 
 One estimator per terrain patch; patch geometry comes only from the terrain object
-(``slip_sim.terrain.TerrainMap``: ``patch_index(xs, ys)``, ``num_patches``).
+(``slip_domain.terrain.TerrainMap``: ``patch_index(xs, ys)``, ``num_patches``).
 
 Sample acceptance (``add_samples``), in this order, each rejected sample counted under the
 first reason that applies:
@@ -17,12 +17,12 @@ first reason that applies:
    recovery kicks, not normal driving. Normal driving is not smooth: the controller's feedback
    on the GPS noise moves the commanded wheels every step, so on the seed's loop at 50 Hz the
    one-step wheel accelerations have a median of 13 rad/s^2 and a 99.9th percentile of about
-   60, with any strategy, no compensation included (issue 15). The default
+   60, with any strategy, no compensation included (docs/research/transient_rule.md). The default
    ``DEFAULT_MAX_WHEEL_ACCEL`` = 100 rad/s^2 (2 rad/s in one 20 ms step) lets all of that
    through. The former 20 rad/s^2 (14 sigma of the differentiated encoder noise alone)
    dropped 27 % of normal driving: the fit then saw only the steps where the feedback happened
    to be calm, and the controller, which predicts at every step, tracked 7-10 % worse in xy
-   (README, "The transient rule"). The test is skipped when the gap to the previous sample
+   (docs/research/transient_rule.md). The test is skipped when the gap to the previous sample
    exceeds ``rate_max_dt`` (no meaningful rate).
 
 Buffer policy (bounded memory): per patch, preallocated numpy arrays of
@@ -46,8 +46,7 @@ import numpy as np
 
 from slip_estimator.features import DEFAULT_WHEEL_RANGE, FeatureMap
 from slip_estimator.information import NUM_OUTPUTS, LocalInformation, PatchInformation
-from slip_estimator.irls import (DEFAULT_MAX_CONDITION, FitResult, fit_irls,
-                                 reweighted_information, residuals_of)
+from slip_estimator.irls import DEFAULT_MAX_CONDITION, FitResult, fit_irls, residuals_of, reweighted_information
 
 REJECT_REASONS = ("non_finite", "time", "warmup", "wheel_range", "transient")
 BUFFER_POLICIES = ("recent", "reservoir")
@@ -198,7 +197,7 @@ class SlipMap:
                  min_samples: Optional[int] = None,
                  output_limit: float = OUTPUT_LIMIT, extra_columns: int = 0) -> None:
         if terrain is None:
-            from slip_sim.terrain import TerrainMap  # default map only; geometry stays there
+            from slip_domain.terrain import TerrainMap  # default map only; geometry stays there
             terrain = TerrainMap.seed_default()
         self.terrain = terrain
         self.feature_map = feature_map if feature_map is not None else \
@@ -241,7 +240,7 @@ class SlipMap:
         self._w = np.zeros((P, C, 2))                  # wheel_l, wheel_r (rad/s)
         self._y = np.zeros((P, C, NUM_OUTPUTS))        # beta_l, beta_r (m/s), alpha (rad)
         self._xy = np.zeros((P, C, 2))                 # measured position (m): position-aware models
-        # per-sample columns the caller computes (issue 15: the wheel-speed history terms)
+        # per-sample columns the caller computes (the wheel-speed history terms)
         self.extra_columns = int(extra_columns)
         self._extra = np.zeros((P, C, self.extra_columns))
         self._seen = np.zeros(P, dtype=np.int64)       # samples ever accepted per patch

@@ -4,9 +4,15 @@ import numpy as np
 import pytest
 
 from slip_estimator.features import FeatureMap
-from slip_estimator.fleet_irls import (SCALE_EDGES, centralised_fleet_irls, combine_contributions,
-                                       histogram_median, next_round_inputs, residual_histogram,
-                                       robot_contribution)
+from slip_estimator.fleet_irls import (
+    SCALE_EDGES,
+    centralised_fleet_irls,
+    combine_contributions,
+    histogram_median,
+    next_round_inputs,
+    residual_histogram,
+    robot_contribution,
+)
 from slip_estimator.irls import fit_irls, information, solve_information
 
 

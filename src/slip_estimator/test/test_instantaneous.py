@@ -1,4 +1,4 @@
-"""The model of the instantaneous slip beside the position-aware map (issue 15): the wheel-history
+"""The model of the instantaneous slip beside the position-aware map: the wheel-history
 filter, the nested information (the map is its leading block, unchanged), the fleet's sums equal
 to the centralised fit, and a transient the map cannot represent and the model can."""
 import json
@@ -8,11 +8,16 @@ import pytest
 
 from slip_estimator.features import FeatureMap
 from slip_estimator.fleet_irls import robot_contribution
-from slip_estimator.instantaneous import (DEFAULT_HISTORY_TAUS, InstantaneousFeatureMap, InstantaneousSlipModel,
-                                          WheelHistory,
-                                          centralised_nested_irls, combine_nested, features_from_dict)
-from slip_estimator.position_map import (PositionFeatureMap, SpatialBasis, centralised_position_irls,
-                                         combine_penalised)
+from slip_estimator.instantaneous import (
+    DEFAULT_HISTORY_TAUS,
+    InstantaneousFeatureMap,
+    InstantaneousSlipModel,
+    WheelHistory,
+    centralised_nested_irls,
+    combine_nested,
+    features_from_dict,
+)
+from slip_estimator.position_map import PositionFeatureMap, SpatialBasis, centralised_position_irls, combine_penalised
 
 EXTENT = (-4.5, -4.5, 4.5, 4.5)
 

@@ -5,8 +5,7 @@ import pytest
 
 from slip_estimator.features import FeatureMap
 from slip_estimator.information import PatchInformation
-from slip_estimator.irls import (condition_numbers, fit_irls, information, mad_scale,
-                                 solve_information, weights_for)
+from slip_estimator.irls import condition_numbers, fit_irls, information, mad_scale, solve_information, weights_for
 
 FM = FeatureMap.full(3)
 

@@ -8,8 +8,14 @@ import pytest
 from slip_estimator.features import FeatureMap
 from slip_estimator.fleet_irls import next_round_inputs, robot_contribution
 from slip_estimator.information import PatchInformation
-from slip_estimator.position_map import (MODULATION_SETS, PositionFeatureMap, PositionSlipModel,
-                                         SpatialBasis, centralised_position_irls, combine_penalised)
+from slip_estimator.position_map import (
+    MODULATION_SETS,
+    PositionFeatureMap,
+    PositionSlipModel,
+    SpatialBasis,
+    centralised_position_irls,
+    combine_penalised,
+)
 
 EXTENT = (-4.5, -4.5, 4.5, 4.5)
 

@@ -4,9 +4,9 @@ import json
 import numpy as np
 import pytest
 
+from slip_domain.terrain import TerrainMap
 from slip_estimator.features import FeatureMap
 from slip_estimator.slip_map import DEFAULT_MAX_WHEEL_ACCEL, PatchModel, SlipMap
-from slip_sim.terrain import TerrainMap
 
 TERRAIN = TerrainMap.seed_default()          # 3 x 3 patches of 3 m, x, y in [-4.5, 4.5]
 FM = FeatureMap.full(3)

@@ -8,5 +8,5 @@ uint32 degree                   # polynomial degree of the feature map
 float64[2] input_offset         # feature scaling offsets for (wheel_l, wheel_r) (rad/s)
 float64[2] input_scale          # feature scaling divisors for (wheel_l, wheel_r) (rad/s)
 PatchInformation[] patches
-string spatial_map              # issue 15, position-aware map: PositionFeatureMap JSON (slip_estimator.position_map;
+string spatial_map              # position-aware map: PositionFeatureMap JSON (slip_estimator.position_map;
                                 # the wheel part repeats the fields above); empty = one model per patch

@@ -11,9 +11,9 @@ float64[2] input_scale          # feature scaling divisors for (wheel_l, wheel_r
 uint32[] contributors           # robots whose information is in this model
 uint32[] skipped                # robots skipped in this round (dead or not answering)
 PatchModel[] patches
-string spatial_map              # issue 15: as LocalInformation.spatial_map; non-empty: patches holds one
+string spatial_map              # as LocalInformation.spatial_map; non-empty: patches holds one
                                 # model (patch 0) of the whole map over (wheel speeds, x, y)
-string instantaneous_map        # issue 15: InstantaneousFeatureMap JSON (slip_estimator.instantaneous) of the
+string instantaneous_map        # InstantaneousFeatureMap JSON (slip_estimator.instantaneous) of the
                                 # model of the instantaneous slip solved beside the map (the map's features
                                 # and the wheel-speed history terms); empty = none
 float64[] instantaneous_coefficients  # its theta, 3 * (P + 2 * len(history_taus)) entries, block order beta_l,

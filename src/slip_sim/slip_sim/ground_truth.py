@@ -2,7 +2,7 @@
 
 For every command pair (wheel_l, wheel_r) a vehicle starts at rest on uniform friction mu,
 holds the command for ``settle_time`` seconds, and the steady-state slips
-(beta_l, beta_r, alpha) are computed with :func:`slip_sim.slip.slip_from_measurements`
+(beta_l, beta_r, alpha) are computed with :func:`slip_domain.slip.slip_from_measurements`
 (seed eq. 11-16) from the true final state. All pairs are simulated together as one
 :class:`slip_sim.vehicle.VehicleBatch` (chunked), so a 15 x 15 grid takes seconds, not minutes.
 
@@ -19,12 +19,12 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from slip_sim.slip import slip_from_measurements
+from slip_domain.slip import slip_from_measurements
 from slip_sim.vehicle import DEFAULT_DT, VehicleBatch, VehicleParams
 
 __all__ = ["slip_surface", "save_surface", "load_surface", "main", "DEFAULT_WHEEL_VALUES"]
 
-# Seed trajectory sprocket speeds span about 1.5..10.5 rad/s (model.md section 6).
+# Seed trajectory sprocket speeds span about 1.5..10.5 rad/s (docs/model.md section 6).
 DEFAULT_WHEEL_VALUES = np.linspace(1.5, 10.5, 15)
 _KEYS = ("wheel_l", "wheel_r", "beta_l", "beta_r", "alpha", "u", "v", "omega", "settle_change")
 

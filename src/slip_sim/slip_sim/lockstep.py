@@ -16,7 +16,6 @@ by the caller, so the machine is tested without sleeping.
 from __future__ import annotations
 
 import re
-
 from dataclasses import dataclass, field
 
 Node = tuple[int, str]

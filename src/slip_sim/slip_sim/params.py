@@ -1,7 +1,7 @@
 """Parameters of the simulator and world nodes, declared once (pure: no rclpy).
 
 The nodes declare these lists (slip_common.ros_util.declare_parameters); the fleet configuration
-(slip_fleet.config_schema) and docs/parameters.md read them. The terrain parameters are the same on
+(slip_bringup.config_schema) and docs/parameters.md read them. The terrain parameters are the same on
 every node that needs the patch grid (simulator, world, controller, estimator), the vehicle
 geometry on the simulator, controller and estimator (one fleet key sets all three).
 """
@@ -9,45 +9,24 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
-
-from slip_common.params import (DERIVED, NODE_KINDS, ROBOT_PARAM, WAIT_FOR_RECORDER_PARAM, Param,
-                                ParameterValidationError, at_least, finite_array, non_negative, positive)
+from slip_common.params import (
+    COMMON,
+    DERIVED,
+    NODE_KINDS,
+    ROBOT_PARAM,
+    WAIT_FOR_RECORDER_PARAM,
+    Param,
+    at_least,
+    finite_array,
+    non_negative,
+    positive,
+)
+from slip_common.shared_params import CONTROL_PERIOD_PARAM, REALTIME_PARAM, TERRAIN_PARAMS, VEHICLE_GEOMETRY_PARAMS
 from slip_sim.sensors import SensorNoise
-from slip_sim.terrain import TerrainMap
 from slip_sim.vehicle import VehicleParams
 
-_TERRAIN = TerrainMap.seed_default()
 _VEHICLE = VehicleParams()
 _NOISE = SensorNoise()
-
-# ---- terrain: the same names on every node (the fleet derives them from its terrain: section) ------
-TERRAIN_PARAMS: tuple[Param, ...] = (
-    Param("terrain_friction", [float(v) for v in _TERRAIN.friction.ravel()],
-          "Friction coefficient of each patch, row-major, row 0 = southmost band (-)",
-          finite_array(min_length=1), DERIVED),
-    Param("terrain_rows", int(_TERRAIN.rows), "Patch rows of the terrain map (count)", at_least(1), DERIVED),
-    Param("terrain_cols", int(_TERRAIN.cols), "Patch columns of the terrain map (count)", at_least(1), DERIVED),
-    Param("terrain_patch_size", float(_TERRAIN.patch_size), "Side of a square patch (m)", positive, DERIVED),
-    Param("terrain_origin", [float(_TERRAIN.x_min), float(_TERRAIN.y_min)],
-          "South-west corner (x_min, y_min) of the map in the map frame (m)", finite_array(2), DERIVED),
-    # issue 15: a smooth friction field has no patches; the patch parameters above then describe
-    # the 3 x 3 layout of its extent (what a per-patch estimator is told), this one the field itself
-    Param("terrain_field", "", "A smooth friction field as JSON (slip_sim.friction_field.terrain_to_config); "
-          "empty: the patch map above is the terrain", None, DERIVED),
-)
-
-# ---- vehicle geometry: simulator, controller and estimator must agree ------------------------------
-VEHICLE_GEOMETRY_PARAMS: tuple[Param, ...] = (
-    Param("track_spacing", _VEHICLE.track_spacing, "Track spacing B, centre to centre (m)", positive,
-          "vehicle.track_spacing"),
-    Param("sprocket_radius", _VEHICLE.sprocket_radius, "Sprocket radius r (m)", positive, "vehicle.sprocket_radius"),
-)
-
-CONTROL_PERIOD_PARAM = Param("control_period", 0.02, "Lockstep step = control period; the controller runs "
-                             "at its inverse (s)", positive, "control_period")
-REALTIME_PARAM = Param("realtime", False, "Pace the clock to the wall clock instead of lockstep (the "
-                       "simulator integrates on every clock tick with the latest command)", None, "realtime")
 
 SIMULATOR_PARAMS: tuple[Param, ...] = (
     ROBOT_PARAM,
@@ -84,7 +63,7 @@ def _node_kinds(v: Any) -> str | None:
 
 
 WORLD_PARAMS: tuple[Param, ...] = (
-    Param("robots", 5, "Number of robots in the fleet (count)", at_least(1), "robots"),
+    Param("robots", 5, "Number of robots in the fleet (count)", at_least(1), "robots", group=COMMON),
     CONTROL_PERIOD_PARAM,
     Param("duration", 0.0, "Stop advancing the clock at this sim time, 0 = never (the fleet: its laps) (s)",
           non_negative, DERIVED),
@@ -107,51 +86,3 @@ WORLD_PARAMS: tuple[Param, ...] = (
           finite_array(), DERIVED),
     *TERRAIN_PARAMS,
 )
-
-
-def terrain_from(values: dict[str, Any]) -> TerrainMap:
-    """The TerrainMap the terrain parameters describe (ParameterValidationError when they disagree)."""
-    rows, cols = int(values["terrain_rows"]), int(values["terrain_cols"])
-    friction = np.asarray(values["terrain_friction"], dtype=float)
-    if friction.size != rows * cols:
-        raise ParameterValidationError(
-            f"parameter 'terrain_friction' has {friction.size} entries but terrain_rows x terrain_cols = {rows * cols}")
-    try:
-        return TerrainMap(x_min=float(values["terrain_origin"][0]), y_min=float(values["terrain_origin"][1]),
-                          patch_size=float(values["terrain_patch_size"]),
-                          friction=friction.reshape(rows, cols))
-    except ValueError as exc:
-        raise ParameterValidationError(f"terrain parameters: {exc}") from exc
-
-
-def world_terrain_from(values: dict[str, Any]) -> Any:
-    """The terrain the robots drive on: the field of ``terrain_field`` if set, else the patch map
-    (``terrain_from``). The simulator and the world's markers use this one; nodes that need a patch
-    layout (per-patch estimator, exponential constants) use ``terrain_from``."""
-    import json
-
-    from slip_sim.friction_field import terrain_from_config
-
-    spec = str(values.get("terrain_field", "") or "")
-    if not spec:
-        return terrain_from(values)
-    try:
-        return terrain_from_config(json.loads(spec))
-    except (ValueError, TypeError) as exc:   # json.JSONDecodeError is a ValueError
-        raise ParameterValidationError(f"parameter 'terrain_field': {exc}".splitlines()[0]) from exc
-
-
-def terrain_parameters(terrain: Any) -> dict[str, Any]:
-    """The terrain parameters of a TerrainMap or a smooth field (what the fleet gives every node that
-    needs them): a field's patch parameters are its 3 x 3 layout (friction_field.patch_layout)."""
-    import json
-
-    from slip_sim.friction_field import patch_layout, terrain_to_config
-
-    field = "" if isinstance(terrain, TerrainMap) else json.dumps(terrain_to_config(terrain), sort_keys=True)
-    terrain = patch_layout(terrain)
-    return {"terrain_field": field,
-            "terrain_friction": [float(v) for v in terrain.friction.ravel()],
-            "terrain_rows": int(terrain.rows), "terrain_cols": int(terrain.cols),
-            "terrain_patch_size": float(terrain.patch_size),
-            "terrain_origin": [float(terrain.x_min), float(terrain.y_min)]}

@@ -25,16 +25,27 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu, JointState
 
-from slip_msgs.msg import StepAck
-from slip_common.topics import ENCODERS, GPS, GROUND_TRUTH, IMU, WHEEL_CMD
-from slip_common.ros_util import (CLOCK_QOS, LOCKSTEP_ACK_TOPIC, LOCKSTEP_TICK_TOPIC, RELIABLE_QOS, WHEEL_JOINTS,
-                                  all_finite, declare_parameters, ParameterValidationError, qos_for, run_node,
-                                  s_to_ns)
 from slip_common.cdr import read_clock, read_joint_state
 from slip_common.raw_messages import RawMessage
 from slip_common.readiness import Readiness
+from slip_common.ros_util import (
+    CLOCK_QOS,
+    LOCKSTEP_ACK_TOPIC,
+    LOCKSTEP_TICK_TOPIC,
+    RELIABLE_QOS,
+    WHEEL_JOINTS,
+    ParameterValidationError,
+    all_finite,
+    declare_parameters,
+    qos_for,
+    run_node,
+    s_to_ns,
+)
+from slip_common.shared_params import world_terrain_from
+from slip_common.topics import ENCODERS, GPS, GROUND_TRUTH, IMU, WHEEL_CMD
+from slip_msgs.msg import StepAck
 from slip_sim.lockstep import LATE_STEPS_LOG
-from slip_sim.params import SIMULATOR_PARAMS, world_terrain_from
+from slip_sim.params import SIMULATOR_PARAMS
 from slip_sim.sensors import SensorModel, SensorNoise
 from slip_sim.vehicle import TrackedVehicle, VehicleParams, VehicleState
 

@@ -1,4 +1,4 @@
-"""Skid-steered tracked vehicle on firm ground (Wong's general theory; model.md section 2).
+"""Skid-steered tracked vehicle on firm ground (Wong's general theory; docs/model.md section 2).
 
 Each track's contact patch is split into ``n_long x n_lat`` elements at body coordinates
 (x_e, y_e) (REP-103 body frame: x forward, y left; left track at y = +B/2). A track whose
@@ -53,7 +53,8 @@ from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
-from slip_sim.terrain import TerrainMap
+from slip_domain.geometry import SPROCKET_RADIUS, TRACK_SPACING
+from slip_domain.terrain import TerrainMap
 
 __all__ = [
     "VehicleParams", "VehicleState", "TrackContact", "VehicleBatch", "TrackedVehicle",
@@ -61,17 +62,17 @@ __all__ = [
 ]
 
 DEFAULT_DT = 0.01  # s; backward-Euler physics step, see module docstring
-DEFAULT_MU = 0.1  # friction used when no terrain is given (model.md section 1)
+DEFAULT_MU = 0.1  # friction used when no terrain is given (docs/model.md section 1)
 
 
 @dataclass(frozen=True)
 class VehicleParams:
-    """Robodyne MAXXII as modelled in Locosim (model.md section 1). SI units."""
+    """Robodyne MAXXII as modelled in Locosim (docs/model.md section 1). SI units."""
 
     mass: float = 61.05  # kg
     inertia_z: float = 4.5  # kg m^2
-    track_spacing: float = 0.606  # B, m, centre to centre
-    sprocket_radius: float = 0.0856  # r, m
+    track_spacing: float = TRACK_SPACING  # B, m, centre to centre
+    sprocket_radius: float = SPROCKET_RADIUS  # r, m
     contact_length: float = 0.5  # l, m
     track_width: float = 0.1  # b, m
     n_long: int = 60  # elements along x per track
@@ -221,7 +222,7 @@ class TrackContact:
 
     def forces(self, u: Any, v: Any, omega: Any, speed_l: Any, speed_r: Any, mu: Any,
                jacobian: bool = False):
-        """Total contact force and moment on the body (model.md section 2).
+        """Total contact force and moment on the body (docs/model.md section 2).
 
         Args:
             u, v, omega: body velocities, shape (N,) (scalars give N = 1).
@@ -350,7 +351,7 @@ class TrackInputs(NamedTuple):
 def body_acceleration(params: VehicleParams, q: np.ndarray, Fx: np.ndarray, Fy: np.ndarray,
                       Mz: np.ndarray, J: np.ndarray | None = None, overwrite_jacobian: bool = False):
     """Rigid-body accelerations (du, dv, dOmega)/dt (N, 3) of q = (u, v, Omega) under the contact
-    forces (model.md 2: m (du/dt - Omega v) = F_x, m (dv/dt + Omega u) = F_y, I_z dOmega/dt = M_z);
+    forces (docs/model.md 2: m (du/dt - Omega v) = F_x, m (dv/dt + Omega u) = F_y, I_z dOmega/dt = M_z);
     with the force Jacobian J (N, 3, 3) w.r.t. q, also the Jacobian of the accelerations (computed
     in J itself when overwrite_jacobian, e.g. for a J just returned by TrackContact.forces)."""
     if q.shape[0] == 1:   # one vehicle (a simulator node): the same arithmetic in plain floats
@@ -430,7 +431,7 @@ class VehicleBatch:
 
     # ------------------------------------------------------------------ setup
     def set_terrain(self, terrain: TerrainMap | Any | float | None) -> None:
-        """Terrain map, a smooth friction field (slip_sim.friction_field: anything with
+        """Terrain map, a smooth friction field (slip_domain.friction_field: anything with
         ``friction_at(xs, ys)`` and ``is_uniform``), a uniform friction value, or None (mu = 0.1)."""
         if terrain is None:
             terrain = DEFAULT_MU

@@ -36,15 +36,27 @@ from std_msgs.msg import ColorRGBA, String
 from visualization_msgs.msg import Marker, MarkerArray
 
 from slip_common.cdr import CdrReader, read_step_ack
-from slip_msgs.msg import SlipSample, StepAck
 from slip_common.params import NODE_KINDS
-from slip_sim.lockstep import LockstepBarrier
-from slip_sim.params import WORLD_PARAMS, world_terrain_from
 from slip_common.readiness import recorder_matched
+from slip_common.ros_util import (
+    CLOCK_QOS,
+    CLOCK_TOPIC,
+    LOCKSTEP_ACK_TOPIC,
+    LOCKSTEP_TICK_TOPIC,
+    RELIABLE_QOS,
+    ParameterValidationError,
+    declare_parameters,
+    from_ns,
+    qos_for,
+    run_node,
+    s_to_ns,
+)
+from slip_common.shared_params import world_terrain_from
 from slip_common.topics import GROUND_TRUTH, REFERENCE_PATH, SLIP_SAMPLES, TERRAIN_MARKERS, WORLD_EVENTS
-from slip_common.ros_util import (CLOCK_QOS, CLOCK_TOPIC, LOCKSTEP_ACK_TOPIC, LOCKSTEP_TICK_TOPIC, RELIABLE_QOS,
-                                  declare_parameters, from_ns, ParameterValidationError, qos_for, run_node, s_to_ns)
-from slip_sim.friction_field import marker_cells
+from slip_domain.friction_field import marker_cells
+from slip_msgs.msg import SlipSample, StepAck
+from slip_sim.lockstep import LockstepBarrier
+from slip_sim.params import WORLD_PARAMS
 
 # What tells the world that a robot's node has finished step k: the node's own output of that
 # step, so no separate ack goes out each step (every message costs its publisher and each reader

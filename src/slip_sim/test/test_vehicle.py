@@ -1,12 +1,19 @@
-"""Tracked-vehicle physics (Wong firm ground, model.md section 2) and its integrator."""
+"""Tracked-vehicle physics (Wong firm ground, docs/model.md section 2) and its integrator."""
 import math
 
 import numpy as np
 import pytest
 
-from slip_sim.terrain import TerrainMap
-from slip_sim.vehicle import (TrackContact, TrackedVehicle, VehicleBatch, VehicleParams,
-                              VehicleState, body_acceleration, wheel_speeds_for)
+from slip_domain.terrain import TerrainMap
+from slip_sim.vehicle import (
+    TrackContact,
+    TrackedVehicle,
+    VehicleBatch,
+    VehicleParams,
+    VehicleState,
+    body_acceleration,
+    wheel_speeds_for,
+)
 
 P = VehicleParams()
 R_S, B = 0.0856, 0.606  # typed again: sprocket radius and track spacing of the MAXXII
@@ -64,7 +71,7 @@ def test_straight_driving_has_no_slip(mu):
 
 
 def test_turn_signs_and_prototype_numbers():
-    # model.md 8b (an independent prototype): wheels (3, 7) rad/s give alpha = -0.062 rad at
+    # docs/model.md 8b (an independent prototype): wheels (3, 7) rad/s give alpha = -0.062 rad at
     # mu = 0.1 and -0.020 at mu = 0.3, beta_L = -0.021 and -0.022 m/s
     s1, veh = steady(3.0, 7.0, mu=0.1)
     s3, _ = steady(3.0, 7.0, mu=0.3)

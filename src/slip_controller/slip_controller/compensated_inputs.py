@@ -1,0 +1,58 @@
+"""Candidate changes for closing the gap to the tracking floor (docs/research/compensated_inputs.md).
+
+A learned slip model is fitted on samples whose inputs are the *measured* wheel speeds, which
+carry the compensation itself (seed eq. 19: qdot = qdot_des + beta / r) and the feedback; the
+controller evaluates it at the *feedforward* wheel speeds of (v_d, omega_d) (docs/model.md section 8b). Two
+ways to make the two consistent, each kept only if it improves the fleet's tracking
+(research/strategy_study.py, both maps, two seeds):
+
+- ``CompensatedInputPredictor`` (evaluate where the wheels will turn): the prediction at the
+  wheel speeds the compensated command will have, w = w_ff + beta(w) / r, by fixed-point
+  iteration from w_ff (the map w -> w_ff + beta(w)/r contracts when |d beta / d w| < r, true of
+  any slip that grows slower than the track speed); alpha and its rate at the same point.
+- training on the feedforward (``learning_loop.OnlineLearningFleet(inputs="feedforward")``):
+  the samples' inputs are the reference's feedforward wheel speeds at the sample time (which
+  the estimator can compute from the controller's TrackingStatus v_desired, omega_desired) and
+  the model is evaluated at the same kind of input, so it learns "the slip that occurs when this
+  reference is followed", including what the closed loop does, instead of slip as a function
+  of the wheel speeds it happened at.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+from slip_controller.predictors import SlipPrediction
+
+__all__ = ["CompensatedInputPredictor"]
+
+
+class CompensatedInputPredictor:
+    """Wraps a wheel-speed predictor: evaluate it at w = w_ff + beta(w)/r (``iterations`` fixed-
+    point steps from w_ff), with the rates as given (the offset beta/r changes slowly).
+
+    components: "all" or "beta" (the controller's `compensated_inputs`): all slips, or only beta_l, beta_r
+    from the compensated speeds, alpha and its rate from w_ff (the body heading rises with the
+    better position either way, docs/research/heading_or_course.md)."""
+
+    COMPONENTS = ("beta", "all")
+
+    def __init__(self, inner: Any, sprocket_radius: float, iterations: int = 2,
+                 components: str = "all") -> None:
+        if not sprocket_radius > 0:
+            raise ValueError(f"sprocket_radius must be > 0, got {sprocket_radius}")
+        if int(iterations) < 0:
+            raise ValueError(f"iterations must be >= 0, got {iterations}")
+        if components not in self.COMPONENTS:
+            raise ValueError(f"components must be one of {self.COMPONENTS}, got {components!r}")
+        self.inner, self.r, self.iterations = inner, float(sprocket_radius), int(iterations)
+        self.components = components
+
+    def predict(self, wheel_l_ff: float, wheel_r_ff: float, v_d: float, omega_d: float,
+                x: float, y: float, **kwargs: Any) -> SlipPrediction:
+        at_ff = pred = self.inner.predict(wheel_l_ff, wheel_r_ff, v_d, omega_d, x, y, **kwargs)
+        for _ in range(self.iterations):
+            pred = self.inner.predict(wheel_l_ff + pred.beta_l / self.r, wheel_r_ff + pred.beta_r / self.r,
+                                      v_d, omega_d, x, y, **kwargs)
+        if self.components == "beta":
+            return SlipPrediction(pred.beta_l, pred.beta_r, at_ff.alpha, at_ff.alpha_dot)
+        return pred

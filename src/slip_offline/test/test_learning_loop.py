@@ -1,0 +1,173 @@
+"""Online learning fleet without ROS: the estimator's schedule, its sample rules, the pooled fits,
+the model swap after the update step, and the position-aware learner and predictor."""
+import math
+
+import numpy as np
+import pytest
+
+from slip_bringup.fleet_config import load_config, make_plan
+from slip_domain.friction_field import GaussianBumpField
+from slip_domain.terrain import TerrainMap
+from slip_estimator.features import FeatureMap
+from slip_estimator.fleet_irls import centralised_fleet_irls
+from slip_estimator.position_map import centralised_position_irls
+from slip_estimator.slip_map import SlipMap
+from slip_offline.learning_loop import (
+    PatchFleetLearner,
+    UpdateSchedule,
+    fleet_kwargs,
+    information_bytes,
+    plan_from_config,
+    simulate_learning_fleet,
+)
+from slip_offline.position_learning import PositionFleetLearner, default_features
+
+
+def test_schedule_is_the_estimator_nodes():
+    plan = make_plan(load_config())
+    sch = UpdateSchedule.from_plan(plan)
+    assert (sch.first_update_time, sch.update_period) == (52.5, 25.0)
+    n = int(round(plan.duration / 0.02))
+    # by hand: every step k with k * 0.02 s at or after 52.5 + 25 j, the first of each
+    expected = [int(math.ceil((52.5 + 25 * j) / 0.02 - 1e-9)) for j in range(20)
+                if (52.5 + 25 * j) / 0.02 < n]
+    assert sch.steps(n) == expected == [2625, 3875, 5125, 6375, 7625, 8875, 10125, 11375]
+    # 0.05 -> step 2 (0.06 s); next 0.15 -> step 5 (0.15 s); next 0.25 -> step 9 (0.27 s)
+    assert UpdateSchedule(0.05, 0.1, 0.03).steps(12) == [2, 5, 9]
+
+
+def test_plan_from_config_reads_fields_and_keeps_the_rest():
+    cfg = load_config("smooth_field")
+    plan = plan_from_config(cfg)
+    assert isinstance(plan.terrain, GaussianBumpField)
+    ref = make_plan(load_config())
+    np.testing.assert_array_equal(plan.phases, ref.phases)
+    assert plan.duration == ref.duration and plan.config["terrain"]["kind"] == "gaussian_bumps"
+    kw = fleet_kwargs(plan)
+    assert kw["seeds"] == [13000, 13001, 13002, 13003, 13004]
+    assert (kw["control_dt"], kw["physics_dt"]) == (0.02, 0.01)
+    patch = plan_from_config(load_config())
+    assert isinstance(patch.terrain, TerrainMap)
+
+
+def _samples(n, rng, t0=6.0):
+    t = t0 + 0.02 * np.arange(n)
+    wl = 5.0 + 2.0 * np.sin(1.3 * t) + 1.5 * np.sin(0.37 * t)
+    wr = 6.0 + 2.0 * np.cos(0.9 * t) + 1.2 * np.sin(0.23 * t + 1.0)
+    x = 4.0 * np.cos(0.05 * t)
+    y = 4.0 * np.sin(0.05 * t)
+    Y = np.stack([0.002 * (wl - wr), 0.003 * (wr - wl), 0.01 * (wl - wr) * (1 + 0.1 * x)], axis=1)
+    Y = Y + rng.normal(0, 0.002, Y.shape)
+    return t, x, y, wl, wr, Y
+
+
+def test_patch_learner_is_the_pooled_fit_and_the_node_rules():
+    rng = np.random.default_rng(0)
+    terrain = TerrainMap.seed_default()
+    learner = PatchFleetLearner(terrain, 2)
+    data = [_samples(1500, rng), _samples(900, rng, t0=3.0)]   # robot 1 starts inside warm-up
+    for i, (t, x, y, wl, wr, Y) in enumerate(data):
+        learner.add_samples(i, t, x, y, wl, wr, *Y.T)
+    # the estimator node's SlipMap fed one sample at a time holds the same
+    for i, (t, x, y, wl, wr, Y) in enumerate(data):
+        one = SlipMap(terrain, FeatureMap.full(3), "robust", max_samples_per_patch=5000, start_time=0.0)
+        for k in range(t.size):
+            one.add_sample(t[k], x[k], y[k], wl[k], wr[k], *Y[k])
+        np.testing.assert_array_equal(one.buffer_sizes, learner.maps[i].buffer_sizes)
+        assert one.rejected == learner.maps[i].rejected
+    predictor, details = learner.update()
+    assert len(learner.models) >= 2
+    fm = FeatureMap.full(3)
+    for patch, model in learner.models.items():
+        Xs, Ys = [], []
+        for sm in learner.maps:                                     # robot order
+            _, wl, wr, Y = sm.patch_data(patch)
+            Xs.append(fm.transform(wl, wr))
+            Ys.append(Y)
+        ref = centralised_fleet_irls(np.vstack(Xs), np.vstack(Ys), 8)[-1]
+        # equal up to BLAS rounding (the products may be blocked differently)
+        np.testing.assert_allclose(model.theta, ref.theta, rtol=0, atol=1e-9 * np.abs(ref.theta).max())
+        assert model.num_samples == sum(len(y) for y in Ys)
+    assert details["bytes"] > 0 and details["parameters"] == 10
+    assert set(details["samples"]) == set(learner.models) | set(details["kept"])   # kept: ill-conditioned
+
+
+def test_position_learner_is_the_pooled_penalised_fit():
+    rng = np.random.default_rng(1)
+    learner = PositionFleetLearner((-4.5, -4.5, 4.5, 4.5), 2, storage_cells=(3, 3), capacity=400)
+    for i in range(2):
+        t, x, y, wl, wr, Y = _samples(2000, rng, t0=6.0 + 50 * i)
+        learner.add_samples(i, t, x, y, wl, wr, *Y.T)
+    assert max(sm.buffer_sizes.max() for sm in learner.maps) <= 400   # bounded per cell
+    predictor, details = learner.update()
+    parts = [learner.robot_samples(i) for i in range(2)]
+    wl, wr, x, y, Y, _ = (np.concatenate([p[j] for p in parts]) for j in range(6))
+    fm = learner.features
+    ref = centralised_position_irls(fm.transform(wl, wr, x, y), Y, 8, fm.penalty())[-1]
+    np.testing.assert_allclose(learner.model.theta, ref.theta, rtol=0, atol=1e-9 * np.abs(ref.theta).max())
+    assert details["samples"] == Y.shape[0] and details["parameters"] == fm.num_features
+    # the predictor evaluates the model at the feedforward and the measured position
+    out = predictor.predict(5.0, 7.0, 0.5, 0.4, 1.0, -2.0, wheel_l_rate=0.3, wheel_r_rate=-0.1)
+    direct = learner.model.predict(5.0, 7.0, 1.0, -2.0)[:, 0]
+    assert (out.beta_l, out.beta_r, out.alpha) == tuple(float(v) for v in direct)
+    assert out.alpha_dot == pytest.approx(float(learner.model.alpha_rate(5.0, 7.0, 1.0, -2.0, 0.3, -0.1)[0]))
+    with pytest.raises(ValueError, match="squares"):
+        PositionFleetLearner((-4.5, -4.5, 4.5, 4.5), 1, storage_cells=(2, 3))
+
+
+def test_information_bytes_by_hand():
+    from slip_estimator.information import PatchInformation
+    info = PatchInformation(np.stack([np.eye(2)] * 3), np.zeros((3, 2)), 5)
+    # {"fit_index":1,"patches":{"3":{"F":[[1.0,0.0,1.0],...x3],"a":[[0.0,0.0],...x3],"n":5}}}
+    text = ('{"fit_index":1,"patches":{"3":{"F":[[1.0,0.0,1.0],[1.0,0.0,1.0],[1.0,0.0,1.0]],'
+            '"a":[[0.0,0.0],[0.0,0.0],[0.0,0.0]],"n":5}}}')
+    assert information_bytes({3: info}) == len(text)
+
+
+def test_learning_fleet_swaps_after_the_update_step():
+    cfg = load_config(None, {"robots": 2})
+    plan = plan_from_config(cfg)
+    sch = UpdateSchedule(14.0, 6.0, 0.02)                    # updates at steps 700 and 1000
+    learner = PatchFleetLearner(plan.terrain, 2)
+    seen = []
+
+    def snap(lr):
+        seen.append(sum(int(sm.buffer_sizes.sum()) for sm in lr.maps))
+        return lr.scoring_function()
+    run = simulate_learning_fleet(plan, learner, duration=22.0, schedule=sch, snapshot=snap)
+    assert [u.step for u in run.updates] == [700, 1000]
+    for r in run.results:
+        assert np.all(r.pred_beta_l[:701] == 0.0) and np.any(r.pred_beta_l[701:] != 0.0)
+    # the fit at step 700 used the samples of steps 0..700 the node's rules accept: a SlipMap fed
+    # the recorded measured slip (seed eq. 11-16 of the same sensors) of those steps holds as many
+    held = 0
+    for r in run.results:
+        sm = SlipMap(plan.terrain, FeatureMap.full(3), "robust", start_time=0.0)
+        k = slice(0, 701)
+        sm.add_samples(r.t[k], r.meas_x[k], r.meas_y[k], r.meas_wheel_l[k], r.meas_wheel_r[k],
+                       r.beta_l[k], r.beta_r[k], r.alpha[k])
+        held += int(sm.buffer_sizes.sum())
+    assert seen[0] == held and 500 < held < 2 * 701
+    # the prediction at step 701 is the step-700 model at the feedforward speeds
+    r = run.results[0]
+    model = run.updates[0].learner_state
+    mx, my = r.meas_x[701], r.meas_y[701]
+    want = model(np.array([r.ff_wheel_l[701]]), np.array([r.ff_wheel_r[701]]), np.array([mx]), np.array([my]))
+    assert r.pred_beta_l[701] == pytest.approx(want[0, 0], abs=1e-15)
+
+
+def test_default_features_size():
+    fm = default_features((-4.5, -4.5, 4.5, 4.5))
+    assert fm.num_features == len(fm.global_terms) + len(fm.modulated) * fm.spatial.num_functions
+
+
+def test_a_non_finite_sensor_value_is_a_non_finite_sample_only():
+    from types import SimpleNamespace as M
+
+    from slip_offline.learning_loop import OnlineLearningFleet
+    learner = PatchFleetLearner(TerrainMap.seed_default(), 1, warmup_time=0.0)
+    hooks = OnlineLearningFleet(learner, 1, [2], track_spacing=0.606, sprocket_radius=0.0856)
+    for k, wl in enumerate((4.0, float("nan"), 4.1)):
+        m = M(x=0.5, y=0.5, wheel_l=wl, wheel_r=6.0, vx=0.4, vy=0.01, yaw=0.0, yaw_rate=0.3)
+        hooks.after_control(k, 1.0 + 0.02 * k, [m], None, None)
+    assert learner.maps[0].rejected["non_finite"] == 1 and learner.maps[0].accepted == 2
