@@ -392,7 +392,7 @@ def test_instantaneous_r2_scores_the_model_in_use_at_each_step():
 
     cfg = load_config(None, {"robots": 2, "laps": 5, "seed": 3, "strategy": "irls_position", "control_period": DT,
                              "trajectory.lap_time": 9.0, "trajectory.ramp_time": 1.0,
-                             "trajectory.start_gap": [2.0, 3.0]})
+                             "trajectory.start_gap": [2.0, 3.0], "estimator.instantaneous_model": True})
     plan = make_plan(cfg)
     est = robot_parameters(plan, 0)["estimator"]
     ext = [float(plan.terrain.x_min), float(plan.terrain.y_min), float(plan.terrain.x_max), float(plan.terrain.y_max)]
