@@ -1,5 +1,5 @@
 """Parameters several node kinds share, declared once (pure: no rclpy): the terrain, the vehicle
-geometry, the control period and the realtime switch.
+geometry, the control period, the realtime switch and the fleet key.
 
 The terrain parameters are the same on every node that needs the patch grid (simulator, world,
 controller, estimator), the vehicle geometry on the simulator, controller and estimator (one fleet
@@ -47,6 +47,15 @@ CONTROL_PERIOD_PARAM = Param("control_period", 0.02, "Lockstep step = control pe
 REALTIME_PARAM = Param("realtime", False, "Pace the clock to the wall clock instead of lockstep (the "
                        "simulator integrates on every clock tick with the latest command)", None, "realtime",
                        group=COMMON)
+
+
+# ---- the fleet key: controller, estimator and consensus sign and verify with it -------------------
+KEY_FILE_PARAM = Param("key_file", "", "File holding the fleet key that signs ring tokens, models and estimates "
+                       "('' = $SLIP_FLEET_KEY; a fleet on one host makes one for each run)", None, "key_file",
+                       group=COMMON)
+INSECURE_PARAM = Param("insecure", False, "Run without a fleet key: anything on the ROS domain can forge ring "
+                       "tokens, models and estimates (every node says so at start)", None, "insecure", group=COMMON)
+SECURITY_PARAMS: tuple[Param, ...] = (KEY_FILE_PARAM, INSECURE_PARAM)
 
 
 def terrain_from(values: dict[str, Any]) -> TerrainMap:

@@ -10,3 +10,5 @@ float64[2] input_scale          # feature scaling divisors for (wheel_l, wheel_r
 PatchInformation[] patches
 string spatial_map              # position-aware map: PositionFeatureMap JSON (slip_estimator.position_map;
                                 # the wheel part repeats the fields above); empty = one model per patch
+string mac                      # HMAC-SHA256 (hex) of this message with mac empty, under the fleet key
+                                # (slip_common.message_auth); empty = unsigned

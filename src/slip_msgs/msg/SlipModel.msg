@@ -18,3 +18,5 @@ string instantaneous_map        # InstantaneousFeatureMap JSON (slip_estimator.i
                                 # and the wheel-speed history terms); empty = none
 float64[] instantaneous_coefficients  # its theta, 3 * (P + 2 * len(history_taus)) entries, block order beta_l,
                                       # beta_r, alpha; wheel inputs clipped to patches[0]'s input range
+string mac                      # HMAC-SHA256 (hex) of this message with mac empty, under the fleet key
+                                # (slip_common.message_auth); empty = unsigned
