@@ -26,6 +26,7 @@ import rclpy  # noqa: F401  (fails loudly when the ROS environment is missing)
 from rclpy.node import Node  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 
+from slip_common.message_auth import sign  # noqa: E402
 from slip_common.ros_util import ESTIMATE_QOS, RELIABLE_QOS, parameter_overrides  # noqa: E402
 from slip_consensus.consensus_node import ConsensusNode  # noqa: E402
 from slip_consensus.token_codec import Token, encode_token  # noqa: E402
@@ -91,6 +92,7 @@ class ConsensusRing:
             self.nodes[r] = ConsensusNode(context=context, namespace=f"/robot_{r}",
                                           parameter_overrides=parameter_overrides(values))
             executor.add_node(self.nodes[r])
+        self.key = self.nodes[0].key          # the stand-in estimators sign as the real ones do
         self.io = Node("ring_harness", context=context)
         executor.add_node(self.io)
         self.info_pub = {r: self.io.create_publisher(LocalInformationMsg, f"/robot_{r}/local_information",
@@ -118,7 +120,7 @@ class ConsensusRing:
         for r, per_patch in samples.items():
             patches = {k: robot_contribution(X, Y, input_range=rng) for k, (X, Y, rng) in per_patch.items()}
             msg = local_information_to_msg(LocalInformation(r, update, patches), FEATURES, iteration)
-            self.info_pub[r].publish(msg)
+            self.info_pub[r].publish(sign(msg, self.key))
 
     def model_of(self, r: int, update: int, iteration: int):
         return next((m for m in self.models[r] if m.update == update and m.irls_iteration == iteration), None)
@@ -194,6 +196,8 @@ def test_without_a_key_the_node_says_it_runs_unsigned_and_the_key_is_never_logge
     monkeypatch.delenv("SLIP_FLEET_KEY", raising=False)
     out = make()
     assert "UNSIGNED" in out.err + out.out
+    out = make(insecure=True)                    # said on purpose: the node says so, differently
+    assert "INSECURE (insecure = true)" in out.err + out.out
     key_file = tmp_path / "fleet.key"
     key_file.write_bytes(KEY + b"\n")
     out = make(key_file=str(key_file))

@@ -12,9 +12,12 @@ becomes the global per-patch model (fleet_round.combine_round) published on `sli
 different robots (one was still computing) are ignored: the leader's next round (every
 `round_period`) carries the fresh set. Statistics go to `consensus_status`.
 
-Tokens are signed with HMAC-SHA256 when a fleet key is configured (`key_file`, or the
-SLIP_FLEET_KEY environment variable); without one the node runs unsigned and says so.
-Fault injection for tests: `fault_drop` / `fault_duplicate` drop or repeat outgoing messages.
+With the fleet key (`key_file`, or the SLIP_FLEET_KEY environment variable: slip_common.fleet_key)
+ring tokens carry an HMAC-SHA256, and so do the models it publishes; local information that its
+estimator did not sign is refused (slip_common.message_auth). Without a key the node runs unsigned
+and says so.
+Fault injection for tests: `fault_drop` / `fault_duplicate` drop or repeat outgoing messages;
+`fault_hang_on_shutdown` blocks the node's shutdown for good (slip_common.ros_util.run_node bounds it).
 Rejected input (ring tokens by kind, see token_codec.ERROR_KINDS, and local information) is
 logged once per kind and counted (`consensus_status` rejected_kinds / rejected_counts).
 
@@ -23,10 +26,9 @@ once from `tracking_status`), so the controller does not take its models for sta
 """
 from __future__ import annotations
 
-import os
+import threading
 import time
 from collections import deque
-from pathlib import Path
 from typing import Optional
 
 import numpy as np
@@ -35,6 +37,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from std_msgs.msg import String
 
+from slip_common.message_auth import REASONS, node_fleet_key, sign, verify
 from slip_common.readiness import Readiness
 from slip_common.ros_util import (
     LOCKSTEP_ACK_TOPIC,
@@ -46,7 +49,7 @@ from slip_common.ros_util import (
 )
 from slip_common.topics import CONSENSUS_STATUS, LOCAL_INFORMATION, RING_INBOX, SLIP_MODEL, TRACKING_STATUS
 from slip_consensus.fleet_round import combine_round, is_consistent, round_key
-from slip_consensus.params import CONSENSUS_PARAMS, KEY_ENV
+from slip_consensus.params import CONSENSUS_PARAMS
 from slip_consensus.token_codec import ERROR_KINDS, REJECTION_HINTS
 from slip_consensus.token_protocol import ProtocolConfig, RingNode
 from slip_estimator.instantaneous import InstantaneousFeatureMap
@@ -59,17 +62,6 @@ from slip_msgs.msg import LocalInformation as LocalInformationMsg
 DONE_KEYS_KEPT = 64
 
 
-def load_key(key_file: str) -> Optional[bytes]:
-    """The fleet key from a file (stripped) or the environment; None when neither is set."""
-    if key_file:
-        key = Path(key_file).read_bytes().strip()
-        if not key:
-            raise ValueError(f"key file {key_file} is empty")
-        return key
-    env = os.environ.get(KEY_ENV, "")
-    return env.encode() if env else None
-
-
 class ConsensusNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__("consensus", **kwargs)
@@ -79,14 +71,8 @@ class ConsensusNode(Node):
         if self.robot not in self.ring_order:
             raise ParameterValidationError(
                 f"{self.get_fully_qualified_name()}: robot {self.robot} is not in 'ring' {self.ring_order}")
-        try:
-            key = load_key(p["key_file"])
-        except (OSError, ValueError) as exc:
-            raise ParameterValidationError(f"{self.get_fully_qualified_name()}: parameter 'key_file': {exc}") from exc
-        if key is None:
-            self.get_logger().warning("no fleet key configured: ring tokens are UNSIGNED and unauthenticated")
-        else:
-            self.get_logger().info("ring tokens are signed with the fleet key (HMAC-SHA256)")
+        key = node_fleet_key(self, p, "ring tokens, the models it publishes and the local information it takes")
+        self.key = key
         self.p = p
         config = ProtocolConfig(ack_timeout=p["ack_timeout"], max_retries=int(p["max_retries"]),
                                 round_timeout=p["round_timeout"], round_period=p["round_period"],
@@ -102,6 +88,7 @@ class ConsensusNode(Node):
         self.bytes_sent = 0
         self.bytes_received = 0
         self.rejected_local = 0
+        self.rejected_local_kinds: dict[str, int] = {}
         self.logged_kinds: set[str] = set()
         self.injected = {"dropped": 0, "duplicated": 0}
         self.last_round_wall = 0.0
@@ -132,6 +119,12 @@ class ConsensusNode(Node):
 
     def _now(self) -> float:
         return time.monotonic() - self.t0
+
+    def destroy_node(self) -> None:
+        if self.p["fault_hang_on_shutdown"]:
+            self.get_logger().warning("fault injection: blocking in the shutdown for good")
+            threading.Event().wait()
+        super().destroy_node()
 
     # ---- transport ----------------------------------------------------------------------------
     def _send(self, outgoing) -> None:
@@ -193,6 +186,10 @@ class ConsensusNode(Node):
 
     # ---- local information ------------------------------------------------------------------------
     def _on_local(self, msg: LocalInformationMsg) -> None:
+        reason = verify(msg, self.key)
+        if reason is not None:
+            self._reject_local(reason, f"local information {REASONS[reason]}")
+            return
         try:
             info, features, iteration = msg_to_local_information(msg)
             if info.robot != self.robot:
@@ -201,14 +198,18 @@ class ConsensusNode(Node):
             info.fit_index = key
             self.ring.on_local_estimate(info)
         except ValueError as exc:
-            self.rejected_local += 1
-            if self.rejected_local == 1:
-                self.get_logger().error(f"rejected local information: {exc} (further ones counted, not logged)")
+            self._reject_local("malformed", f"local information: {exc}")
             return
         self.features, self.current_key, self.key_since_wall = features, key, time.monotonic()
         if iteration == 0:
             self.update_since_wall = self.key_since_wall
         self.update_stamp = msg.header.stamp
+
+    def _reject_local(self, kind: str, detail: str) -> None:
+        self.rejected_local += 1
+        self.rejected_local_kinds[kind] = self.rejected_local_kinds.get(kind, 0) + 1
+        if self.rejected_local_kinds[kind] == 1:
+            self.get_logger().error(f"rejected {detail} (further ones of this kind counted, not logged)")
 
     # ---- rounds -> global model -----------------------------------------------------------------
     def _collect_results(self) -> None:
@@ -265,7 +266,7 @@ class ConsensusNode(Node):
                                   update=update, irls_iteration=iteration, contributors=result.contributors,
                                   skipped=result.skipped, scales=scales, instantaneous=instantaneous)
         msg.header.stamp = self.update_stamp
-        self.model_pub.publish(msg)
+        self.model_pub.publish(sign(msg, self.key))
         self.last_round_wall = time.monotonic() - self.key_since_wall
         self._publish_status(result, iteration)
 
@@ -284,9 +285,9 @@ class ConsensusNode(Node):
         kinds = sorted(k for k in st if k.startswith("rejected_") and st[k])
         s.rejected_kinds = [k[len("rejected_"):] for k in kinds]
         s.rejected_counts = [int(st[k]) for k in kinds]
-        if self.rejected_local:
-            s.rejected_kinds.append("local_information")
-            s.rejected_counts.append(int(self.rejected_local))
+        for kind, count in sorted(self.rejected_local_kinds.items()):
+            s.rejected_kinds.append("local_information" if kind == "malformed" else f"local_information_{kind}")
+            s.rejected_counts.append(int(count))
         s.round_wall_time = float(self.last_round_wall)
         self.status_pub.publish(s)
 

@@ -9,7 +9,6 @@ from __future__ import annotations
 from typing import Any
 
 from slip_common.params import (
-    COMMON,
     DERIVED,
     ROBOT_PARAM,
     SEED,
@@ -21,10 +20,9 @@ from slip_common.params import (
     positive,
     probability,
 )
+from slip_common.shared_params import SECURITY_PARAMS
 from slip_consensus.fleet_round import WEIGHT_SCHEMES
 from slip_consensus.token_protocol import ProtocolConfig
-
-KEY_ENV = "SLIP_FLEET_KEY"
 
 
 def _ring(v: Any) -> str | None:
@@ -54,12 +52,13 @@ CONSENSUS_PARAMS: tuple[Param, ...] = (
     Param("tick_period", 0.05, "Wall seconds between protocol timer ticks (s)", positive, "consensus.tick_period"),
     Param("max_token_bytes", ProtocolConfig.max_token_bytes, "Largest token accepted (bytes)", at_least(256),
           "consensus.max_token_bytes"),
-    Param("key_file", "", f"File holding the fleet HMAC key ('' = ${KEY_ENV}, or unsigned)", None,
-          "consensus.key_file", group=COMMON),
+    *SECURITY_PARAMS,
     Param("fault_drop", 0.0, "Fault injection: fraction of outgoing ring messages dropped (-)", probability,
           "consensus.fault_drop", group=TESTING),
     Param("fault_duplicate", 0.0, "Fault injection: fraction of outgoing ring messages sent twice (-)",
           probability, "consensus.fault_duplicate", group=TESTING),
+    Param("fault_hang_on_shutdown", False, "Fault injection: block for good in the node's shutdown (the shutdown "
+          "watchdog then ends the process)", None, "consensus.fault_hang_on_shutdown", group=TESTING),
     Param("fault_seed", 0, "Seed of the fault-injection generator (the fleet: seed x 1000 + robot)", None, DERIVED),
     WAIT_FOR_RECORDER_PARAM,
 )

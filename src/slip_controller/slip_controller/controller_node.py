@@ -25,6 +25,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
 
 from slip_common.cdr import ImuFields, OdometryFields, read_imu, read_odometry
+from slip_common.message_auth import REASONS, node_fleet_key, verify
 from slip_common.raw_messages import RawMessage
 from slip_common.readiness import Readiness
 from slip_common.ros_util import (
@@ -95,6 +96,7 @@ class ControllerNode(Node):
                 raise ParameterValidationError(
                     f"{self.get_fully_qualified_name()}: parameter 'replay_file': {exc}") from exc
             self.predictor = self.replay = ReplayPredictor(table, float(p["control_period"]))
+        self.key = node_fleet_key(self, p, "the models it takes")
         self.model_round = 0
         self.patch_models: dict = {}   # patch -> PatchModel of the predictor in use
         self.rejected = RejectCounts()
@@ -209,6 +211,16 @@ class ControllerNode(Node):
 
     # ---- global slip model ----------------------------------------------------------------------
     def _on_model(self, msg: SlipModel) -> None:
+        # authentic, this robot's own consensus node's, newer than the model in use: anything else
+        # (a forgery, another robot's model, a replay of an earlier one) changes nothing
+        reason = verify(msg, self.key)
+        if reason is not None:
+            self._reject(f"model_{reason}", f"round {msg.round}: {REASONS[reason]}")
+            return
+        if int(msg.robot) != self.robot:
+            self._reject("foreign_model", f"round {msg.round} of robot {msg.robot}'s consensus on robot "
+                                          f"{self.robot}'s topic")
+            return
         try:
             models = msg_to_patch_models(msg)
             if msg.spatial_map:

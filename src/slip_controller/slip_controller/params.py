@@ -21,7 +21,12 @@ from slip_common.params import (
     one_of,
     positive,
 )
-from slip_common.shared_params import CONTROL_PERIOD_PARAM, TERRAIN_PARAMS, VEHICLE_GEOMETRY_PARAMS
+from slip_common.shared_params import (
+    CONTROL_PERIOD_PARAM,
+    SECURITY_PARAMS,
+    TERRAIN_PARAMS,
+    VEHICLE_GEOMETRY_PARAMS,
+)
 from slip_common.stamps import max_sensor_age_param
 from slip_controller.exponential import DEFAULT_TABLE
 from slip_controller.trajectory import DEFAULT_LAP_TIME, DEFAULT_RAMP_TIME, SEED_VIA_POINTS, Trajectory
@@ -56,6 +61,7 @@ CONTROLLER_PARAMS: tuple[Param, ...] = (
     max_sensor_age_param("controller.max_sensor_age"),
     CONTROL_PERIOD_PARAM,
     *VEHICLE_GEOMETRY_PARAMS,
+    *SECURITY_PARAMS,
     Param("beta_at_commanded_speeds", False, "Learned models: evaluate beta_l, beta_r at the wheel speeds the "
           "compensated command will turn, w = w_ff + beta(w)/r (two fixed-point steps), instead of at the "
           "feedforward speeds w_ff of seed eq. 19; alpha stays at w_ff. Lowers the position and course error, raises "

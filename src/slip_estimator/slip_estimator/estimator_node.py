@@ -29,6 +29,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
 
 from slip_common.cdr import ImuFields, JointStateFields, OdometryFields, read_imu, read_joint_state, read_odometry
+from slip_common.message_auth import REASONS, node_fleet_key, sign, verify
 from slip_common.raw_messages import RawMessage
 from slip_common.readiness import Readiness
 from slip_common.ros_util import (
@@ -108,6 +109,7 @@ class EstimatorNode(Node):
         except ValueError as exc:
             raise ParameterValidationError(f"{self.get_fully_qualified_name()}: {exc}") from exc
         self.p = p
+        self.key = node_fleet_key(self, p, "the local information it sends and the models it takes")
         self.rounds = 1 if p["consensus_mode"] == "one_shot" else int(p["irls_rounds"])
         # lockstep: an instant passed by more than a second is a clock jump (we were declared dead
         # and the fleet ran that update without us): skip it (UpdateSchedule says why)
@@ -270,9 +272,16 @@ class EstimatorNode(Node):
         features = self.features if self.history is None or self._nested_round else self.features.map
         msg = local_information_to_msg(info, features, self.round_in_update)
         msg.header.stamp = self.update_stamp
-        self.info_pub.publish(msg)
+        self.info_pub.publish(sign(msg, self.key))
 
     def _on_model(self, msg: SlipModel) -> None:
+        reason = verify(msg, self.key)
+        if reason is not None:
+            self._reject_input(f"model_{reason}", f"round {msg.round}: {REASONS[reason]}")
+            return
+        if int(msg.robot) != self.robot:
+            self._reject_input("foreign_model", f"round {msg.round} of robot {msg.robot}'s consensus")
+            return
         if not self.updating or msg.update != self.update or msg.irls_iteration != self.round_in_update:
             return  # a model of another update or round (e.g. replayed by transient local)
         if self.round_in_update + 1 >= self.rounds:

@@ -21,7 +21,7 @@ from slip_common.params import (
     one_of,
     positive,
 )
-from slip_common.shared_params import TERRAIN_PARAMS, VEHICLE_GEOMETRY_PARAMS
+from slip_common.shared_params import SECURITY_PARAMS, TERRAIN_PARAMS, VEHICLE_GEOMETRY_PARAMS
 from slip_common.stamps import max_sensor_age_param
 from slip_estimator.instantaneous import DEFAULT_HISTORY_TAUS
 from slip_estimator.irls import DEFAULT_MAX_CONDITION
@@ -63,6 +63,7 @@ def _modulated(v: Any) -> str | None:
 ESTIMATOR_PARAMS: tuple[Param, ...] = (
     ROBOT_PARAM,
     *VEHICLE_GEOMETRY_PARAMS,
+    *SECURITY_PARAMS,
     Param("feature_set", "full", "Regressors: full (bivariate polynomial with cross terms) or seed "
           "(Algorithm 1's set)", one_of("full", "seed"), "estimator.feature_set", group=SEED),
     Param("degree", 3, "Polynomial degree of the features", in_range(1, 6), "estimator.degree"),
