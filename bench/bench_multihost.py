@@ -76,6 +76,11 @@ class LinkSampler(threading.Thread):
 def run_split(hosts, out: Path, args: list[str], domain: int) -> dict:
     env = hosts.env({"ROS_DOMAIN_ID": str(domain)})
     env.pop("SLIP_FLEET_KEY", None)
+    key_file = out / "fleet.key"       # one key for every host, as a user shares it
+    if not key_file.exists():
+        from slip_common.fleet_key import make_key_file
+        make_key_file(key_file)
+    args = ["--set", f"key_file={key_file}", *args]
     procs = {}
     t_launch = time.time()
     for host, part in PARTS:

@@ -35,12 +35,20 @@ def emulated_hosts(**kw) -> Iterator[Hosts]:
 
 
 class FleetParts:
-    """The parts of one fleet run on emulated hosts: one fleet.py per host, output in OUT/<host>.out."""
+    """The parts of one fleet run on emulated hosts: one fleet.py per host, output in OUT/<host>.out.
+    Every part gets the same fleet key (OUT/fleet.key, as a user copies one to each host); a
+    part's own --set key_file=... comes later on its command line and wins."""
 
     def __init__(self, hosts: Hosts, out: Path, args: list[str], env: dict[str, str]) -> None:
-        self.hosts, self.out, self.args, self.env = hosts, out, list(args), dict(env)
-        self.procs: dict[str, subprocess.Popen] = {}
+        from slip_common.fleet_key import make_key_file
+
         out.mkdir(parents=True, exist_ok=True)
+        self.key_file = out / "fleet.key"
+        if not self.key_file.exists():
+            make_key_file(self.key_file)
+        self.hosts, self.out, self.env = hosts, out, dict(env)
+        self.args = ["--set", f"key_file={self.key_file}", *args]
+        self.procs: dict[str, subprocess.Popen] = {}
 
     def start(self, host: str, part: str, *extra: str, env: dict[str, str] | None = None) -> subprocess.Popen:
         with open(self.out / f"{host}.out", "w") as log:

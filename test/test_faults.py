@@ -85,7 +85,7 @@ def test_consensus_node_dies_the_ring_closes_around_it_and_it_rejoins(ros_contex
     with InProcessFleet(plan, ros_context, robot_overrides={"consensus": con, "estimator": {"update_timeout": 5.0}},
                         world_overrides={"step_timeout": 60.0}) as fleet:
         models = record_messages(fleet, SlipModel, "slip_model")
-        assert fleet.run_until(lambda: all(1 in finals(models[r], rounds) for r in plan.robots), 900), \
+        assert fleet.run_until(lambda: all(1 in finals(models[r], rounds) for r in plan.robots), 300), \
             f"no first update by t = {fleet.sim_time:.2f} s"
         ctl1 = fleet.nodes[(1, "controller")]
         assert fleet.run_until(lambda: ctl1.model_round == finals(models[1], rounds)[1].round, 30)
@@ -99,7 +99,7 @@ def test_consensus_node_dies_the_ring_closes_around_it_and_it_rejoins(ros_contex
         assert fleet.run_until(lambda: 1 in leader.ring.suspected, 30)
         closed_after = time.monotonic() - t_kill
         # the next update goes on without robot 1
-        assert fleet.run_until(lambda: all(2 in finals(models[r], rounds) for r in (0, 2)), 900), \
+        assert fleet.run_until(lambda: all(2 in finals(models[r], rounds) for r in (0, 2)), 300), \
             f"no second update by t = {fleet.sim_time:.2f} s"
         second = [m for r in (0, 2) for m in models[r] if m.update == 2]
         assert second and all(list(m.contributors) == [0, 2] for m in second), \
@@ -117,7 +117,7 @@ def test_consensus_node_dies_the_ring_closes_around_it_and_it_rejoins(ros_contex
             back = [m for m in models[1] if m.update >= 3 and 1 in m.contributors]
             return bool(back) and ctl1.model_round == back[-1].round and all(
                 any(m.update >= 3 and list(m.contributors) == [0, 1, 2] for m in models[r]) for r in (0, 2))
-        assert fleet.run_until(rejoined, 900), f"robot 1 did not rejoin by t = {fleet.sim_time:.2f} s"
+        assert fleet.run_until(rejoined, 300), f"robot 1 did not rejoin by t = {fleet.sim_time:.2f} s"
         back = [m for m in models[1] if m.update >= 3 and 1 in m.contributors]
         assert back[0].round > held, "a restarted consensus node must continue the round numbering"
         live = [dict(fleet.nodes[(r, "consensus")].ring.stats) for r in (0, 2)]
@@ -190,8 +190,10 @@ def test_whole_robot_dies_in_a_multiprocess_run(tmp_path, keep_going, clock_watc
     print(output[-3000:])
     assert "node robot_1/" in output and "died" in output, output
     assert _processes_of(out) == [], "node processes left behind"
-    # without a key the fleet runs unsigned and says so at start-up
-    assert "UNSIGNED" in (out / "logs" / "robot_0_consensus.log").read_text()
+    # without a key of the user's the fleet signs with one made for the run, and says so
+    assert "signed with a key made for this run" in output, output
+    log = (out / "logs" / "robot_0_consensus.log").read_text()
+    assert "signed with the fleet key" in log and "UNSIGNED" not in log
     if not keep_going:
         assert proc.returncode == 1, output
         return
@@ -451,13 +453,17 @@ def test_every_node_rejects_malformed_input_logs_once_per_kind_and_keeps_running
 
 @pytest.mark.slow
 def test_fleet_finishes_its_run_under_malformed_input_on_every_topic(ros_context, tmp_path):
-    """Two robots, signed ring; a chaos node throws malformed messages at every topic of every
-    robot all run long. The run completes and the model equals the centralised fit."""
+    """Two robots, signed (ring, models, estimates); a chaos node throws malformed messages at every
+    topic of every robot all run long. The run completes and the model equals the centralised fit.
+    Its models and estimates are unsigned, so they are refused before they are parsed (their
+    parsing is checked unsigned, in the test above)."""
     key_file = tmp_path / "fleet.key"
     key_file.write_bytes(b"chaos-test-fleet-key")
     rounds = 2
     plan = plan_for(2, laps=0.75, rounds=rounds)          # updates at 11.8 and 13.6 s sim
-    with InProcessFleet(plan, ros_context, robot_overrides={"consensus": {**FAST, "key_file": str(key_file)}},
+    keyed = {"key_file": str(key_file)}
+    with InProcessFleet(plan, ros_context, robot_overrides={"consensus": {**FAST, **keyed}, "controller": keyed,
+                                                            "estimator": keyed},
                         world_overrides={"step_timeout": 60.0}) as fleet:
         models = record_messages(fleet, SlipModel, "slip_model")
         status = record_messages(fleet, ConsensusStatus, "consensus_status")
@@ -495,7 +501,7 @@ def test_fleet_finishes_its_run_under_malformed_input_on_every_topic(ros_context
                 pubs[(r, "local_information")].publish(info)
                 pubs[(r, "ring_inbox")].publish(String(data=bad_tokens[k % len(bad_tokens)][0]))
         chaos.create_timer(0.3, throw)
-        assert fleet.run_until(lambda: fleet.world.finished, 900), f"stuck at t = {fleet.sim_time:.2f} s"
+        assert fleet.run_until(lambda: fleet.world.finished, 300), f"stuck at t = {fleet.sim_time:.2f} s"
         # the junk sent before the clock started did not keep any node from reporting READY
         assert fleet.world.missing_at_start == [], fleet.world.missing_at_start
         nodes = fleet.nodes
@@ -513,11 +519,11 @@ def test_fleet_finishes_its_run_under_malformed_input_on_every_topic(ros_context
     assert thrown[0] >= 5 and not dead
     for r, c in counts.items():
         assert c["simulator.rejected_commands"] > 0
-        assert c["controller.rejected"].get("slip_model", 0) > 0
+        assert c["controller.rejected"].get("model_unsigned", 0) > 0
         assert c["controller.rejected"].get("non_finite_sensor", 0) > 0
         assert c["estimator.rejected_inputs"].get("encoders", 0) > 0 and c["slip_map.rejected"].get("non_finite", 0) > 0
         assert c["consensus.rejected_local"] > 0
-        assert {"bad_json", "local_information"} <= set(c["consensus_status"]), c["consensus_status"]
+        assert {"bad_json", "local_information_unsigned"} <= set(c["consensus_status"]), c["consensus_status"]
     # the global model of each update is the centralised fit of the robots' own samples
     checked = 0
     for update, per_robot in snapshots.items():

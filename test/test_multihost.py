@@ -151,7 +151,7 @@ def test_split_run_equals_the_single_host_run_and_records_every_robot(tmp_path, 
     try:
         before = {h: three_hosts.link_bytes(h) for h in "ABC"}
         start_all(parts)
-        codes = parts.wait_exit(600)
+        codes = parts.wait_exit(300)
         after = {h: three_hosts.link_bytes(h) for h in "ABC"}
     finally:
         parts.stop()
@@ -218,7 +218,7 @@ def test_cut_link_dead_nodes_ring_closes_and_rejoins(tmp_path, three_hosts):
         for node in b_nodes:
             parts.wait_output("A", rf"world reported {node} rejoined", 120, f"{node} rejoining")
         rejoined_after = time.monotonic() - t_back
-        codes = parts.wait_exit(600)
+        codes = parts.wait_exit(300)
     finally:
         parts.stop()
     print(f"\ncut B: its nodes declared dead {dead_after:.1f} s later; rejoined {rejoined_after:.1f} s after "
@@ -256,9 +256,9 @@ def test_wrong_key_is_refused_and_ctrl_c_on_a_host_stops_the_run(tmp_path, three
     args = [*TWO, "--strategy", "none", "--laps", "3", "--no-record"]
     parts = FleetParts(three_hosts, tmp_path, args, host_env(three_hosts, 9))
     try:
-        start_all(parts, PARTS_OF_TWO, {"A": ["--set", f"consensus.key_file={good}"],
-                                        "B": ["--set", f"consensus.key_file={good}"],
-                                        "C": ["--set", f"consensus.key_file={bad}"]})
+        start_all(parts, PARTS_OF_TWO, {"A": ["--set", f"key_file={good}"],
+                                        "B": ["--set", f"key_file={good}"],
+                                        "C": ["--set", f"key_file={bad}"]})
         parts.wait_output("A", "the world starts the clock", 180, "READY of every node")
         for host, r in (("B", 0), ("C", 1)):
             wait_until(lambda host=host, r=r: "rejected a ring token: bad_signature"

@@ -19,6 +19,12 @@ physics_dt: 0.01
 # Pace the clock to the wall clock instead of lockstep (the simulator integrates on every clock tick
 # with the latest command)
 realtime: false
+# File holding the fleet key that signs ring tokens, models and estimates ('' = $SLIP_FLEET_KEY; a
+# fleet on one host makes one for each run)
+key_file: ''
+# Run without a fleet key: anything on the ROS domain can forge ring tokens, models and estimates
+# (every node says so at start)
+insecure: false
 
 world:
   # Sim seconds per wall second when realtime (-)
@@ -198,12 +204,13 @@ consensus:
   tick_period: 0.05
   # Largest token accepted (bytes)
   max_token_bytes: 4194304
-  # File holding the fleet HMAC key ('' = $SLIP_FLEET_KEY, or unsigned)
-  key_file: ''
   # [testing] Fault injection: fraction of outgoing ring messages dropped (-)
   fault_drop: 0.0
   # [testing] Fault injection: fraction of outgoing ring messages sent twice (-)
   fault_duplicate: 0.0
+  # [testing] Fault injection: block for good in the node's shutdown (the shutdown watchdog then
+  # ends the process)
+  fault_hang_on_shutdown: false
 
 recorder:
   # Start a new MCAP file every this much bag (sim) time; 0 = one file (s)

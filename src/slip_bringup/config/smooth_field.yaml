@@ -8,6 +8,7 @@ strategy: irls            # none | exponential | irls | irls_position
 control_period: 0.02      # s, lockstep step (controller rate 50 Hz, physics sub-stepped inside)
 physics_dt: 0.01          # s
 realtime: false           # true: pace the clock to the wall clock instead of lockstep
+key_file: ""              # fleet key file ('' = $SLIP_FLEET_KEY, or one made for the run on one host)
 world:
   step_timeout: null      # wall s a silent node may take before the world goes on without it
                           # (null: estimator.update_timeout + 15)
@@ -54,4 +55,3 @@ consensus:
   round_timeout: 10.0     # wall s
   fault_drop: 0.0         # fault injection: fraction of ring messages dropped
   fault_duplicate: 0.0    # fraction of ring messages sent twice
-  key_file: ""            # HMAC key file for signed tokens ('' = SLIP_FLEET_KEY or unsigned)

@@ -168,7 +168,8 @@ HEADER = """\
 """
 
 
-TOP_LEVEL = ("robots", "seed", "laps", "strategy", "control_period", "physics_dt", "realtime")
+TOP_LEVEL = ("robots", "seed", "laps", "strategy", "control_period", "physics_dt", "realtime", "key_file",
+             "insecure")
 
 
 def schema() -> dict[str, Param]:
@@ -206,6 +207,7 @@ def _error(key: str, message: str) -> ParameterValidationError:
 # keys that were renamed: refused with the new name, since silently ignoring them would change a run
 RENAMED = {
     "controller.compensated_inputs": "controller.beta_at_commanded_speeds (true = the old 'beta')",
+    "consensus.key_file": "key_file (it keys the models and the estimates too)",
 }
 
 

@@ -4,11 +4,15 @@
         fleet.run_until(lambda: fleet.monitor.finished, timeout=120)
 
 Same nodes and parameters as the multi-process orchestrator (fleet_config), each in its
-namespace, all in one rclpy Context and one SingleThreadedExecutor. Teardown destroys every node,
+namespace, all in one rclpy Context and one SingleThreadedExecutor. As there, a fleet without a
+key of the user's and not ``insecure`` signs with a key made for it (a file only its owner reads,
+removed at teardown). Teardown destroys every node,
 shuts the executor and the context down, even when the body raised.
 """
 from __future__ import annotations
 
+import os
+import tempfile
 import time
 from typing import Callable, Optional
 
@@ -18,6 +22,7 @@ from rclpy.executors import SingleThreadedExecutor
 
 from slip_bringup.fleet_config import FleetPlan, robot_parameters, world_parameters
 from slip_bringup.monitor_node import FleetMonitor
+from slip_common.fleet_key import load_key, make_key
 from slip_common.ros_util import parameter_overrides
 from slip_consensus.consensus_node import ConsensusNode
 from slip_controller.controller_node import ControllerNode
@@ -41,6 +46,12 @@ class InProcessFleet:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.nodes: dict[tuple[int, str], object] = {}
         self.robot_overrides = robot_overrides or {}
+        self.key_file: Optional[str] = None
+        cfg = plan.config
+        if load_key(cfg.get("key_file", "")) is None and not cfg.get("insecure"):
+            fd, self.key_file = tempfile.mkstemp(prefix="slip_fleet_key_")    # mode 0600
+            os.write(fd, make_key().encode())
+            os.close(fd)
         try:
             extra = ["monitor"] if monitor else None
             wp = {**world_parameters(self.plan, extra_ready=extra), **(world_overrides or {})}
@@ -58,7 +69,10 @@ class InProcessFleet:
             raise
 
     def params_of(self, robot: int, kind: str) -> dict:
-        return {**robot_parameters(self.plan, robot)[kind], **self.robot_overrides.get(kind, {})}
+        params = robot_parameters(self.plan, robot)[kind]
+        if self.key_file is not None and "key_file" in params:
+            params["key_file"] = self.key_file
+        return {**params, **self.robot_overrides.get(kind, {})}
 
     def start_node(self, robot: int, kind: str, **extra_params):
         """(Re)create one node of one robot, e.g. to bring a killed consensus node back."""
@@ -98,6 +112,9 @@ class InProcessFleet:
         self.executor.shutdown()
         if self.own_context:
             self.context.try_shutdown()
+        if self.key_file is not None:
+            os.unlink(self.key_file)
+            self.key_file = None
 
     def __enter__(self) -> "InProcessFleet":
         return self

@@ -14,11 +14,13 @@ Exit status: 0 on success, 1 if a node died (its name and last log lines are pri
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from slip_bringup.fleet_config import presets
 from slip_bringup.parts import DEFAULT_PEER_TIMEOUT, PART_HELP, parse_part
-from slip_bringup.runtime import FleetRun, parse_overrides
+from slip_bringup.ros_session import shutdown_hung
+from slip_bringup.runtime import FleetRun, describe_security, key_environment, parse_overrides
 from slip_controller.params import ORACLE_STRATEGIES, STRATEGIES
 
 PARTS_EPILOG = """\
@@ -58,6 +60,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="when a robot's node dies, report it and let the rest finish the run")
     ap.add_argument("--no-record", action="store_true", help="do not record a bag")
     ap.add_argument("--quiet", action="store_true", help="no progress lines")
+    ap.add_argument("--insecure", action="store_true",
+                    help="run without a fleet key: anything on the ROS domain can forge ring tokens, models and "
+                         "estimates (a fleet on one host otherwise makes a key for the run; --part needs one)")
     ap.add_argument("--part", metavar="PART", help=f"start only part of the fleet on this host: {PART_HELP}")
     ap.add_argument("--peer-timeout", type=float, default=DEFAULT_PEER_TIMEOUT, metavar="S",
                     help="with --part: wall seconds to wait for the other parts before giving up, and "
@@ -73,6 +78,8 @@ def main(argv: list[str] | None = None) -> int:
             overrides[key] = getattr(args, key)
     if args.realtime:
         overrides["realtime"] = True
+    if args.insecure:
+        overrides["insecure"] = True
     try:
         run = FleetRun.from_config(args.config, overrides, out=args.out,
                                    record=not args.no_record, keep_going=args.keep_going,
@@ -80,10 +87,20 @@ def main(argv: list[str] | None = None) -> int:
         run.part = parse_part(args.part, len(run.plan.robots))
         if not args.peer_timeout > 0:
             raise ValueError(f"--peer-timeout must be > 0, got {args.peer_timeout:g}")
+        run.env = key_environment(run.plan.config, run.part.split)
+    except OSError as exc:              # an unreadable key file
+        print(f"fleet.py: key_file {run.plan.config['key_file']}: {exc.strerror}", file=sys.stderr)
+        return 2
     except ValueError as exc:           # a config that cannot work: one line, before any process starts
         print(f"fleet.py: {exc}", file=sys.stderr)
         return 2
-    return run.execute()
+    print(describe_security(run.plan.config, run.env), flush=True)
+    status = run.execute()
+    if shutdown_hung():           # the results are written; the blocked ROS shutdown is not waited for
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(status)
+    return status
 
 
 if __name__ == "__main__":

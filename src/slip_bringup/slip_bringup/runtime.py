@@ -17,6 +17,7 @@ from pathlib import Path
 
 import yaml
 
+from slip_bringup import dds_shm
 from slip_bringup.fleet_config import (
     NODE_KINDS,
     default_run_dir,
@@ -30,6 +31,7 @@ from slip_bringup.part_run import WorldPartGuard, run_robots_part
 from slip_bringup.parts import Part, parse_part
 from slip_bringup.ros_session import init_ros_catching_signals, release_ros
 from slip_bringup.tracking_table import format_course_table, format_table
+from slip_common.fleet_key import HOW_TO_MAKE, KEY_ENV, load_key, make_key
 from slip_sim.lockstep import parse_late_steps
 
 PACKAGE_OF = {"world": "slip_sim", "simulator": "slip_sim", "controller": "slip_controller",
@@ -58,6 +60,32 @@ def executable(kind: str) -> Path:
     except PackageNotFoundError:
         return Path("/nonexistent") / pkg / kind      # not installed: the caller's is_file() says no
 
+
+
+def key_environment(cfg: dict, split: bool) -> dict[str, str]:
+    """What the node processes need in their environment to share the fleet key.
+
+    A key file (``key_file``) or ``$SLIP_FLEET_KEY`` of the user's: nothing to add. Neither, on one
+    host: a key made for this run, handed to the nodes in their environment (never on a command
+    line, in a parameter file or a log). Neither, split over hosts (``--part``): a ValueError that
+    says how to make and share one, unless ``insecure``."""
+    if load_key(cfg.get("key_file", "")) is not None or cfg.get("insecure"):
+        return {}
+    if split:
+        raise ValueError(f"a fleet split over hosts (--part) needs the same fleet key on every host: "
+                         f"{HOW_TO_MAKE}; or run unsigned with --insecure")
+    return {KEY_ENV: make_key()}
+
+
+def describe_security(cfg: dict, env: dict[str, str]) -> str:
+    """One line for the start of a run: how the fleet authenticates (naming no key)."""
+    if KEY_ENV in env:
+        return "fleet: ring tokens, models and estimates are signed with a key made for this run"
+    if cfg.get("key_file") or os.environ.get(KEY_ENV):
+        source = f"key file {cfg['key_file']}" if cfg.get("key_file") else f"${KEY_ENV}"
+        return f"fleet: ring tokens, models and estimates are signed with the fleet key ({source})"
+    return ("fleet: INSECURE (--insecure): no fleet key; any process on this ROS domain can forge ring tokens, "
+            "models and estimates")
 
 
 @dataclass
@@ -133,6 +161,8 @@ class FleetRun:
     part: Part | None = None         # fleet.py --part (slip_bringup.parts); None: the whole fleet
     peer_timeout: float = 120.0      # split runs: wall s to wait for the other parts
     processes: list[NodeProcess] = field(default_factory=list)
+    env: dict[str, str] = field(default_factory=dict)   # added to the nodes' environment (key_environment)
+    shm_before: set[str] = field(default_factory=set)    # Fast DDS files before the nodes started (dds_shm)
 
     def __post_init__(self) -> None:
         if self.part is None:
@@ -163,7 +193,8 @@ class FleetRun:
             cmd += ["-r", f"__ns:={ns}"]
         log = open(log_path, "w")
         popen = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                 start_new_session=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                                 start_new_session=True,
+                                 env={**os.environ, **self.env, "PYTHONUNBUFFERED": "1"})
         log.close()
         proc = NodeProcess(name, robot, kind, popen, log_path)
         self.processes.append(proc)
@@ -173,6 +204,7 @@ class FleetRun:
         return executable("recorder").is_file()
 
     def start(self) -> None:
+        self.shm_before = dds_shm.snapshot()
         (self.out / "params").mkdir(parents=True, exist_ok=True)
         (self.out / "logs").mkdir(parents=True, exist_ok=True)
         (self.out / "fleet.yaml").write_text(yaml.safe_dump(self.plan.config, sort_keys=False))
@@ -199,8 +231,22 @@ class FleetRun:
     def stop(self) -> None:
         # The recorder first, while every publisher is still up, so it drains what is in flight
         # (e.g. the world's last "finished" event); it closes its bag within a few seconds.
+        from slip_common.ros_util import SHUTDOWN_BOUND, WATCHDOG_EXIT
+
         self._stop([p for p in self.processes if p.kind == "recorder"])
         self._stop(self.processes)
+        for p in self.processes:
+            if p.popen.returncode == WATCHDOG_EXIT:
+                print(f"fleet: {p.name}'s ROS shutdown blocked; its watchdog ended it after {SHUTDOWN_BOUND:g} s",
+                      file=sys.stderr, flush=True)
+
+    def remove_orphan_shm(self) -> None:
+        """After stop() and this process's own ROS shutdown (until then it maps the nodes' segments):
+        remove the shared-memory files of nodes that ended without Fast DDS's cleanup (dds_shm)."""
+        removed = dds_shm.remove_orphans(self.shm_before)
+        if removed:
+            print(f"fleet: removed {len(removed)} shared-memory files the ended nodes left in {dds_shm.SHM}",
+                  file=sys.stderr, flush=True)
 
     def _stop(self, processes: list[NodeProcess]) -> None:
         alive = [p for p in processes if p.popen.poll() is None]
@@ -337,7 +383,8 @@ class FleetRun:
                 guard.close(monitor.finished and not interrupted and not status,
                             "interrupted" if interrupted else guard.reason or "a node of the world's part died")
             self.stop()
-            release_ros(executor, monitor, previous)
+            if release_ros(executor, monitor, previous):
+                self.remove_orphan_shm()
         end_wall = time.monotonic()
         wall = end_wall - wall0
         run_end = finish_wall or end_wall
