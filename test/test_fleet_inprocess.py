@@ -87,7 +87,7 @@ def test_short_run_model_update_equals_centralised_fit(ros_context):
         assert fleet.run_until(lambda: fleet.world.started, 60), "fleet never became READY"
         t_before = fleet.sim_time
         assert fleet.run_until(lambda: fleet.sim_time > t_before + 0.5, 120), "lockstep clock does not advance"
-        assert fleet.run_until(lambda: fleet.world.finished, 900), f"stuck at t = {fleet.sim_time}"
+        assert fleet.run_until(lambda: fleet.world.finished, 300), f"stuck at t = {fleet.sim_time}"
 
     rounds = plan.config["estimator"]["irls_rounds"]
     assert list(updates) == [1], list(updates)          # one update in this run
@@ -136,7 +136,7 @@ def test_same_seed_gives_byte_identical_tracking_status_streams(ros_context):
                 for r in fleet.plan.robots:
                     fleet.world.create_subscription(TrackingStatus, f"/robot_{r}/tracking_status",
                                                     lambda data, r=r: raw[r].append(data), 1000, raw=True)
-                assert fleet.run_until(lambda: fleet.world.finished, 600)
+                assert fleet.run_until(lambda: fleet.world.finished, 300)
                 # the last step's status (stamped at the final clock value) has arrived
 
                 def stamp_ns(data) -> int:
@@ -191,7 +191,7 @@ def test_position_aware_update_equals_centralised_penalised_fit(ros_context):
         status = record_messages(fleet, TrackingStatus, "tracking_status")
         updates = capture_update_snapshots(fleet)
         assert fleet.run_until(lambda: fleet.world.started, 60), "fleet never became READY"
-        assert fleet.run_until(lambda: fleet.world.finished, 900), f"stuck at t = {fleet.sim_time}"
+        assert fleet.run_until(lambda: fleet.world.finished, 300), f"stuck at t = {fleet.sim_time}"
 
     assert list(updates) == [1], list(updates)
     finals = {r: [m for m in models[r] if m.irls_iteration == rounds - 1] for r in plan.robots}

@@ -46,7 +46,7 @@ def test_short_irls_run_end_to_end(tmp_path, clock_watcher):
                    "slip_model", "local_information", "ring_inbox", "slip_samples")}
         # nodes create their topics a few seconds after their process starts
         clock_watcher.wait_for_topics(wanted, proc)
-        output, _ = proc.communicate(timeout=600)
+        output, _ = proc.communicate(timeout=300)
     finally:
         if proc.poll() is None:
             proc.send_signal(signal.SIGINT)
@@ -90,3 +90,42 @@ def test_ctrl_c_stops_everything_cleanly(tmp_path, clock_watcher):
     # (the orchestrator names any that did; how long it took is printed, not asserted)
     assert "did not stop" not in output, output
     assert _children_of(out) == [], "node processes left behind"
+
+
+@pytest.mark.slow
+def test_a_node_blocked_in_its_shutdown_is_ended_and_the_run_leaves_nothing(tmp_path):
+    """The consensus node blocks for good in its shutdown (fault injection): its watchdog ends it,
+    the orchestrator says so, the results and the bag are complete, every process of the run is
+    gone well within the documented bound, and no shared-memory file of the run is left."""
+    from slip_bringup import dds_shm
+    from slip_recording.recovery import bag_state
+
+    out = tmp_path / "run"
+    before = dds_shm.snapshot()
+    args = [str(ROOT / "scripts" / "fleet.py"), "--out", str(out), *SHORT, "--robots", "1", "--laps", "0.3",
+            "--strategy", "none", "--set", "consensus.fault_hang_on_shutdown=true"]
+    args.remove("--no-record")
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        world_log = out / "logs" / "world.log"
+        wait_until(lambda: world_log.is_file() and "duration reached" in world_log.read_text(errors="replace")
+                   or proc.poll() is not None, 300, "the world reaching the end of the run")
+        finished = time.monotonic()
+        stdout, _ = proc.communicate(timeout=180)
+        teardown = time.monotonic() - finished
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    print(f"\nteardown after the run's end: {teardown:.1f} s\n{stdout[-1500:]}")
+    assert proc.returncode == 0, stdout[-3000:]
+    assert "robot_0/consensus's ROS shutdown blocked; its watchdog ended it" in stdout, stdout[-3000:]
+    assert "the ROS shutdown did not finish within" in (out / "logs" / "robot_0_consensus.log").read_text()
+    assert teardown < 60.0, f"the fleet took {teardown:.1f} s to end after the run (documented: 20 s)"
+    assert json.loads((out / "run.json").read_text())["completed"] is True
+    assert (out / "tracking_errors.json").is_file()
+    assert bag_state(out / "bag") == "complete"
+    assert not _children_of(out), _children_of(out)
+    owners = {dds_shm.owner(n) for n in dds_shm.mapped()}
+    left = sorted(n for n in dds_shm.snapshot() - before if dds_shm.owner(n) not in owners)
+    assert not left, f"shared-memory files of the run left in /dev/shm: {left}"

@@ -53,7 +53,7 @@ def plain_install(tmp_path_factory) -> Path:
     base = tmp_path_factory.mktemp("plain")
     _run([colcon, "build", "--base-paths", str(ROOT / "src"), "--packages-skip", "slip_msgs",
           "--build-base", str(base / "build"), "--install-base", str(base / "install"),
-          "--event-handlers", "console_direct-", "console_stderr-"], cwd=base, env=dict(os.environ), timeout=900)
+          "--event-handlers", "console_direct-", "console_stderr-"], cwd=base, env=dict(os.environ), timeout=300)
     return base / "install"
 
 
@@ -76,7 +76,7 @@ def test_a_fleet_runs_from_the_plain_install_outside_the_checkout(plain_install,
     assert listing.returncode != 0 and "seed_paper" in listing.stderr and "smooth_field" in listing.stderr, \
         listing.stderr
     _run([fleet, "--robots", "1", "--laps", "0.03", "--seed", "3", "--quiet", "--config", "seed_paper"],
-         cwd=user, env=env, timeout=600)
+         cwd=user, env=env, timeout=300)
     run = user / "runs" / "irls"         # the default run directory: here, not in any checkout
     assert (run / "bag" / "metadata.yaml").is_file(), sorted(p.name for p in run.iterdir())
     summary = json.loads((run / "run.json").read_text())
@@ -84,7 +84,7 @@ def test_a_fleet_runs_from_the_plain_install_outside_the_checkout(plain_install,
     assert (run / "tracking_errors.json").is_file()
 
     _run([str(plain_install / "slip_analysis" / "lib" / "slip_analysis" / "analyze"), str(run),
-          "--no-regression", "--quiet"], cwd=user, env=env, timeout=600)
+          "--no-regression", "--quiet"], cwd=user, env=env, timeout=300)
     analysis = json.loads((run / "analysis.json").read_text())
     assert analysis, "analysis.json is empty"
     assert (run / "report.md").is_file()
@@ -94,6 +94,6 @@ def test_the_identification_runs_from_the_plain_install(plain_install, tmp_path)
     env = _environment(plain_install)
     _run([str(plain_install / "slip_offline" / "lib" / "slip_offline" / "identify_exponential"),
           "--config", "fleet", "--mu", "0.1", "--segment-time", "2", "--average-last", "1"],
-         cwd=tmp_path, env=env, timeout=600)
+         cwd=tmp_path, env=env, timeout=300)
     table = (tmp_path / "exponential_constants_seed.yaml").read_text()
     assert "0.1" in table and "C1" in table

@@ -19,7 +19,7 @@ def test_second_setup_run_changes_nothing():
     before_stamp = (ROOT / ".venv" / ".slip-env-stamp").read_text()
     start = time.monotonic()
     result = subprocess.run([str(ROOT / "scripts" / "setup.sh")], capture_output=True, text=True,
-                            env=env, timeout=600)
+                            env=env, timeout=300)
     elapsed = time.monotonic() - start
     print(f"second setup.sh run: {elapsed:.2f} s")
     assert result.returncode == 0, result.stderr

@@ -256,7 +256,8 @@ def run_robots_part(run: "FleetRun") -> int:
         if stop_signal:
             print(f"\nfleet: {reason}, stopping this part's nodes", file=sys.stderr, flush=True)
         run.stop()
-        release_ros(executor, watcher, previous)
+        if release_ros(executor, watcher, previous):
+            run.remove_orphan_shm()
     summary = {"part": part.spec, "robots": list(part.robots), "exit_status": status, "reason": reason,
                "finished": watcher.finished is not None, "sim_time_s": watcher.sim_ns * 1e-9,
                "wall_time_s": time.monotonic() - t0, "events": watcher.events}

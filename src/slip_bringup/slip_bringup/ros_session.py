@@ -6,6 +6,13 @@ the whole fleet (``runtime``) and a part of it (``part_run``) start and end that
 from __future__ import annotations
 
 import signal
+import sys
+import threading
+
+# s the orchestrator's own ROS shutdown may take before it goes on without it (as a node's:
+# slip_common.ros_util.SHUTDOWN_BOUND; Fast DDS has been seen to block for good in a destructor)
+OWN_SHUTDOWN_BOUND = 4.0
+_hung: list[threading.Thread] = []
 
 
 def init_ros_catching_signals() -> tuple[list[int], dict]:
@@ -26,12 +33,33 @@ def init_ros_catching_signals() -> tuple[list[int], dict]:
     return stop_signal, previous
 
 
-def release_ros(executor, node, previous: dict) -> None:
-    """Undo init_ros_catching_signals: drop the watching node, shut rclpy down, restore the handlers."""
+def release_ros(executor, node, previous: dict, bound: float = OWN_SHUTDOWN_BOUND) -> bool:
+    """Undo init_ros_catching_signals: drop the watching node, shut rclpy down, restore the handlers.
+
+    The shutdown runs in a thread given ``bound`` wall seconds: when it does not return, this says
+    so and goes on (the run's results still get written); ``shutdown_hung()`` then tells the caller
+    to end the process with os._exit. Returns whether the shutdown finished."""
     import rclpy
 
-    executor.remove_node(node)
-    node.destroy_node()
-    rclpy.try_shutdown()
+    def shutdown() -> None:
+        executor.remove_node(node)
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+    worker = threading.Thread(target=shutdown, name="ros-shutdown", daemon=True)
+    worker.start()
+    worker.join(bound)
     for sig, handler in previous.items():
         signal.signal(sig, handler)
+    if worker.is_alive():
+        _hung.append(worker)
+        print(f"fleet: its own ROS shutdown did not finish within {bound:g} s; going on without it",
+              file=sys.stderr, flush=True)
+        return False
+    return True
+
+
+def shutdown_hung() -> bool:
+    """A release_ros of this process did not finish: end it with os._exit, not a normal exit (which
+    would wait on the blocked shutdown)."""
+    return any(t.is_alive() for t in _hung)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import os
 import sys
+import threading
 from typing import Any, Callable, Sequence
 
 import numpy as np
@@ -141,14 +142,37 @@ def spin(executor, context=None) -> None:
         executor.spin_once(timeout_sec=1.0)
 
 
+# Once a node's work is done, rclpy's shutdown (node, executor, context: Fast DDS destructors) may
+# take this long before the process ends without it. Fast DDS 2.14 has been seen to block for good in
+# a DataWriter's destructor; everything the node owes (its messages, a closed bag) is done by then.
+SHUTDOWN_BOUND = 4.0     # s, below the orchestrator's grace before it escalates (slip_bringup.runtime)
+WATCHDOG_EXIT = 3        # exit status of a process its shutdown watchdog ended
+
+
+def arm_exit_watchdog(what: str, bound: float = SHUTDOWN_BOUND, status: int = WATCHDOG_EXIT) -> threading.Timer:
+    """End this process (os._exit(status)) ``bound`` wall seconds from now unless cancelled, with a
+    line on stderr naming ``what``: the bound on a ROS shutdown that does not return."""
+    def fire() -> None:
+        print(f"{what}: the ROS shutdown did not finish within {bound:g} s; exiting without it",
+              file=sys.stderr, flush=True)
+        os._exit(status)
+    timer = threading.Timer(bound, fire)
+    timer.daemon = True
+    timer.start()
+    return timer
+
+
 def run_node(factory: Callable[..., Node], args: list[str] | None = None) -> int:
     """Spin one node: the try/spin/except/finally idiom of ros2/examples.
 
-    A ParameterValidationError stops the node with its one-line reason and exit code 2.
+    A ParameterValidationError stops the node with its one-line reason and exit code 2. The
+    shutdown after the spin is bounded (arm_exit_watchdog): a node whose shutdown blocks exits
+    with WATCHDOG_EXIT after SHUTDOWN_BOUND seconds.
     """
     rclpy.init(args=args)
     node = None
     executor = None
+    status = 0
     try:
         node = factory()
         executor = make_executor()
@@ -156,10 +180,11 @@ def run_node(factory: Callable[..., Node], args: list[str] | None = None) -> int
         spin(executor)
     except ParameterValidationError as exc:
         print(f"error: {exc}", file=sys.stderr, flush=True)
-        return 2
+        status = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        watchdog = arm_exit_watchdog(node.get_fully_qualified_name() if node is not None else "node")
         if executor is not None and node is not None:
             executor.remove_node(node)
         if node is not None:
@@ -167,7 +192,8 @@ def run_node(factory: Callable[..., Node], args: list[str] | None = None) -> int
         if executor is not None:
             executor.shutdown()
         rclpy.try_shutdown()
-    return 0
+        watchdog.cancel()
+    return status
 
 
 def parameter_overrides(values: dict[str, Any]) -> list[Parameter]:
