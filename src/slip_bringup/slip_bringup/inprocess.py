@@ -22,7 +22,8 @@ from rclpy.executors import SingleThreadedExecutor
 
 from slip_bringup.fleet_config import FleetPlan, robot_parameters, world_parameters
 from slip_bringup.monitor_node import FleetMonitor
-from slip_common.fleet_key import load_key, make_key
+from slip_bringup.runtime import key_environment
+from slip_common.fleet_key import KEY_ENV
 from slip_common.ros_util import parameter_overrides
 from slip_consensus.consensus_node import ConsensusNode
 from slip_controller.controller_node import ControllerNode
@@ -47,10 +48,10 @@ class InProcessFleet:
         self.nodes: dict[tuple[int, str], object] = {}
         self.robot_overrides = robot_overrides or {}
         self.key_file: Optional[str] = None
-        cfg = plan.config
-        if load_key(cfg.get("key_file", "")) is None and not cfg.get("insecure"):
+        made = key_environment(plan.config, split=False).get(KEY_ENV)
+        if made is not None:
             fd, self.key_file = tempfile.mkstemp(prefix="slip_fleet_key_")    # mode 0600
-            os.write(fd, make_key().encode())
+            os.write(fd, made.encode())
             os.close(fd)
         try:
             extra = ["monitor"] if monitor else None

@@ -87,6 +87,18 @@ def verify(msg: Any, key: Optional[bytes]) -> Optional[str]:
     return None if hmac.compare_digest(str(msg.mac), _mac(key, msg)) else BAD_SIGNATURE
 
 
+def model_refusal(msg: Any, key: Optional[bytes], robot: int) -> Optional[tuple[str, str]]:
+    """Why a SlipModel arriving on robot ``robot``'s topic must not be used, as (kind, detail) for
+    the receiver's counts and log, or None: it must be authentic and its own consensus node's (a
+    replay of an earlier model is refused by its round, where the round in use is known)."""
+    reason = verify(msg, key)
+    if reason is not None:
+        return f"model_{reason}", f"round {msg.round}: {REASONS[reason]}"
+    if int(msg.robot) != robot:
+        return "foreign_model", f"round {msg.round} of robot {msg.robot}'s consensus on robot {robot}'s topic"
+    return None
+
+
 def node_fleet_key(node: Any, values: dict[str, Any], signs: str) -> Optional[bytes]:
     """The fleet key of a node (its ``key_file`` and ``insecure`` parameters, slip_common.shared_params),
     saying at start what it signs or verifies (``signs``) and whether it runs without a key.

@@ -87,7 +87,6 @@ class ConsensusNode(Node):
         self.model_round = 0
         self.bytes_sent = 0
         self.bytes_received = 0
-        self.rejected_local = 0
         self.rejected_local_kinds: dict[str, int] = {}
         self.logged_kinds: set[str] = set()
         self.injected = {"dropped": 0, "duplicated": 0}
@@ -206,10 +205,14 @@ class ConsensusNode(Node):
         self.update_stamp = msg.header.stamp
 
     def _reject_local(self, kind: str, detail: str) -> None:
-        self.rejected_local += 1
         self.rejected_local_kinds[kind] = self.rejected_local_kinds.get(kind, 0) + 1
         if self.rejected_local_kinds[kind] == 1:
             self.get_logger().error(f"rejected {detail} (further ones of this kind counted, not logged)")
+
+    @property
+    def rejected_local(self) -> int:
+        """Local information refused, all kinds."""
+        return sum(self.rejected_local_kinds.values())
 
     # ---- rounds -> global model -----------------------------------------------------------------
     def _collect_results(self) -> None:

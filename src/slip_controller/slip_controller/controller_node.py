@@ -25,7 +25,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
 
 from slip_common.cdr import ImuFields, OdometryFields, read_imu, read_odometry
-from slip_common.message_auth import REASONS, node_fleet_key, verify
+from slip_common.message_auth import model_refusal, node_fleet_key
 from slip_common.raw_messages import RawMessage
 from slip_common.readiness import Readiness
 from slip_common.ros_util import (
@@ -213,13 +213,9 @@ class ControllerNode(Node):
     def _on_model(self, msg: SlipModel) -> None:
         # authentic, this robot's own consensus node's, newer than the model in use: anything else
         # (a forgery, another robot's model, a replay of an earlier one) changes nothing
-        reason = verify(msg, self.key)
-        if reason is not None:
-            self._reject(f"model_{reason}", f"round {msg.round}: {REASONS[reason]}")
-            return
-        if int(msg.robot) != self.robot:
-            self._reject("foreign_model", f"round {msg.round} of robot {msg.robot}'s consensus on robot "
-                                          f"{self.robot}'s topic")
+        refusal = model_refusal(msg, self.key, self.robot)
+        if refusal is not None:
+            self._reject(*refusal)
             return
         try:
             models = msg_to_patch_models(msg)

@@ -29,7 +29,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
 
 from slip_common.cdr import ImuFields, JointStateFields, OdometryFields, read_imu, read_joint_state, read_odometry
-from slip_common.message_auth import REASONS, node_fleet_key, sign, verify
+from slip_common.message_auth import model_refusal, node_fleet_key, sign
 from slip_common.raw_messages import RawMessage
 from slip_common.readiness import Readiness
 from slip_common.ros_util import (
@@ -275,12 +275,9 @@ class EstimatorNode(Node):
         self.info_pub.publish(sign(msg, self.key))
 
     def _on_model(self, msg: SlipModel) -> None:
-        reason = verify(msg, self.key)
-        if reason is not None:
-            self._reject_input(f"model_{reason}", f"round {msg.round}: {REASONS[reason]}")
-            return
-        if int(msg.robot) != self.robot:
-            self._reject_input("foreign_model", f"round {msg.round} of robot {msg.robot}'s consensus")
+        refusal = model_refusal(msg, self.key, self.robot)
+        if refusal is not None:
+            self._reject_input(*refusal)
             return
         if not self.updating or msg.update != self.update or msg.irls_iteration != self.round_in_update:
             return  # a model of another update or round (e.g. replayed by transient local)
