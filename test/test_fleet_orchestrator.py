@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import signal
 import subprocess
 import time
@@ -105,7 +106,10 @@ def test_a_node_blocked_in_its_shutdown_is_ended_and_the_run_leaves_nothing(tmp_
     args = [str(ROOT / "scripts" / "fleet.py"), "--out", str(out), *SHORT, "--robots", "1", "--laps", "0.3",
             "--strategy", "none", "--set", "consensus.fault_hang_on_shutdown=true"]
     args.remove("--no-record")
-    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    # A domain of its own: a participant of this test process on the fleet's domain (the in-process
+    # tests before it) would go on sending to the ended nodes' ports and create their files anew.
+    env = {**os.environ, "ROS_DOMAIN_ID": str((int(os.environ.get("ROS_DOMAIN_ID", "0")) + 100) % 232)}
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     try:
         world_log = out / "logs" / "world.log"
         wait_until(lambda: world_log.is_file() and "duration reached" in world_log.read_text(errors="replace")
@@ -126,6 +130,11 @@ def test_a_node_blocked_in_its_shutdown_is_ended_and_the_run_leaves_nothing(tmp_
     assert (out / "tracking_errors.json").is_file()
     assert bag_state(out / "bag") == "complete"
     assert not _children_of(out), _children_of(out)
+    # Left out: a port queue with no listener lock (no `_el`) and its semaphore. Fast DDS keeps the
+    # orchestrator's own queue when a process that wrote into it ended without its cleanup (52 KB
+    # and 32 bytes; it reuses them); the orchestrator cannot remove its own while it is running.
     owners = {dds_shm.owner(n) for n in dds_shm.mapped()}
-    left = sorted(n for n in dds_shm.snapshot() - before if dds_shm.owner(n) not in owners)
+    new = dds_shm.snapshot() - before
+    left = sorted(n for n in new if dds_shm.owner(n) not in owners and not (
+        dds_shm.owner(n).startswith("fastrtps_port") and f"{dds_shm.owner(n)}_el" not in new))
     assert not left, f"shared-memory files of the run left in /dev/shm: {left}"
