@@ -33,7 +33,7 @@ from slip_bringup.inprocess import InProcessFleet  # noqa: E402
 from slip_common.ros_util import ESTIMATE_QOS, RELIABLE_QOS, SENSOR_QOS, WHEEL_JOINTS, parameter_overrides  # noqa: E402
 from slip_common.stamps import DEFAULT_MAX_PENDING as MAX_PENDING  # noqa: E402
 from slip_consensus.consensus_node import ConsensusNode  # noqa: E402
-from slip_consensus.token_codec import DEFAULT_MAX_BYTES, Token, encode_token  # noqa: E402
+from slip_consensus.token_codec import DEFAULT_MAX_BYTES, RoundSums, Token, encode_token  # noqa: E402
 from slip_consensus.token_protocol import ProtocolConfig, RingNode  # noqa: E402
 from slip_controller.controller_node import ControllerNode  # noqa: E402
 from slip_domain.terrain import TerrainMap  # noqa: E402
@@ -325,11 +325,11 @@ def _bad_local_information() -> list[LocalInformationMsg]:
 def _bad_tokens() -> list[tuple[str, str]]:
     """(text, expected rejection kind) for ring_inbox of robot 0 in an unsigned ring [0, 1]."""
     info = LocalInformation(1, 1001, {})
-    good = encode_token(Token("collect", 5, 1, 1, 1, 0, (1, 0), (), {1: info}))
+    good = encode_token(Token("collect", 5, 1, 1, 1, 0, (1, 0), (), RoundSums.of(info)))
     return [
         (good[: len(good) // 2], "bad_json"),
         ("definitely { not json", "bad_json"),
-        (good.replace('"version":1', '"version":2'), "version"),
+        (good.replace('"version":2', '"version":3'), "version"),
         ("[" + "1," * (DEFAULT_MAX_BYTES // 2 + 50_000) + "1]", "too_large"),   # over the limit
         (good.replace('"hop":1', '"hop":NaN'), "non_finite"),
         (good.replace('"hop":1', '"hop":Infinity'), "non_finite"),
@@ -642,17 +642,19 @@ def test_buffers_stay_bounded_over_many_samples_and_rounds():
     sizes = []
     now = 0.0
     for k in range(150):
+        queue = []
         for i in ids:
             X, Y, r = make_samples(i, k, (k % 9,), n=20)[k % 9]
-            nodes[i].on_local_estimate(LocalInformation(i, k, {k % 9: robot_contribution(X, Y, input_range=r)}))
+            info = LocalInformation(i, k, {k % 9: robot_contribution(X, Y, input_range=r)})
+            queue += [(i, o) for o in nodes[i].on_local_estimate(info, now)]
         for _ in range(3):
             now += 0.05
-            queue = [(i, o) for i in ids for o in nodes[i].on_tick(now)]
+            queue += [(i, o) for i in ids for o in nodes[i].on_tick(now)]
             while queue:
                 sender, o = queue.pop(0)
                 queue += [(o.to, x) for x in nodes[o.to].on_message(sender, o.text, now)]
         for node in nodes.values():
             node.pop_results()
         sizes.append(max(len(n._rounds) + len(n._pending) for n in nodes.values()))
-    assert nodes[0].stats["rounds_completed"] >= 150
+    assert nodes[0].stats["rounds_completed"] >= 149      # a model per estimate after the start
     assert max(sizes[30:]) <= max(sizes[:30]), sizes

@@ -28,7 +28,7 @@ from slip_common.fleet_key import load_key
 from slip_common.message_auth import sign, verify
 from slip_common.ros_util import qos_for
 from slip_common.topics import LOCAL_INFORMATION, RING_INBOX, SLIP_MODEL
-from slip_consensus.token_codec import Token, encode_token
+from slip_consensus.token_codec import RoundSums, Token, encode_token
 from slip_estimator.features import FeatureMap
 from slip_estimator.fleet_irls import robot_contribution
 from slip_estimator.information import LocalInformation
@@ -86,7 +86,7 @@ class Forger:
         update = max(est.update, 1)
         # false ring tokens, unsigned: a collect of robot 0's "estimate" to robot 1
         for rnd in (1, 2, 50):
-            token = Token("collect", rnd, 0, 1, 0, 1, (0, 1), (), {0: _false_information(0, self.features, 1000)})
+            token = Token("collect", rnd, 0, 1, 0, 1, (0, 1), (), RoundSums.of(_false_information(0, self.features, 1000)))
             self.inbox.publish(String(data=encode_token(token)))
             self._count("token")
         # a forged model with a far higher round, unsigned and under another key

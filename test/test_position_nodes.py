@@ -10,7 +10,8 @@ import pytest
 from slip_bringup.fleet_config import load_config, make_plan, robot_parameters
 from slip_common.params import ParameterValidationError
 from slip_common.shared_params import terrain_from, terrain_parameters, world_terrain_from
-from slip_consensus.fleet_round import combine_round
+from slip_consensus.fleet_round import solve_sums
+from slip_consensus.token_codec import RoundSums
 from slip_domain.friction_field import GaussianBumpField
 from slip_domain.terrain import TerrainMap
 from slip_estimator.fleet_irls import robot_contribution
@@ -85,8 +86,15 @@ def test_position_map_in_messages_round_trips_and_is_bounded():
         msg_to_local_information(msg)
 
 
-@pytest.mark.parametrize("scheme", ["exact", "metropolis"])
-def test_combine_round_adds_the_penalty_once_and_equals_the_pooled_fit(scheme):
+def _ring_sum(est):
+    """The ring's sum of the contributions, in robot order."""
+    total = RoundSums.of(est[0])
+    for r in sorted(est)[1:]:
+        total = total.plus(est[r])
+    return total
+
+
+def test_the_round_solve_adds_the_penalty_once_and_equals_the_pooled_fit():
     f = _features()
     pen = f.penalty()
     rng = np.random.default_rng(7)
@@ -102,11 +110,10 @@ def test_combine_round_adds_the_penalty_once_and_equals_the_pooled_fit(scheme):
     ref = centralised_position_irls(X, Yall, 1, pen)[0].theta
     est = {r: LocalInformation(r, 1, {0: robot_contribution(Xr, Yr, input_range=np.array([[1, 10], [1, 10.0]]))})
            for r, (Xr, Yr) in enumerate(parts)}
-    rounds, _ = combine_round(est, 0, scheme, [0, 1, 2], tol=1e-13, penalty=pen)
-    got = rounds[0].theta
-    assert np.max(np.abs(got - ref)) / np.max(np.abs(ref)) < (1e-9 if scheme == "exact" else 1e-6)
-    unpenalised, _ = combine_round(est, 0, scheme, [0, 1, 2], tol=1e-13)
-    assert np.max(np.abs(unpenalised[0].theta - ref)) / np.max(np.abs(ref)) > 1e-4   # the prior matters
+    got = solve_sums(_ring_sum(est), penalty=pen).patches[0].theta
+    assert np.max(np.abs(got - ref)) / np.max(np.abs(ref)) < 1e-9
+    unpenalised = solve_sums(_ring_sum(est)).patches[0].theta
+    assert np.max(np.abs(unpenalised - ref)) / np.max(np.abs(ref)) > 1e-4   # the prior matters
 
 
 def _nested(nx: int = 3):
@@ -149,8 +156,7 @@ def test_instantaneous_model_in_messages_round_trips_and_is_checked():
     assert msg_to_instantaneous_model(out) is None
 
 
-@pytest.mark.parametrize("scheme", ["exact", "metropolis"])
-def test_combine_round_solves_the_map_and_the_instantaneous_model_from_one_sum(scheme):
+def test_the_round_solve_gives_the_map_and_the_instantaneous_model_from_one_sum():
     from slip_estimator.instantaneous import centralised_nested_irls
 
     fi = _nested()
@@ -167,11 +173,10 @@ def test_combine_round_solves_the_map_and_the_instantaneous_model_from_one_sum(s
     ref = centralised_nested_irls(X, Yall, 1, fi)[0]
     est = {r: LocalInformation(r, 1, {0: robot_contribution(Xr, Yr, input_range=np.array([[1, 10], [1, 10.0]]))})
            for r, (Xr, Yr) in enumerate(parts)}
-    g = combine_round(est, 0, scheme, [0, 1], tol=1e-13, nested=fi)[0][0]
-    tol = 1e-9 if scheme == "exact" else 1e-6
+    g = solve_sums(_ring_sum(est), nested=fi).patches[0]
     for got, want in ((g.theta, ref.theta), (g.instantaneous, ref.instantaneous)):
-        assert np.max(np.abs(got - want)) / np.max(np.abs(want)) < tol
-    assert g.theta.shape == (3, P) and g.info.num_features == P
+        assert np.max(np.abs(got - want)) / np.max(np.abs(want)) < 1e-9
+    assert g.theta.shape == (3, P) and g.num_samples == 1300
     assert abs(g.instantaneous[0, P + 1] - 0.03) < 0.005        # the history term it was given
     with pytest.raises(ValueError, match="no penalty"):
-        combine_round(est, 0, scheme, [0, 1], penalty=fi.penalty(), nested=fi)
+        solve_sums(_ring_sum(est), penalty=fi.penalty(), nested=fi)

@@ -29,7 +29,7 @@ from std_msgs.msg import String  # noqa: E402
 from slip_common.message_auth import sign  # noqa: E402
 from slip_common.ros_util import ESTIMATE_QOS, RELIABLE_QOS, parameter_overrides  # noqa: E402
 from slip_consensus.consensus_node import ConsensusNode  # noqa: E402
-from slip_consensus.token_codec import Token, encode_token  # noqa: E402
+from slip_consensus.token_codec import RoundSums, Token, encode_token  # noqa: E402
 from slip_estimator.features import FeatureMap  # noqa: E402
 from slip_estimator.fleet_irls import robot_contribution  # noqa: E402
 from slip_estimator.information import NUM_OUTPUTS, LocalInformation, PatchInformation  # noqa: E402
@@ -154,7 +154,7 @@ def status_kinds(st: ConsensusStatus) -> dict[str, int]:
 
 
 # ---- forging helpers (independent of the codec's encoder where it matters) ----------------------
-_MAC_RE = re.compile(r',"hmac":"([0-9a-f]{64})"')
+_MAC_RE = re.compile(r'^\{"hmac":"([0-9a-f]{64})",')     # the first member of a signed token
 
 
 def sign_text(body: str, key: bytes) -> str:
@@ -166,7 +166,7 @@ def sign_text(body: str, key: bytes) -> str:
 def strip_mac(text: str) -> tuple[str, str]:
     found = _MAC_RE.search(text)
     assert found is not None, text[:200]
-    return text[:found.start()] + text[found.end():], found.group(1)
+    return "{" + text[found.end():], found.group(1)
 
 
 def forged_info(robot: int, scale: float = 5.0) -> LocalInformation:
@@ -222,7 +222,8 @@ def _run_updates(ros_context, executor, key_file, spoof: bool):
         ring.feed(1, 0, data[1])
         models = {1: ring.wait_models(1, 0)}
         if spoof:
-            assert spin_until(executor, lambda: bool(genuine_collects()), 10), "no collect reached robot 1"
+            assert spin_until(executor, lambda: any('"sum":{' in t for t in genuine_collects()), 10), \
+                "no collect reached robot 1"
             body, mac = strip_mac(genuine_collects()[0])
             # tokens are HMAC-SHA256 over their canonical JSON (checked independently of the codec)
             assert hmac.compare_digest(mac, hmac.new(KEY, body.encode(), hashlib.sha256).hexdigest())
@@ -230,10 +231,10 @@ def _run_updates(ros_context, executor, key_file, spoof: bool):
 
             def attack() -> None:
                 rnd = ring.nodes[1].ring._latest.get(0, 0) + 1      # the next round robot 1 expects
-                forged = Token("collect", rnd, 0, 1, 0, 1, (0, 1, 2), (), {0: forged_info(0)})
-                oob = Token("collect", rnd, 0, 1, 0, 1, (0, 1, 2), (), {0: out_of_bounds_info(0)})
-                stranger = Token("collect", rnd, 7, 1, 7, 1, (7, 1, 2), (), {7: forged_info(7)})
-                fresh = genuine_collects()[-1]
+                forged = Token("collect", rnd, 0, 1, 0, 1, (0, 1, 2), (), RoundSums.of(forged_info(0)))
+                oob = Token("collect", rnd, 0, 1, 0, 1, (0, 1, 2), (), RoundSums.of(out_of_bounds_info(0)))
+                stranger = Token("collect", rnd, 7, 1, 7, 1, (7, 1, 2), (), RoundSums.of(forged_info(7)))
+                fresh = [t for t in genuine_collects() if '"sum":{' in t][-1]   # one with a sum
                 fresh_body, _ = strip_mac(fresh)
                 tampered = re.sub(r'"n":(\d+)', lambda m: f'"n":{int(m.group(1)) + 1}', fresh, count=1)
                 assert tampered != fresh

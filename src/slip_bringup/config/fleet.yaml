@@ -183,11 +183,6 @@ estimator:
   update_laps: 0.5
 
 consensus:
-  # [seed reproduction] Consensus on the collected set: exact (two-pass token sum), max_degree (eq.
-  # 17) or metropolis
-  weights: exact
-  # [seed reproduction] Relative tolerance of iterated consensus (max_degree, metropolis) (-)
-  consensus_tolerance: 1.0e-12
   # Wall seconds before an unacknowledged ring message is re-sent (s)
   ack_timeout: 0.5
   # Re-sends before a silent peer is skipped (count)
@@ -196,7 +191,11 @@ consensus:
   round_timeout: 10.0
   # Wall seconds between heartbeat rounds started by the leader (s)
   round_period: 2.0
-  # Wall seconds before the leader re-runs a round that mixed IRLS rounds (s)
+  # Wall seconds a robot keeps a ring token for the estimate its estimator is computing before
+  # passing it on without (s)
+  hold_timeout: 2.0
+  # Wall seconds before the leader runs again a round it did not conclude (robots missing, not yet
+  # taken as dead) (s)
   resync_delay: 0.05
   # Wall seconds after which a round missing some robots is accepted (they are taken as dead) (s)
   partial_after: 3.0

@@ -49,7 +49,6 @@ estimator:
   update_timeout: 20.0    # wall s
   max_samples_per_patch: 5000   # per robot and patch (bounded memory; the most recent are kept)
 consensus:
-  weights: exact          # exact (two-pass token sum) | max_degree (eq. 17) | metropolis
   ack_timeout: 0.5        # wall s before a ring message is re-sent
   max_retries: 3
   round_timeout: 10.0     # wall s

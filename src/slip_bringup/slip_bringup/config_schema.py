@@ -209,6 +209,14 @@ RENAMED = {
     "controller.compensated_inputs": "controller.beta_at_commanded_speeds (true = the old 'beta')",
     "consensus.key_file": "key_file (it keys the models and the estimates too)",
 }
+# keys that are gone: refused with why, for the same reason
+REMOVED = {
+    "consensus.weights": "the ring carries one sum and the model solved from it, so every robot holds the "
+                         "exact pooled model; the seed's iterated averaging over the collected estimates "
+                         "(maximum-degree, Metropolis weights) is in slip_consensus.consensus for study",
+    "consensus.consensus_tolerance": "the tolerance of the iterated averaging, which the ring no longer runs "
+                                     "(see consensus.weights)",
+}
 
 
 def check_value(key: str, value: Any, keys: dict[str, Param] | None = None) -> Any:
@@ -216,6 +224,8 @@ def check_value(key: str, value: Any, keys: dict[str, Param] | None = None) -> A
     keys = keys or schema()
     if key in RENAMED:
         raise _error(f"'{key}'", f"was renamed: use {RENAMED[key]}")
+    if key in REMOVED:
+        raise _error(f"'{key}'", f"was removed: {REMOVED[key]}")
     if key not in keys:
         near = closest(key, keys)
         hint = f" (did you mean '{near}'?)" if near else " (python -m slip_bringup.config_schema lists the keys)"

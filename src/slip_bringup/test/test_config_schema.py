@@ -106,9 +106,9 @@ def test_keys_that_only_the_node_declared_before_are_settable_from_the_fleet():
 
 
 def test_a_file_without_some_keys_gets_their_declared_defaults(tmp_path):
-    (tmp_path / "my.yaml").write_text("robots: 2\nconsensus:\n  weights: metropolis\n")
+    (tmp_path / "my.yaml").write_text("robots: 2\nconsensus:\n  hold_timeout: 1.5\n")
     cfg = load_config(tmp_path / "my.yaml")
-    assert cfg["robots"] == 2 and cfg["consensus"]["weights"] == "metropolis"
+    assert cfg["robots"] == 2 and cfg["consensus"]["hold_timeout"] == 1.5
     assert cfg["consensus"]["ack_timeout"] == 0.5 and cfg["estimator"]["irls_rounds"] == 8
 
 
@@ -129,3 +129,10 @@ def test_fleet_py_refuses_a_bad_key_before_starting_anything(capsys):
     assert err == ["fleet.py: fleet config: 'controler.k_p' is not a key (did you mean 'controller.k_p'?)"]
     assert orchestrator.main(["--set", "robots=five"]) == 2
     assert capsys.readouterr().err.strip() == "fleet.py: fleet config: robots must be an integer, got 'five'"
+
+
+@pytest.mark.parametrize("key,value", [("consensus.weights", "max_degree"),
+                                       ("consensus.consensus_tolerance", 1e-12)])
+def test_a_removed_key_is_refused_with_why(key, value):
+    with pytest.raises(ParameterValidationError, match=f"'{key}' was removed: .*"):
+        load_config(None, {key: value})

@@ -6,11 +6,14 @@ to whom; this node feeds it the messages it receives, its estimator's local info
 (`local_information`) and wall-clock ticks (protocol timeouts are wall time: the sim clock is
 held during updates), and publishes what it returns on the peers' inboxes.
 
-A completed round whose contributions all belong to this robot's current (update, IRLS round)
-becomes the global per-patch model (fleet_round.combine_round) published on `slip_model`
-(reliable, transient local) for the controller and the estimator; rounds that mix rounds of
-different robots (one was still computing) are ignored: the leader's next round (every
-`round_period`) carries the fresh set. Statistics go to `consensus_status`.
+The ring's first pass sums the robots' information; the robot that closes a round (the leader)
+decides whether to conclude it: when every robot of the ring is in the sum, or, once
+`partial_after` has passed since this update began here, without the robots that are missing
+(taken as dead); otherwise it runs the round again after `resync_delay`. It solves the sum once
+(fleet_round.solve_sums) and the second pass carries the model to every robot, which publishes
+it on `slip_model` (reliable, transient local) for the controller and the estimator: the model of
+its current (update, IRLS round), or of a later round of it when this robot was left out of one
+(its estimator goes on from there). Statistics go to `consensus_status`.
 
 With the fleet key (`key_file`, or the SLIP_FLEET_KEY environment variable: slip_common.fleet_key)
 ring tokens carry an HMAC-SHA256, and so do the models it publishes; local information that its
@@ -48,10 +51,10 @@ from slip_common.ros_util import (
     run_node,
 )
 from slip_common.topics import CONSENSUS_STATUS, LOCAL_INFORMATION, RING_INBOX, SLIP_MODEL, TRACKING_STATUS
-from slip_consensus.fleet_round import combine_round, is_consistent, round_key
+from slip_consensus.fleet_round import round_key, solve_sums, split_key
 from slip_consensus.params import CONSENSUS_PARAMS
-from slip_consensus.token_codec import ERROR_KINDS, REJECTION_HINTS
-from slip_consensus.token_protocol import ProtocolConfig, RingNode
+from slip_consensus.token_codec import ERROR_KINDS, REJECTION_HINTS, RoundSolution, RoundSums
+from slip_consensus.token_protocol import ProtocolConfig, RingNode, RoundResult
 from slip_estimator.instantaneous import InstantaneousFeatureMap
 from slip_estimator.msg_conversions import msg_to_local_information, patch_models_to_msg
 from slip_estimator.position_map import PositionFeatureMap
@@ -76,10 +79,12 @@ class ConsensusNode(Node):
         self.p = p
         config = ProtocolConfig(ack_timeout=p["ack_timeout"], max_retries=int(p["max_retries"]),
                                 round_timeout=p["round_timeout"], round_period=p["round_period"],
-                                max_token_bytes=int(p["max_token_bytes"]), key=key)
-        self.ring = RingNode(self.robot, self.ring_order, config)
+                                hold_timeout=p["hold_timeout"], max_token_bytes=int(p["max_token_bytes"]),
+                                key=key)
+        self.ring = RingNode(self.robot, self.ring_order, config, decide=self._decide)
         self.fault_rng = np.random.default_rng(int(p["fault_seed"]))
-        self.features = None
+        self.features = None             # the feature map of the estimator's latest round
+        self.nested_features: Optional[InstantaneousFeatureMap] = None   # its last round's, if nested
         self.current_key: Optional[int] = None
         # round keys whose global model is out; only the current key is ever looked up, so the
         # last few are enough (bounded: a long run must not grow it)
@@ -94,8 +99,7 @@ class ConsensusNode(Node):
         self.key_since_wall = time.monotonic()
         self.t0 = time.monotonic()
         self.resync_at: Optional[float] = None
-        self.young_partial = None        # (key, result): the last partial round dropped as young
-        self.update_since_wall = time.monotonic()
+        self.update_seen: dict[int, float] = {}   # update -> wall time it was first seen here
         self.update_stamp = Time()
 
         self.inbox_pubs = {r: self.create_publisher(String, RING_INBOX.of_robot(r), qos_for(RING_INBOX))
@@ -158,10 +162,8 @@ class ConsensusNode(Node):
             self.resync_at = None
             # Not over a round of ours still on the ring (started meanwhile for a new estimate or
             # as the heartbeat): a new round id would make the robots it has not reached yet
-            # refuse its second pass as stale, while those it has reached take its result and go
-            # on to the next IRLS round without them, and the update stalls until update_timeout.
-            # That round's own result is judged when it is back.
-            if self.ring.is_leader and self.current_key not in self.done_keys and self.ring.leading_round is None:
+            # refuse it as stale. That round is judged when it is back.
+            if self.ring.is_leader and self.ring.leading_round is None:
                 self._send(self.ring.start_round(now))
         self._collect_results()
 
@@ -195,14 +197,18 @@ class ConsensusNode(Node):
                 raise ValueError(f"local information of robot {info.robot} on robot {self.robot}'s topic")
             key = round_key(info.fit_index, iteration)
             info.fit_index = key
-            self.ring.on_local_estimate(info)
+            outgoing = self.ring.on_local_estimate(info, self._now())
         except ValueError as exc:
             self._reject_local("malformed", f"local information: {exc}")
             return
         self.features, self.current_key, self.key_since_wall = features, key, time.monotonic()
-        if iteration == 0:
-            self.update_since_wall = self.key_since_wall
+        if isinstance(features, InstantaneousFeatureMap):
+            self.nested_features = features
+        self.update_seen.setdefault(info.fit_index // 1000, self.key_since_wall)
+        while len(self.update_seen) > DONE_KEYS_KEPT:     # bounded, as done_keys
+            del self.update_seen[min(self.update_seen)]
         self.update_stamp = msg.header.stamp
+        self._send(outgoing)
 
     def _reject_local(self, kind: str, detail: str) -> None:
         self.rejected_local_kinds[kind] = self.rejected_local_kinds.get(kind, 0) + 1
@@ -215,55 +221,53 @@ class ConsensusNode(Node):
         return sum(self.rejected_local_kinds.values())
 
     # ---- rounds -> global model -----------------------------------------------------------------
-    def _collect_results(self) -> None:
-        results = self.ring.pop_results()
-        held = self.young_partial
-        if not results and held is not None and held[0] == self.current_key \
-                and time.monotonic() - self.update_since_wall >= self.p["partial_after"]:
-            # Each robot times partial_after from its own start of the update, and the leader may
-            # accept a partial round that a robot whose update started a little later still took
-            # for young: with no later round of this key coming (the leader moved on), take the
-            # last one seen, the leader's (robots cut off, the ring closed around them).
-            results = [held[1]]
-        for result in results:
-            key = self.current_key
-            if key is None or key in self.done_keys:
-                continue
-            partial = set(result.contributors) != set(self.ring_order)
-            young = time.monotonic() - self.update_since_wall < self.p["partial_after"]
-            consistent = is_consistent(result.estimates, key) and self.robot in result.estimates
-            if consistent and partial and young:
-                self.young_partial = (key, result)
-            if not consistent or (partial and young):
-                # A robot was still computing this IRLS round, or was missing from the ring (slow
-                # rather than dead, until partial_after has passed): the leader runs the round
-                # again shortly instead of waiting for the next heartbeat.
-                if self.ring.is_leader:
-                    self.resync_at = self._now() + self.p["resync_delay"]
-                continue
-            self.done_keys.append(key)
-            self.young_partial = None
-            self._publish_model(result, key)
+    def _solve_features(self, sums: RoundSums):
+        """(penalty, nested) for a sum: the position-aware map's prior, or the nested model when
+        the sum has its columns (only the update's last round does)."""
+        p = next(iter(sums.patches.values())).num_features if sums.patches else 0
+        nested = self.nested_features
+        if nested is not None and p == nested.num_features:
+            return None, nested
+        features = nested.map if nested is not None else self.features
+        return (features.penalty() if isinstance(features, PositionFeatureMap) else None), None
 
-    def _publish_model(self, result, key: int) -> None:
-        update, iteration = divmod(key, 1000)
-        # a position-aware map: its smoothness prior is added once, here, at the solve;
-        # with the wheel-history terms the map is the leading block and the model of the
-        # instantaneous slip the whole (slip_estimator.instantaneous)
-        nested = self.features if isinstance(self.features, InstantaneousFeatureMap) else None
+    def _decide(self, sums: RoundSums, ring: tuple[int, ...], skipped: tuple[int, ...]) -> Optional[RoundSolution]:
+        """The leader's call on a returned sum (the module docstring): its model, or None."""
+        if self.features is None or (self.done_keys and sums.key < max(self.done_keys)):
+            return None      # nothing to solve with yet, or a sum of a round the fleet is past
+        now = time.monotonic()
+        seen = self.update_seen.setdefault(sums.key // 1000, now)
+        missing = set(self.ring_order) - set(sums.contributors)
+        if missing and now - seen < self.p["partial_after"]:
+            delay = self.p["resync_delay"]
+            if missing <= self.ring.suspected:   # nothing changes before they count as dead
+                delay = max(delay, seen + self.p["partial_after"] - now)
+            self.resync_at = self._now() + delay
+            return None
+        penalty, nested = self._solve_features(sums)
+        return solve_sums(sums, penalty=penalty, nested=nested)
+
+    def _collect_results(self) -> None:
+        for result in self.ring.pop_results():
+            key = result.key
+            if key in self.done_keys or (self.current_key is not None and key < self.current_key):
+                continue     # a model we published, or of a round this robot is past
+            self.done_keys.append(key)
+            self._publish_model(result)
+
+    def _publish_model(self, result: RoundResult) -> None:
+        update, iteration = split_key(result.key)
+        nested = self.nested_features
         map_features = nested.map if nested is not None else self.features
-        penalty = self.features.penalty() if isinstance(self.features, PositionFeatureMap) else None
-        rounds, its = combine_round(result.estimates, self.robot, self.p["weights"], self.ring_order,
-                                    self.p["consensus_tolerance"], penalty=penalty, nested=nested)
         models, scales, instantaneous = {}, {}, None
-        for patch, g in rounds.items():
-            if g.theta is None or g.info.input_range is None:
+        for patch, ps in result.solution.patches.items():
+            if ps.theta is None or ps.input_range is None:
                 continue
-            models[patch] = PatchModel(patch, g.theta, map_features, g.info.input_range, g.info.num_samples)
-            if g.scale is not None:
-                scales[patch] = g.scale
-            if nested is not None and g.instantaneous is not None:
-                instantaneous = (nested, g.instantaneous)
+            models[patch] = PatchModel(patch, ps.theta, map_features, ps.input_range, ps.num_samples)
+            if ps.scale is not None:
+                scales[patch] = ps.scale
+            if nested is not None and ps.instantaneous is not None:
+                instantaneous = (nested, ps.instantaneous)
         self.model_round += 1
         msg = patch_models_to_msg(models, map_features, robot=self.robot, round_id=self.model_round,
                                   update=update, irls_iteration=iteration, contributors=result.contributors,

@@ -11,17 +11,15 @@ from typing import Any
 from slip_common.params import (
     DERIVED,
     ROBOT_PARAM,
-    SEED,
     TESTING,
     WAIT_FOR_RECORDER_PARAM,
     Param,
     at_least,
-    one_of,
+    non_negative,
     positive,
     probability,
 )
 from slip_common.shared_params import SECURITY_PARAMS
-from slip_consensus.fleet_round import WEIGHT_SCHEMES
 from slip_consensus.token_protocol import ProtocolConfig
 
 
@@ -33,10 +31,6 @@ CONSENSUS_PARAMS: tuple[Param, ...] = (
     ROBOT_PARAM,
     Param("ring", [0, 1, 2, 3, 4], "Robot ids in ring order (neighbours are adjacent entries; the fleet: "
           "0 .. robots - 1)", _ring, DERIVED),
-    Param("weights", "exact", "Consensus on the collected set: exact (two-pass token sum), max_degree "
-          "(eq. 17) or metropolis", one_of(*WEIGHT_SCHEMES), "consensus.weights", group=SEED),
-    Param("consensus_tolerance", 1e-12, "Relative tolerance of iterated consensus (max_degree, metropolis) (-)",
-          positive, "consensus.consensus_tolerance", group=SEED),
     Param("ack_timeout", ProtocolConfig.ack_timeout, "Wall seconds before an unacknowledged ring message is "
           "re-sent (s)", positive, "consensus.ack_timeout"),
     Param("max_retries", ProtocolConfig.max_retries, "Re-sends before a silent peer is skipped (count)",
@@ -45,7 +39,9 @@ CONSENSUS_PARAMS: tuple[Param, ...] = (
           positive, "consensus.round_timeout"),
     Param("round_period", ProtocolConfig.round_period, "Wall seconds between heartbeat rounds started by the "
           "leader (s)", positive, "consensus.round_period"),
-    Param("resync_delay", 0.05, "Wall seconds before the leader re-runs a round that mixed IRLS rounds (s)",
+    Param("hold_timeout", ProtocolConfig.hold_timeout, "Wall seconds a robot keeps a ring token for the estimate "
+          "its estimator is computing before passing it on without (s)", non_negative, "consensus.hold_timeout"),
+    Param("resync_delay", 0.05, "Wall seconds before the leader runs again a round it did not conclude (robots missing, not yet taken as dead) (s)",
           positive, "consensus.resync_delay"),
     Param("partial_after", 3.0, "Wall seconds after which a round missing some robots is accepted (they are "
           "taken as dead) (s)", positive, "consensus.partial_after"),

@@ -1,13 +1,15 @@
 """Wire format of the ring token (seed section II-A "Communication System", section III-C).
 
 The seed passes "a JSON message containing its local estimation, identified by the robot's
-unique ID" around the ring. This module fixes that message: schema ``"slip-token"``, version 1.
+unique ID" around the ring, and every robot ends up with every estimate: a token of n robots is
+O(n) long and a round costs O(n^2) bytes. Here the first pass carries the running SUM of the
+robots' information (plus the list of who is in it), and the second pass the solved global model,
+so a token's size does not depend on the number of robots: schema ``"slip-token"``, version 2.
 
-Top-level object (canonical JSON: sorted keys, no spaces, ASCII, floats written with ``repr``
-so that ``decode(encode(x))`` is bit-exact)::
+Top-level object (canonical JSON: sorted keys, no spaces, ASCII)::
 
     schema    "slip-token"
-    version   1
+    version   2
     kind      "collect" (first pass) | "distribute" (second pass) | "ack" | "nack" | "hello"
     round     int >= 0, increasing per originator
     origin    robot id that started the round (the round leader)
@@ -16,45 +18,54 @@ so that ``decode(encode(x))`` is bit-exact)::
     sender    robot id of the robot that sent this copy
     ring      [robot ids], the robots still in the round, in ring order, leader first
     skipped   [robot ids] dropped from the ring during the first pass (did not answer)
-    estimates {"<robot id>": {"fit_index": int,
-                              "patches": {"<patch id>": {"n": int,
-                                                         "F": [3 lists of p(p+1)/2],
-                                                         "a": [3 lists of p],
-                                                         "histogram": [3 lists of ints],
-                                                         "input_range": [[2], [2]]}}}}
-              (histogram and input_range optional: PatchInformation's |residual| counts per
-              output and wheel-speed range, used by slip_estimator.fleet_irls)
+    sum       (collect) null, or the running sum of the round:
+              {"key": int (the contributions' fit_index), "contributors": [robot ids],
+               "patches": {"<patch id>": {"p": int, "n": int, "F": A, "a": A,
+                                          "bins": int, "histogram": A, "input_range": [[2], [2]]}}}
+              (bins/histogram and input_range optional: the residual counts per output and the
+              wheel-speed range of slip_estimator.fleet_irls, summed and united like F and a)
+    result    (distribute) the global model the round's sum solves to:
+              {"key": int, "contributors": [robot ids],
+               "patches": {"<patch id>": {"p": int, "n": int, "theta": A, "scale": A,
+                                          "input_range": [[2], [2]], "q": int, "instantaneous": A}}}
+              (theta absent: the sum did not determine the patch; scale absent: no histogram yet;
+              q/instantaneous: the model of the instantaneous slip, slip_estimator.instantaneous)
     of        (ack / nack only) the kind being answered: "collect" | "distribute"
     meta      (optional) {"features": feature-set name, "p": features per block}
     hmac      (when a key is configured) HMAC-SHA256 hex of the canonical JSON of all other fields
 
-F carries, per output block (beta_l, beta_r, alpha), only the independent entries of the
-symmetric p x p block: the upper triangle, row-major (``numpy.triu_indices`` order). The
-upper triangle is authoritative; the decoder mirrors it. So a patch costs 3 p(p+1)/2 + 3 p
-numbers (105 for the seed's p = 7, docs/model.md section 9; 195 for the full cubic p = 10).
+A is a packed array of doubles: "<mask>.<values>", both standard base64; mask: one bit per entry
+(numpy.packbits order, pad bits zero), set where the entry is not zero; values: the non-zero
+entries as little-endian IEEE 754 doubles, in order. So the numbers travel bit-exactly in about
+10.7 characters each (decimal text takes 18-24), and a sparse block (the position-aware map's)
+pays only for its non-zeros. F carries, per output block (beta_l, beta_r, alpha), the independent
+entries of the symmetric p x p block: the upper triangle, row-major (``numpy.triu_indices``
+order); the decoder mirrors it. Counts (histograms) travel the same way and must be integers.
 
-Control kinds: "ack" acknowledges one hop; "nack" answers a "distribute" whose set differs from
-the one the receiver already accepted for that round (it carries the accepted set) or, with an
-empty ring, refuses a stale round; "hello" announces a robot (hop 0) or answers one (hop 1),
-``round`` carrying the last round id the sender knows from the robot it talks to.
+Control kinds: "ack" acknowledges one hop; "nack" (empty ring) refuses a stale round; "hello"
+announces a robot (hop 0) or answers one (hop 1), ``round`` carrying the last round id the sender
+knows from the robot it talks to.
 
 Validation (``decode_token``) is strict and fails with ``TokenError(kind, message)``, kind one of
 ``ERROR_KINDS``. The order is: size (before parsing), JSON syntax, duplicate object keys,
 NaN/Infinity literals and float overflow, schema name, version, signature, field layout,
 robot ids, physical bounds, stale round. Physical bounds (``PhysicalBounds``), which hold
 for any weighted normal equations F = X'WX, a = X'Wy with 0 <= w <= max_weight,
-|x| <= max_feature_abs, |y| <= max_target_abs over n samples:
+|x| <= max_feature_abs, |y| <= max_target_abs over n samples, and so for any sum of them:
 
-    0 <= n <= max_samples
+    0 <= n <= max_samples * contributors
     F_jj >= 0                                    (diagonal of X'WX)
     |F_jk| <= n * max_weight * max_feature_abs^2
     |a_j|  <= n * max_weight * max_feature_abs * max_target_abs
     |F_jk| <= sqrt(F_jj F_kk) (1 + psd_rtol)      (Cauchy-Schwarz: 2 x 2 minors of a PSD block)
 
 so n = 0 forces an all-zero patch. Histogram counts and each output's total lie in [0, n];
-an input range has min <= max and |w| <= max_feature_abs. The defaults are loose on purpose
-(seed IRLS weights reach 1 / 1e-10, unscaled cubic features of wheel speeds reach 11^3): they
-catch garbage and unit errors, not a bad fit.
+an input range has min <= max and |w| <= max_feature_abs; a result's theta and instantaneous
+entries are finite with |entry| <= max_coefficient_abs, its scales in (0, max_target_abs].
+The defaults are loose on purpose (seed IRLS weights reach 1 / 1e-10, unscaled cubic features
+of wheel speeds reach 11^3): they catch garbage and unit errors, not a bad fit. A robot cannot
+check a peer's share of a sum; it checks the sum (the bounds hold for sums), that the sum grows
+only by contributors it has not seen (a robot listed twice is refused), and the signature.
 
 Signing: the MAC is computed over the canonical text; a receiver with a key removes the
 ',"hmac":"<hex>"' member from the received text, checks the MAC over the rest and parses only
@@ -62,12 +73,14 @@ those authenticated bytes (no re-encoding). The HMAC key never appears in an exc
 """
 from __future__ import annotations
 
+import base64
+import binascii
 import hashlib
 import hmac as _hmac
 import json
 import math
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 from typing import Any, Iterable, Mapping, Optional, Union
 
@@ -76,7 +89,7 @@ import numpy as np
 from slip_estimator.information import NUM_OUTPUTS, LocalInformation, PatchInformation
 
 SCHEMA = "slip-token"
-VERSION = 1
+VERSION = 2
 KINDS = ("collect", "distribute", "ack", "nack", "hello")
 DATA_KINDS = ("collect", "distribute")  # kinds that carry a round's payload and are acknowledged
 ERROR_KINDS = ("too_large", "bad_json", "duplicate", "non_finite", "schema", "version",
@@ -88,21 +101,25 @@ REJECTION_HINTS = {
     "bad_signature": "a peer signs with another fleet key: every host needs the same key file",
     "unsigned": "a peer runs without the fleet key: every host needs the same key file",
 }
-# 4 MiB: 5 robots x 9 patches x full cubic is about 0.2 MiB; the position-aware map
-# (one block of P = 154) about 1.24 MB for 5 robots, with the wheel-history terms of its model of
-# the instantaneous slip (P = 166, dense columns) about 1.7 MB: room for 10 robots
+# 4 MiB: a token holds one sum (or one model) whatever the fleet's size; the position-aware map's
+# sum (one block of P = 154, 3 outputs) is about 0.1 MB packed, with the wheel-history terms of
+# its model of the instantaneous slip (P = 166, dense columns) about 0.3 MB
 DEFAULT_MAX_BYTES = 4 << 20
 MAX_INT = (1 << 53) - 1      # ids, rounds, counts stay exact in any JSON reader (IEEE double)
 
 _REQUIRED = frozenset({"schema", "version", "kind", "round", "origin", "hop", "to", "sender",
-                       "ring", "skipped", "estimates"})
-_OPTIONAL = frozenset({"of", "meta", "hmac"})
+                       "ring", "skipped"})
+_OPTIONAL = frozenset({"sum", "result", "of", "meta", "hmac"})
 _META_KEYS = frozenset({"features", "p"})
 _ID_RE = re.compile(r"0|[1-9][0-9]{0,15}")  # canonical decimal, no sign, no leading zeros
-_MAC_FIELD_RE = re.compile(r',"hmac":"([0-9a-f]{64})"')
+# the "hmac" member of a signed text (first among a token's keys, but any place is read)
+_MAC_FIELD_RE = re.compile(r'\{"hmac":"([0-9a-f]{64})",|,"hmac":"([0-9a-f]{64})"(?=[,}])')
 _NUMBER_TYPES = frozenset({int, float})
-_PATCH_REQUIRED = frozenset({"n", "F", "a"})
-_PATCH_KEYS = _PATCH_REQUIRED | {"histogram", "input_range"}
+_SUM_KEYS = frozenset({"key", "contributors", "patches"})
+_SUM_PATCH_REQUIRED = frozenset({"p", "n", "F", "a"})
+_SUM_PATCH_KEYS = _SUM_PATCH_REQUIRED | {"bins", "histogram", "input_range"}
+_RESULT_PATCH_KEYS = frozenset({"n", "p", "theta", "scale", "input_range", "q", "instantaneous"})
+_B64_RE = re.compile(r"[A-Za-z0-9+/]*={0,2}")
 
 
 class TokenError(ValueError):
@@ -134,13 +151,15 @@ class PhysicalBounds:
     max_feature_abs: float = 1e4      # |feature| (unscaled cubic of wheel speeds up to ~21 rad/s)
     max_target_abs: float = 10.0      # |beta| (m/s) and |alpha| (rad)
     psd_rtol: float = 1e-6            # slack on Cauchy-Schwarz for rounding in X'WX
+    max_coefficient_abs: float = 1e12  # |theta| of a result (the solve caps the condition number)
 
     def __post_init__(self) -> None:
         for name in ("max_samples", "max_features", "max_patches", "max_robots", "max_bins"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
-        for name in ("max_weight", "max_feature_abs", "max_target_abs", "psd_rtol"):
+        for name in ("max_weight", "max_feature_abs", "max_target_abs", "psd_rtol",
+                     "max_coefficient_abs"):
             v = float(getattr(self, name))
             if not math.isfinite(v) or v < 0.0:
                 raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
@@ -155,8 +174,64 @@ DEFAULT_BOUNDS = PhysicalBounds()
 
 
 @dataclass
+class RoundSums:
+    """The running sum of a round: the information of ``contributors`` (in the order they were
+    added), all of one ``key`` (their fit_index: which update and IRLS round)."""
+
+    key: int
+    contributors: tuple[int, ...]
+    patches: dict[int, PatchInformation]
+
+    def plus(self, info: LocalInformation) -> "RoundSums":
+        """A new sum with ``info`` added after the others (so every robot's floats agree).
+
+        Raises ValueError when ``info`` is of another key, its robot is already in, or a patch
+        does not add (another feature count, histogram on one side only)."""
+        if info.fit_index != self.key:
+            raise ValueError(f"estimate of key {info.fit_index} added to a sum of key {self.key}")
+        if info.robot in self.contributors:
+            raise ValueError(f"robot {info.robot} is already in the sum")
+        patches = dict(self.patches)
+        for pid, patch in info.patches.items():
+            have = patches.get(pid)
+            if have is not None and have.num_features != patch.num_features:
+                raise ValueError(f"patch {pid}: {patch.num_features} features, the sum has {have.num_features}")
+            patches[pid] = patch if have is None else have + patch
+        return RoundSums(self.key, self.contributors + (info.robot,),
+                         {pid: patches[pid] for pid in sorted(patches)})
+
+    @classmethod
+    def of(cls, info: LocalInformation) -> "RoundSums":
+        return cls(int(info.fit_index), (int(info.robot),),
+                   {pid: info.patches[pid] for pid in sorted(info.patches)})
+
+
+@dataclass
+class PatchSolution:
+    """One patch of a round's global model: theta (3, p) or None (not determined by the sum),
+    the residual scale (3,) for the next round's weights or None, the sample count and wheel-speed
+    range of the sum, and the model of the instantaneous slip (3, q) or None."""
+
+    num_samples: int
+    theta: Optional[np.ndarray] = None
+    scale: Optional[np.ndarray] = None
+    input_range: Optional[np.ndarray] = None
+    instantaneous: Optional[np.ndarray] = None
+
+
+@dataclass
+class RoundSolution:
+    """The global model one round's sum solves to (what the second pass carries)."""
+
+    key: int
+    contributors: tuple[int, ...]
+    patches: dict[int, PatchSolution]
+
+
+@dataclass
 class Token:
-    """One message of the ring protocol (decoded); ``estimates``: robot id -> its information."""
+    """One message of the ring protocol (decoded). ``sums``: a collect's running sum (None: nobody
+    has added yet); ``result``: a distribute's global model."""
 
     kind: str
     round: int
@@ -166,13 +241,14 @@ class Token:
     to: int
     ring: tuple[int, ...] = ()
     skipped: tuple[int, ...] = ()
-    estimates: dict[int, LocalInformation] = field(default_factory=dict)
+    sums: Optional[RoundSums] = None
+    result: Optional[RoundSolution] = None
     of: Optional[str] = None
     meta: Optional[dict[str, Any]] = None
     version: int = VERSION
-    # Validated wire form of (some of) ``estimates``, reused by encode_token instead of
-    # converting the arrays again: decode_token fills it, a forwarder passes it on.
-    wire: Optional[dict[int, dict[str, Any]]] = field(default=None, repr=False, compare=False)
+    # Validated wire form of ``sums`` or ``result``, reused by encode_token instead of packing the
+    # arrays again: decode_token fills it, a forwarder passes it on.
+    wire: Optional[dict[str, Any]] = field(default=None, repr=False, compare=False)
 
 
 # --------------------------------------------------------------------------------------------
@@ -288,11 +364,54 @@ def _check_patches(F: np.ndarray, a: np.ndarray, n: np.ndarray, bounds: Physical
             raise TokenError("out_of_bounds", f"{names[int(np.argmax(bad))]}: {why}")
 
 
-def _histogram_to_wire(hist: np.ndarray, n: int, where: str) -> list:
-    h = np.asarray(hist)
-    if h.ndim != 2 or h.shape[0] != NUM_OUTPUTS or h.shape[1] < 1:
-        raise TokenError("schema", f"{where}: histogram must be (3, bins)")
-    return [[int(c) for c in row] for row in h]
+# --------------------------------------------------------------------------------------------
+# packed arrays: "<mask>.<values>" (module docstring)
+# --------------------------------------------------------------------------------------------
+def pack_array(values: Any) -> str:
+    """Packed form of an array of doubles (flattened in C order): bit-exact, zeros cost one bit.
+
+    -0.0 travels as 0.0 (the mask marks zeros by value)."""
+    v = np.ascontiguousarray(values, dtype="<f8").ravel()
+    nonzero = v != 0.0
+    mask = base64.b64encode(np.packbits(nonzero).tobytes()).decode("ascii")
+    return mask + "." + base64.b64encode(v[nonzero].tobytes()).decode("ascii")
+
+
+def _b64(text: str, where: str) -> bytes:
+    if not _B64_RE.fullmatch(text) or len(text) % 4:
+        raise TokenError("schema", f"{where}: not standard base64")
+    try:
+        return base64.b64decode(text, validate=True)
+    except (binascii.Error, ValueError):
+        raise TokenError("schema", f"{where}: not standard base64") from None
+
+
+def unpack_array(text: Any, size: int, where: str, integers: bool = False) -> np.ndarray:
+    """The ``size`` doubles of a packed array; TokenError unless it is exactly that (canonical:
+    pad bits zero, no zero among the values, every value finite; ``integers``: whole numbers)."""
+    if not isinstance(text, str) or text.count(".") != 1:
+        raise TokenError("schema", f"{where}: a packed array is a string '<mask>.<values>'")
+    mask_text, values_text = text.split(".")
+    mask = np.frombuffer(_b64(mask_text, where), dtype=np.uint8)
+    if mask.size != (size + 7) // 8:
+        raise TokenError("schema", f"{where}: mask of {mask.size} bytes for {size} entries")
+    bits = np.unpackbits(mask)
+    if bits[size:].any():
+        raise TokenError("schema", f"{where}: mask pad bits set")
+    nonzero = bits[:size].astype(bool)
+    raw = _b64(values_text, where)
+    if len(raw) != 8 * int(nonzero.sum()):
+        raise TokenError("schema", f"{where}: {len(raw)} value bytes for {int(nonzero.sum())} non-zeros")
+    values = np.frombuffer(raw, dtype="<f8")
+    if not np.all(np.isfinite(values)):
+        raise TokenError("non_finite", f"{where}: non-finite value")
+    if np.any(values == 0.0):
+        raise TokenError("schema", f"{where}: a zero among the non-zero values")
+    if integers and np.any(values != np.rint(values)):
+        raise TokenError("schema", f"{where}: counts must be whole numbers")
+    out = np.zeros(size)
+    out[nonzero] = values
+    return out
 
 
 def _range_to_wire(rng: np.ndarray, where: str) -> list:
@@ -304,44 +423,58 @@ def _range_to_wire(rng: np.ndarray, where: str) -> list:
     return r.tolist()
 
 
-def _optional_from_wire(patch: dict, n: int, bounds: PhysicalBounds, where: str
-                        ) -> tuple[Optional[np.ndarray], Optional[np.ndarray]]:
-    """Validate a patch's optional fields; returns (histogram int64 (3, bins), range (2, 2)).
+def _range_from_wire(r: Any, bounds: PhysicalBounds, where: str) -> np.ndarray:
+    """[[wl_min, wl_max], [wr_min, wr_max]] rad/s, min <= max, |w| <= max_feature_abs (the
+    seed's features contain the raw wheel speeds)."""
+    if _check_rows(r, 2, 2, f"{where} input_range") != 2:
+        raise TokenError("schema", f"{where}: input_range must be 2 x 2")
+    rng = _to_array([r], [where], "input_range")[0]
+    if np.any(rng[:, 0] > rng[:, 1]) or np.any(np.abs(rng) > bounds.max_feature_abs):
+        raise TokenError("out_of_bounds", f"{where}: input_range needs min <= max, "
+                                          f"|w| <= {bounds.max_feature_abs:g}")
+    return rng
 
-    histogram: counts of |residual| per output (slip_estimator.fleet_irls), each count and each
-    output's total in [0, n] (a histogram counts at most the patch's n samples), bins <= max_bins.
-    input_range: [[wl_min, wl_max], [wr_min, wr_max]] rad/s, min <= max, |w| <= max_feature_abs
-    (the seed's features contain the raw wheel speeds).
-    """
-    hist = rng = None
-    if "histogram" in patch:
-        h = patch["histogram"]
-        if not isinstance(h, list) or len(h) != NUM_OUTPUTS or not all(
-                isinstance(row, list) and row and set(map(type, row)) <= {int} for row in h) \
-                or len({len(row) for row in h}) != 1:
-            raise TokenError("schema", f"{where}: histogram must be 3 equal lists of integers")
-        if len(h[0]) > bounds.max_bins:
-            raise TokenError("out_of_bounds", f"{where}: more than {bounds.max_bins} bins")
-        if any(c < 0 or c > n for row in h for c in row) or any(sum(row) > n for row in h):
-            raise TokenError("out_of_bounds", f"{where}: histogram counts outside [0, n = {n}]")
-        hist = np.array(h, dtype=np.int64)
-    if "input_range" in patch:
-        r = patch["input_range"]
-        if _check_rows(r, 2, 2, f"{where} input_range") != 2:
-            raise TokenError("schema", f"{where}: input_range must be 2 x 2")
-        rng = _to_array([r], [where], "input_range")[0]
-        if np.any(rng[:, 0] > rng[:, 1]) or np.any(np.abs(rng) > bounds.max_feature_abs):
-            raise TokenError("out_of_bounds", f"{where}: input_range needs min <= max, "
-                                              f"|w| <= {bounds.max_feature_abs:g}")
-    return hist, rng
+
+def _check_histogram(hist: np.ndarray, n: int, where: str) -> None:
+    if np.any(hist < 0) or np.any(hist > n) or np.any(hist.sum(axis=1) > n):
+        raise TokenError("out_of_bounds", f"{where}: histogram counts outside [0, n = {n}]")
+
+
+def _key_and_contributors(wire: Any, keys: frozenset, known: Optional[frozenset[int]],
+                          bounds: PhysicalBounds, where: str) -> tuple[int, tuple[int, ...], dict]:
+    if not isinstance(wire, dict) or set(wire) != keys:
+        raise TokenError("schema", f"{where} must have exactly {sorted(keys)}")
+    key = _int_field(wire["key"], f"{where} key")
+    contributors = _robot_list(wire["contributors"], f"{where} contributors", known, bounds)
+    if not contributors:
+        raise TokenError("schema", f"{where}: no contributors")
+    patches = wire["patches"]
+    if not isinstance(patches, dict):
+        raise TokenError("schema", f"{where}: patches must be an object")
+    if len(patches) > bounds.max_patches:
+        raise TokenError("out_of_bounds", f"{where}: {len(patches)} patches > {bounds.max_patches}")
+    return key, contributors, patches
+
+
+def _patch_header(key: str, patch: Any, required: frozenset, allowed: frozenset, max_n: int,
+                  bounds: PhysicalBounds, where: str) -> tuple[int, str, Optional[int], int]:
+    pid = _id_key(key, "patch")
+    pw = f"{where} patch {pid}"
+    if pid >= bounds.max_patches:
+        raise TokenError("out_of_bounds", f"{pw}: id >= {bounds.max_patches}")
+    if not isinstance(patch, dict) or not required <= set(patch) <= allowed:
+        raise TokenError("schema", f"{pw}: fields must be {sorted(required)} (+ {sorted(allowed - required)})")
+    p = _int_field(patch["p"], f"{pw} p", 1, bounds.max_features) if "p" in patch else None
+    n = _int_field(patch["n"], f"{pw} n", 0, max_n)
+    return pid, pw, p, n
 
 
 # --------------------------------------------------------------------------------------------
-# LocalInformation <-> wire
+# the first pass's sum <-> wire
 # --------------------------------------------------------------------------------------------
-def local_information_to_wire(info: LocalInformation, bounds: Optional[PhysicalBounds] = None,
-                              symmetry_rtol: float = 1e-9) -> dict[str, Any]:
-    """Wire form {"fit_index", "patches"} of one robot's information (upper triangles only).
+def sums_to_wire(sums: RoundSums, bounds: Optional[PhysicalBounds] = None,
+                 symmetry_rtol: float = 1e-9) -> dict[str, Any]:
+    """Wire form of a running sum (upper triangles only, packed).
 
     F blocks must be symmetric to ``symmetry_rtol`` relative to the block's largest entry
     (X'WX computed in floating point can differ in the last bit between F_jk and F_kj); the
@@ -349,11 +482,14 @@ def local_information_to_wire(info: LocalInformation, bounds: Optional[PhysicalB
     run here too, so a robot never sends what its peers would refuse.
     Raises TokenError (a ValueError) on bad input.
     """
-    if not isinstance(info, LocalInformation):
-        raise TokenError("schema", "expected a LocalInformation")
-    fit_index = _int_field(info.fit_index, "fit_index")
+    if not isinstance(sums, RoundSums):
+        raise TokenError("schema", "expected a RoundSums")
+    key = _int_field(sums.key, "key")
+    contributors = [_int_field(r, "contributor") for r in sums.contributors]
+    if len(set(contributors)) != len(contributors) or not contributors:
+        raise TokenError("duplicate", "contributors must be distinct and not empty")
     patches: dict[str, Any] = {}
-    for pid, patch in info.patches.items():
+    for pid, patch in sums.patches.items():
         pid = _int_field(int(pid) if isinstance(pid, np.integer) else pid, "patch id")
         F, a = np.asarray(patch.F, dtype=float), np.asarray(patch.a, dtype=float)
         if F.ndim != 3 or F.shape[0] != NUM_OUTPUTS or F.shape[1] != F.shape[2] \
@@ -367,69 +503,138 @@ def local_information_to_wire(info: LocalInformation, bounds: Optional[PhysicalB
         n = _int_field(int(patch.num_samples), "num_samples")
         p = F.shape[1]
         iu, ju = _triu(p)
-        upper = F[:, iu, ju]
-        if bounds is not None:
-            if p > bounds.max_features or pid >= bounds.max_patches:
-                raise TokenError("out_of_bounds", f"patch {pid}: p or patch id over the caps")
-            full = np.zeros_like(F)
-            full[:, iu, ju] = upper
-            full[:, ju, iu] = upper
-            _check_patches(full[None], a[None], np.array([n]), bounds, [f"patch {pid}"])
-        entry = {"n": n, "F": upper.tolist(), "a": a.tolist()}
+        entry: dict[str, Any] = {"p": p, "n": n, "F": pack_array(F[:, iu, ju]), "a": pack_array(a)}
         if patch.histogram is not None:
-            entry["histogram"] = _histogram_to_wire(patch.histogram, n, f"patch {pid}")
+            h = np.asarray(patch.histogram)
+            if h.ndim != 2 or h.shape[0] != NUM_OUTPUTS or h.shape[1] < 1:
+                raise TokenError("schema", f"patch {pid}: histogram must be (3, bins)")
+            entry["bins"] = int(h.shape[1])
+            entry["histogram"] = pack_array(h)
         if patch.input_range is not None:
             entry["input_range"] = _range_to_wire(patch.input_range, f"patch {pid}")
-        if bounds is not None:
-            _optional_from_wire(entry, n, bounds, f"patch {pid}")
         patches[str(pid)] = entry
-    return {"fit_index": fit_index, "patches": patches}
+    wire = {"key": key, "contributors": contributors, "patches": patches}
+    if bounds is not None:
+        wire_to_sums(wire, bounds)
+    return wire
 
 
-def wire_to_local_information(robot: int, wire: Any, bounds: PhysicalBounds = DEFAULT_BOUNDS,
-                              num_features: Optional[int] = None) -> LocalInformation:
-    """Validate one robot's wire estimate and rebuild it (F mirrored from its upper triangle)."""
-    where = f"robot {robot}"
-    if not isinstance(wire, dict) or set(wire) != {"fit_index", "patches"}:
-        raise TokenError("schema", f"{where}: estimate must have exactly fit_index and patches")
-    fit_index = _int_field(wire["fit_index"], f"{where} fit_index")
-    raw = wire["patches"]
-    if not isinstance(raw, dict):
-        raise TokenError("schema", f"{where}: patches must be an object")
-    if len(raw) > bounds.max_patches:
-        raise TokenError("out_of_bounds", f"{where}: {len(raw)} patches > {bounds.max_patches}")
-    groups: dict[int, list[tuple]] = {}   # p -> [(pid, name, n, F rows, a rows, extras)]
-    for key, patch in raw.items():
-        pid = _id_key(key, "patch")
-        pw = f"{where} patch {pid}"
-        if pid >= bounds.max_patches:
-            raise TokenError("out_of_bounds", f"{pw}: id >= {bounds.max_patches}")
-        if not isinstance(patch, dict) or not _PATCH_REQUIRED <= set(patch) <= _PATCH_KEYS:
-            raise TokenError("schema", f"{pw}: must have n, F, a (+ histogram, input_range)")
-        n = _int_field(patch["n"], f"{pw} n", 0, bounds.max_samples)
-        p = _check_rows(patch["a"], NUM_OUTPUTS, None, f"{pw} a")
-        if p < 1 or p > bounds.max_features:
-            raise TokenError("out_of_bounds", f"{pw}: p = {p} outside [1, {bounds.max_features}]")
+def wire_to_sums(wire: Any, bounds: PhysicalBounds = DEFAULT_BOUNDS,
+                 known: Optional[frozenset[int]] = None,
+                 num_features: Optional[int] = None) -> RoundSums:
+    """Validate a sum's wire form and rebuild it (F mirrored from its upper triangle). The
+    physical bounds are those of ``len(contributors)`` robots' samples together."""
+    where = "sum"
+    key, contributors, raw = _key_and_contributors(wire, _SUM_KEYS, known, bounds, where)
+    scaled = replace(bounds, max_samples=bounds.max_samples * len(contributors))
+    groups: dict[int, list[tuple]] = {}   # p -> [(pid, name, n, F upper, a, histogram, range)]
+    for k, patch in raw.items():
+        pid, pw, p, n = _patch_header(k, patch, _SUM_PATCH_REQUIRED, _SUM_PATCH_KEYS,
+                                      scaled.max_samples, bounds, where)
         if num_features is not None and p != num_features:
             raise TokenError("schema", f"{pw}: p = {p} but meta says {num_features}")
-        _check_rows(patch["F"], NUM_OUTPUTS, p * (p + 1) // 2, f"{pw} F")
-        extra = _optional_from_wire(patch, n, bounds, pw)
-        groups.setdefault(p, []).append((pid, pw, n, patch["F"], patch["a"], extra))
+        upper = unpack_array(patch["F"], NUM_OUTPUTS * p * (p + 1) // 2, f"{pw} F")
+        a = unpack_array(patch["a"], NUM_OUTPUTS * p, f"{pw} a").reshape(NUM_OUTPUTS, p)
+        hist = rng = None
+        if ("bins" in patch) != ("histogram" in patch):
+            raise TokenError("schema", f"{pw}: bins and histogram go together")
+        if "histogram" in patch:
+            bins = _int_field(patch["bins"], f"{pw} bins", 1, bounds.max_bins)
+            hist = unpack_array(patch["histogram"], NUM_OUTPUTS * bins, f"{pw} histogram",
+                                integers=True).reshape(NUM_OUTPUTS, bins)
+            _check_histogram(hist, n, pw)
+            hist = hist.astype(np.int64)
+        if "input_range" in patch:
+            rng = _range_from_wire(patch["input_range"], bounds, pw)
+        groups.setdefault(p, []).append((pid, pw, n, upper.reshape(NUM_OUTPUTS, -1), a, hist, rng))
     patches: dict[int, PatchInformation] = {}
     for p, group in groups.items():   # one vectorised conversion and check per feature count
         names = [g[1] for g in group]
-        upper = _to_array([g[3] for g in group], names, "F")          # (k, 3, p(p+1)/2)
-        a = _to_array([g[4] for g in group], names, "a")              # (k, 3, p)
         iu, ju = _triu(p)
         F = np.zeros((len(group), NUM_OUTPUTS, p, p))
+        upper = np.stack([g[3] for g in group])
         F[:, :, iu, ju] = upper
         F[:, :, ju, iu] = upper
-        ns = np.array([g[2] for g in group])
-        _check_patches(F, a, ns, bounds, names)
-        for i, (pid, _, n, _, _, (hist, rng)) in enumerate(group):
+        a = np.stack([g[4] for g in group])
+        _check_patches(F, a, np.array([g[2] for g in group]), scaled, names)
+        for i, (pid, _, n, _, _, hist, rng) in enumerate(group):
             patches[pid] = PatchInformation(F[i], a[i], n, hist, rng)
-    patches = {pid: patches[pid] for pid in sorted(patches)}
-    return LocalInformation(robot, fit_index, patches)
+    return RoundSums(key, contributors, {pid: patches[pid] for pid in sorted(patches)})
+
+
+# --------------------------------------------------------------------------------------------
+# the second pass's global model <-> wire
+# --------------------------------------------------------------------------------------------
+def solution_to_wire(solution: RoundSolution, bounds: Optional[PhysicalBounds] = None
+                     ) -> dict[str, Any]:
+    """Wire form of a round's global model; with ``bounds`` checked as a receiver would."""
+    if not isinstance(solution, RoundSolution):
+        raise TokenError("schema", "expected a RoundSolution")
+    patches: dict[str, Any] = {}
+    for pid, ps in solution.patches.items():
+        pid = _int_field(int(pid) if isinstance(pid, np.integer) else pid, "patch id")
+        entry: dict[str, Any] = {"n": _int_field(int(ps.num_samples), "num_samples")}
+        p: Optional[int] = None
+        if ps.theta is not None:
+            theta = np.asarray(ps.theta, dtype=float)
+            if theta.ndim != 2 or theta.shape[0] != NUM_OUTPUTS:
+                raise TokenError("schema", f"patch {pid}: theta must be (3, p)")
+            p = theta.shape[1]
+            entry["theta"] = pack_array(theta)
+        if ps.scale is not None:
+            entry["scale"] = pack_array(np.asarray(ps.scale, dtype=float).reshape(NUM_OUTPUTS))
+        if ps.input_range is not None:
+            entry["input_range"] = _range_to_wire(ps.input_range, f"patch {pid}")
+        if ps.instantaneous is not None:
+            inst = np.asarray(ps.instantaneous, dtype=float)
+            if inst.ndim != 2 or inst.shape[0] != NUM_OUTPUTS:
+                raise TokenError("schema", f"patch {pid}: instantaneous must be (3, q)")
+            entry["q"] = int(inst.shape[1])
+            entry["instantaneous"] = pack_array(inst)
+        if p is not None:
+            entry["p"] = p
+        patches[str(pid)] = entry
+    wire = {"key": _int_field(solution.key, "key"),
+            "contributors": [_int_field(r, "contributor") for r in solution.contributors],
+            "patches": patches}
+    if bounds is not None:
+        wire_to_solution(wire, bounds)
+    return wire
+
+
+def wire_to_solution(wire: Any, bounds: PhysicalBounds = DEFAULT_BOUNDS,
+                     known: Optional[frozenset[int]] = None) -> RoundSolution:
+    """Validate a global model's wire form and rebuild it."""
+    where = "result"
+    key, contributors, raw = _key_and_contributors(wire, _SUM_KEYS, known, bounds, where)
+    max_n = bounds.max_samples * len(contributors)
+    patches: dict[int, PatchSolution] = {}
+    for k, patch in raw.items():
+        pid, pw, p, n = _patch_header(k, patch, frozenset({"n"}), _RESULT_PATCH_KEYS,
+                                      max_n, bounds, where)
+        ps = PatchSolution(n)
+        if ("p" in patch) != ("theta" in patch):
+            raise TokenError("schema", f"{pw}: p and theta go together")
+        if p is not None:
+            ps.theta = unpack_array(patch["theta"], NUM_OUTPUTS * p, f"{pw} theta").reshape(NUM_OUTPUTS, p)
+        if "scale" in patch:
+            ps.scale = unpack_array(patch["scale"], NUM_OUTPUTS, f"{pw} scale")
+            if np.any(ps.scale <= 0.0) or np.any(ps.scale > bounds.max_target_abs):
+                raise TokenError("out_of_bounds", f"{pw}: scale outside (0, {bounds.max_target_abs:g}]")
+        if "input_range" in patch:
+            ps.input_range = _range_from_wire(patch["input_range"], bounds, pw)
+        if ("q" in patch) != ("instantaneous" in patch):
+            raise TokenError("schema", f"{pw}: q and instantaneous go together")
+        if "q" in patch:
+            q = _int_field(patch["q"], f"{pw} q", 1, bounds.max_features)
+            ps.instantaneous = unpack_array(patch["instantaneous"], NUM_OUTPUTS * q,
+                                            f"{pw} instantaneous").reshape(NUM_OUTPUTS, q)
+        for name in ("theta", "instantaneous"):
+            v = getattr(ps, name)
+            if v is not None and np.any(np.abs(v) > bounds.max_coefficient_abs):
+                raise TokenError("out_of_bounds", f"{pw}: |{name}| > {bounds.max_coefficient_abs:g}")
+        patches[pid] = ps
+    return RoundSolution(key, contributors, {pid: patches[pid] for pid in sorted(patches)})
 
 
 # --------------------------------------------------------------------------------------------
@@ -439,12 +644,6 @@ def token_to_wire(token: Token, bounds: Optional[PhysicalBounds] = None) -> dict
     """The JSON object of a token, without "hmac"."""
     if token.kind not in KINDS:
         raise TokenError("schema", f"kind must be one of {KINDS}")
-    cache = token.wire or {}
-    estimates = {}
-    for rid, info in token.estimates.items():
-        wire = cache.get(rid)
-        estimates[str(_int_field(rid, "robot"))] = (
-            wire if wire is not None else local_information_to_wire(info, bounds))
     obj: dict[str, Any] = {
         "schema": SCHEMA, "version": VERSION, "kind": token.kind,
         "round": _int_field(token.round, "round"), "origin": _int_field(token.origin, "origin"),
@@ -452,8 +651,14 @@ def token_to_wire(token: Token, bounds: Optional[PhysicalBounds] = None) -> dict
         "sender": _int_field(token.sender, "sender"),
         "ring": [_int_field(r, "ring") for r in token.ring],
         "skipped": [_int_field(r, "skipped") for r in token.skipped],
-        "estimates": estimates,
     }
+    if token.kind == "collect":
+        obj["sum"] = None if token.sums is None else (
+            token.wire if token.wire is not None else sums_to_wire(token.sums, bounds))
+    elif token.kind == "distribute":
+        if token.result is None:
+            raise TokenError("schema", "a distribute carries a result")
+        obj["result"] = token.wire if token.wire is not None else solution_to_wire(token.result, bounds)
     if token.of is not None:
         obj["of"] = token.of
     if token.meta is not None:
@@ -468,14 +673,9 @@ def encode_token(token: Token, key: Optional[bytes] = None, max_bytes: Optional[
     Raises TokenError("too_large") when the text would exceed ``max_bytes``.
     """
     _check_key(key)
-    obj = token_to_wire(token, bounds)
-    # "estimates" sorts first and "hmac" second among the top-level keys, so the canonical text
-    # is '{"estimates":E,' + the canonical rest without its "{": each part is serialised once.
-    head = '{"estimates":' + canonical_json(obj.pop("estimates")) + ","
-    rest = canonical_json(obj)[1:]
-    text = head + rest
-    if key is not None:
-        text = head + f'"hmac":"{_mac(bytes(key), text)}",' + rest
+    text = canonical_json(token_to_wire(token, bounds))
+    if key is not None:   # "hmac" sorts first among the top-level keys
+        text = '{"hmac":"' + _mac(bytes(key), text) + '",' + text[1:]
     if max_bytes is not None and len(text) > max_bytes:
         raise TokenError("too_large", f"encoded token is {len(text)} > {max_bytes} bytes")
     return text
@@ -525,7 +725,8 @@ def decode_token(text: Union[str, bytes, bytearray], key: Optional[bytes] = None
 
     key: when given, the "hmac" field must be present ("unsigned") and match ("bad_signature").
     known_robots: ids allowed anywhere in the token ("unknown_robot" otherwise).
-    min_round: origin -> lowest acceptable round for "collect"/"distribute" ("stale_round").
+    min_round: origin -> the newest round seen; a "collect" of an older round, or a
+    "distribute" older than the one before it, is "stale_round".
     """
     _check_key(key)
     if isinstance(text, (bytes, bytearray)):
@@ -550,12 +751,13 @@ def decode_token(text: Union[str, bytes, bytearray], key: Optional[bytes] = None
     obj = None
     if key is not None:
         # Authenticate the received bytes, then parse exactly those bytes: the canonical text
-        # minus its ',"hmac":"<hex>"' member is the body the sender signed.
+        # minus its '"hmac":"<hex>"' member is the body the sender signed.
         if text.count('"hmac"') == 1:
             found = _MAC_FIELD_RE.search(text)
             if found is not None:
-                body = text[:found.start()] + text[found.end():]
-                if _hmac.compare_digest(found.group(1), _mac(bytes(key), body)):
+                mac = found.group(1) or found.group(2)
+                body = text[:found.start()] + ("{" if found.group(1) else "") + text[found.end():]
+                if _hmac.compare_digest(mac, _mac(bytes(key), body)):
                     obj = _parse(body)
                     if not isinstance(obj, dict):
                         raise TokenError("schema", "top level must be a JSON object")
@@ -609,31 +811,31 @@ def decode_token(text: Union[str, bytes, bytearray], key: Optional[bytes] = None
         if "p" in meta:
             p_meta = _int_field(meta["p"], "meta.p", 1, bounds.max_features)
 
-    raw = obj["estimates"]
-    if not isinstance(raw, dict):
-        raise TokenError("schema", "estimates must be an object")
-    if kind in ("ack", "hello") and (raw or ring or skipped):
-        raise TokenError("schema", f"{kind} carries no ring, skipped or estimates")
+    has_sum, has_result = "sum" in obj, "result" in obj
     if kind in DATA_KINDS and not ring:
         raise TokenError("schema", f"{kind} needs a non-empty ring")
-    if kind == "nack" and not ring and raw:
-        raise TokenError("schema", "a refusing nack (empty ring) carries no estimates")
-    if len(raw) > bounds.max_robots:
-        raise TokenError("out_of_bounds", f"{len(raw)} estimates > {bounds.max_robots}")
-    estimates: dict[int, LocalInformation] = {}
-    for k, v in raw.items():
-        rid = _id_key(k, "estimates")
-        if rid > MAX_INT:
-            raise TokenError("out_of_bounds", "robot id too large")
-        if known is not None and rid not in known:
-            raise TokenError("unknown_robot", f"estimate of robot {rid}, not a ring member")
-        estimates[rid] = wire_to_local_information(rid, v, bounds, p_meta)
-
-    token = Token(kind, rnd, origin, hop, sender, to, ring, skipped, estimates, of,
-                  None if meta is None else dict(meta), VERSION,
-                  wire={int(k): v for k, v in raw.items()})
+    if kind == "collect" and (not has_sum or has_result):
+        raise TokenError("schema", "a collect carries a sum (null or an object) and no result")
+    if kind == "distribute" and (not has_result or has_sum):
+        raise TokenError("schema", "a distribute carries a result and no sum")
+    if kind not in DATA_KINDS and (has_sum or has_result or ring or skipped):
+        raise TokenError("schema", f"{kind} carries no ring, skipped, sum or result")
+    sums = result = None
+    wire = None
+    if kind == "collect" and obj["sum"] is not None:
+        wire = obj["sum"]
+        sums = wire_to_sums(wire, bounds, known, p_meta)
+    elif kind == "distribute":
+        wire = obj["result"]
+        result = wire_to_solution(wire, bounds, known)
+    token = Token(kind, rnd, origin, hop, sender, to, ring, skipped, sums, result, of,
+                  None if meta is None else dict(meta), VERSION, wire=wire)
     if min_round is not None and kind in DATA_KINDS:
         floor = min_round.get(origin)
+        # a model of the round before is still taken: its leader starts the next round while
+        # the model is on its way
+        if floor is not None and kind == "distribute":
+            floor -= 1
         if floor is not None and rnd < floor:
-            raise TokenError("stale_round", f"round {rnd} of robot {origin} < {floor}", token)
+            raise TokenError("stale_round", f"{kind} of round {rnd} of robot {origin} < {floor}", token)
     return token

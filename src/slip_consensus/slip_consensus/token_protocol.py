@@ -1,17 +1,25 @@
-"""Two-pass ring token protocol as a pure event-driven state machine (seed section II-A).
+"""Ring token protocol as a pure event-driven state machine (seed section II-A).
 
 Seed scheme: the first robot puts its local estimate in a JSON message and passes it to the
-next; each robot appends its own and forwards; the last robot then holds every estimate and a
-second pass carries the full set back through the ring, so every robot can form the global
-estimate (an exact average: seed eq. 17-18 need no iterations once every F_i, a_i is known;
-docs/model.md section 9: 2(n-1) hops).
+next; each robot appends its own and forwards; a second pass brings the full set back, so every
+robot can form the global estimate (an exact average: seed eq. 17-18 need no iterations once
+every F_i, a_i is known; docs/model.md section 9). That token grows with every robot: a round
+costs O(n^2) bytes and the robot after the leader carries the whole fleet.
+
+Here the token carries what the global estimate needs and nothing more. The first pass carries
+the running SUM of the robots' information (``token_codec.RoundSums``: F, a, counts and
+histograms add; input ranges unite) with the list of robots in it, and closes the ring: the last
+robot hands the full sum back to the leader, which solves it (``decide``) and starts the second
+pass with the global model (``token_codec.RoundSolution``) round the ring the same way. Every
+robot sends about one sum and one model per round, whatever the fleet's size, and every robot
+holds the one model the leader solved: bit-identical by construction.
 
 ``RingNode`` runs that scheme for one robot. It has no ROS, no threads and no clock: the caller
 feeds events and sends what comes back.
 
-    on_local_estimate(info)          store this robot's latest LocalInformation
+    on_local_estimate(info, now)     store this robot's latest LocalInformation -> list[Outgoing]
     on_message(sender, text, now)    one received text -> list[Outgoing] (never raises)
-    on_tick(now)                     timers: retransmissions, skips, round start/restart,
+    on_tick(now)                     timers: retransmissions, skips, holds, round start/restart,
                                      leader take-over, hello -> list[Outgoing]
     start_round(now)                 start a round now (this robot as leader)
     pop_results()                    RoundResults completed since the last call
@@ -20,28 +28,48 @@ Roles. The leader is the first robot in ring order that this node does not suspe
 round every ``round_period`` (and soon after its own estimate changes), with round id one above
 the last it used; the round's ring is the robots it does not suspect, in ring order from itself.
 
-First pass ("collect", leader -> last). A robot acknowledges the hop, adds its latest estimate
-keyed by its id and forwards to its successor in the token's ring. The robot with no successor
-left is the terminal: it holds the full set and starts the second pass.
+Keys. A LocalInformation's fit_index is its key (which update and IRLS round it belongs to); a
+sum holds contributions of one key only, and keys are ordered. A robot passed a collect adds its
+latest estimate when the sum is empty or of the same key; its estimate of a NEWER key replaces
+the sum (the older contributions are dropped: their round is over for this robot); an estimate
+of an OLDER key is never added. A robot whose estimate is older than the sum's while it already
+holds the model of its own key is computing the next one (and one whose estimate is in a round
+not back yet will get that model soon): it keeps the collect (acknowledged) until its estimate
+arrives, at most ``hold_timeout``, then forwards it without. A robot that lacks the model of its
+own key and is in no round (it was left out of one) forwards at once and takes the model
+of the newer key when it comes: the distributed IRLS round j depends only on round j - 1's
+global model, so a robot rejoins at any round. An estimate whose key already has a model here is
+not sent again (heartbeat rounds of a settled fleet carry no sum), and a leader whose returned
+sum is of a key it already solved sends that model again rather than a new one.
 
-Second pass ("distribute", last -> ... -> first). A robot accepts the first set it receives for
-the round, acknowledges, emits a RoundResult and forwards to its predecessor. The first robot of
-the ring ends the round. The terminal emits once its predecessor has acknowledged (or when it
-has no predecessor left), see "Forks" below.
+First pass ("collect", leader -> ... -> last -> leader). A robot acknowledges the hop, adds its
+estimate (above) and forwards to its successor in the token's ring; the last robot forwards to
+the leader. The leader, given the full sum, calls ``decide(sums, ring, skipped)``: a
+RoundSolution, or None to conclude nothing (a heartbeat without a sum, or a round the caller
+does not accept yet); the round then ends.
+
+Second pass ("distribute", leader -> second -> ... -> last). A robot accepts the first model it
+receives for the round, acknowledges, emits a RoundResult and forwards to its successor; the
+last robot ends the pass. It runs the way the first pass ran, so the leader's next round, started
+once the leader has computed its next estimate, finds every robot holding the model already.
 
 Reliability. Every collect/distribute hop is acknowledged ("ack" to the sender). The sender
 retransmits the same text every ``ack_timeout``, ``max_retries`` times; a peer that still does
 not answer is skipped: it is removed from the token's ring (first-pass skips are also listed in
 ``skipped``), marked suspected, and the sender forwards to the next robot in the pass direction,
-so the ring closes around it. A "distribute" from a peer also acknowledges an unanswered
-"collect" to that peer (it could only come from a robot that got it). A robot that sends anything
-valid is no longer suspected and is in the next round's ring. A robot that has not been sent a
-token for ``hello_interval`` (a fresh start, or it was skipped) sends "hello" to everyone; the
-answer carries the last round id the peer saw from it, so a restarted leader continues above it.
+so the ring closes around it. If the leader does not take the full sum back, the last robot
+decides in its place and starts the second pass itself, at the second robot. A "distribute" from
+a peer also acknowledges an unanswered "collect" to that peer (it could only come from a robot
+that got it).
+A robot that sends anything valid is no longer suspected and is in the next round's ring. A
+robot that has not been sent a token for ``hello_interval`` (a fresh start, or it was skipped)
+sends "hello" to everyone; the answer carries the last round id the peer saw from it, so a
+restarted leader continues above it.
 
 Duplicates: a copy of a collect/distribute already processed for the round (same hop, or another
-branch of a fork) is acknowledged again but processed once. Stale rounds (older than the newest
-seen from that origin) are refused with an empty "nack" so the sender stops. The leader restarts
+branch of a fork) is acknowledged again but processed once. Stale rounds (a collect older than
+the newest round seen from that origin, a distribute older than the one before it) are refused
+with an empty "nack" so the sender stops. The leader restarts
 a round that has not come back within ``round_timeout`` with a new round id. If the leader is
 silent, robot k of the ring (k = 1, 2, ...) takes over after ``k * leader_timeout`` without a
 message from any robot ranked before it; when a robot ranked before it speaks again it hands
@@ -49,47 +77,54 @@ leadership back.
 
 Forks. With finite retries a robot that answered but whose acks were all lost is skipped while it
 also forwards its copy: the token forks. A robot processes the first copy it gets and only
-acknowledges the others, so first-pass branches merge at the first robot both reach; a branch
-survives alone unless it ends at a different terminal (the skipped-but-alive robot was the last
-one). For that case the terminal emits only once a predecessor has acknowledged its set (never
-when it had to skip all of them: "unconfirmed"); a predecessor that already accepted another set
-answers "nack" with that set and the terminal adopts it ("adopted"). Robots skipped in a round do
-not emit it. No protocol with bounded retries can rule out disagreement when live robots are
-taken for dead: here two robots emit different sets for one round only if both passes fork around
-falsely skipped robots and the branches race, i.e. at least three false suspicions in one round.
-A robot that sees it happened counts "conflicts"; the next round is independent and heals it.
-Measured on the test network (5 robots, 20 % loss, 10 % duplication, a robot killed and restarted
-in half the runs; 200 seeded runs at max_retries 3, 100 at 4; 100 at 30 % loss): no disagreement;
-at 35 % loss with max_retries 1 it does occur.
+acknowledges the others, so first-pass branches merge at the first robot both reach, at the
+latest at the leader, which decides once per round. Two models for one round exist only if the
+last robot took the leader for dead while the leader also got a sum back (every ack from the
+leader lost), and differ only if that sum came by another branch (a second false suspicion in
+the same round); a robot that receives a model other than the one it took counts "conflicts"
+and keeps its own; the next round is independent and heals it.
 
 Faults (drop, duplicate, delay, kill) are injected by the caller around this class, not inside.
 All timing comes from the ``now`` arguments (seconds, any monotonic origin).
 """
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Callable, Optional, Sequence, Union
 
+from slip_consensus.fleet_round import solve_sums
 from slip_consensus.token_codec import (
     DEFAULT_BOUNDS,
     DEFAULT_MAX_BYTES,
     ERROR_KINDS,
     PhysicalBounds,
+    RoundSolution,
+    RoundSums,
     Token,
     TokenError,
     decode_token,
     encode_token,
-    local_information_to_wire,
-    wire_to_local_information,
+    solution_to_wire,
+    sums_to_wire,
+    wire_to_solution,
+    wire_to_sums,
 )
 from slip_estimator.information import LocalInformation
 
 STAT_KEYS = (
     "sent", "received", "acks_sent", "retransmissions", "duplicates", "forks", "implicit_acks",
     "late_acks", "skipped_peers", "rounds_started", "rounds_restarted", "rounds_completed",
-    "rounds_led_completed", "takeovers", "hellos_sent", "nacks_sent", "refusals_received",
-    "adopted", "conflicts", "unconfirmed", "oversize_own", "rejected", "internal_errors",
+    "rounds_led_completed", "rounds_empty", "takeovers", "hellos_sent", "nacks_sent",
+    "refusals_received", "conflicts", "decided_for_leader", "resent_models", "holds",
+    "hold_timeouts", "replaced_older", "not_added_older", "not_added", "oversize_own",
+    "rejected", "internal_errors",
 ) + tuple(f"rejected_{k}" for k in ERROR_KINDS)
+
+SOLUTIONS_KEPT = 16     # models kept by key: enough to answer a robot a few rounds behind
+
+# decide(sums, ring, skipped) -> the round's global model, or None to conclude nothing
+Decider = Callable[[RoundSums, tuple[int, ...], tuple[int, ...]], Optional[RoundSolution]]
 
 
 @dataclass(frozen=True)
@@ -101,6 +136,7 @@ class ProtocolConfig:
     max_retries: int = 3              # retransmissions before the peer is skipped
     round_timeout: float = 10.0       # leader restarts a round not back by then
     round_period: float = 2.0         # leader starts a round this often (it is also the heartbeat)
+    hold_timeout: float = 2.0         # longest a robot keeps a collect for its next estimate
     leader_timeout: Optional[float] = None   # per rank; default round_period + round_timeout
     hello_interval: Optional[float] = None   # default min(1.5 round_period, leader_timeout / 2)
     startup_delay: Optional[float] = None    # first round after first tick; default 2 ack_timeout
@@ -115,7 +151,7 @@ class ProtocolConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v > 0):
                 raise ValueError(f"{name} must be > 0, got {v!r}")
-        for name in ("leader_timeout", "hello_interval", "startup_delay"):
+        for name in ("hold_timeout", "leader_timeout", "hello_interval", "startup_delay"):
             v = getattr(self, name)
             if v is not None and not (isinstance(v, (int, float)) and v >= 0):
                 raise ValueError(f"{name} must be >= 0 or None, got {v!r}")
@@ -163,20 +199,25 @@ class Outgoing:
 
 @dataclass(frozen=True)
 class RoundResult:
-    """The set of estimates a robot received in one round.
+    """The global model of one round, as every robot that emits the round holds it.
 
-    estimates: robot id -> LocalInformation (bit-exact copies of what each robot sent);
-    contributors: sorted ids in ``estimates``; skipped: sorted ids dropped from the ring during
-    the first pass (the same on every robot that emits the round). The arrays are shared with
-    the node and with other results: treat them as read-only (what is forwarded is the wire
-    form, so a caller's edit cannot leak onto the network, but it would show in later results).
+    key: the fit_index of the contributions; contributors: the robots in the sum (in the order
+    they were added); skipped: robots dropped from the ring during the first pass. The arrays
+    are shared with the node: treat them as read-only.
     """
 
     origin: int
     round: int
-    estimates: dict[int, LocalInformation]
+    key: int
     contributors: tuple[int, ...]
     skipped: tuple[int, ...]
+    solution: RoundSolution
+
+
+def exact_decider(sums: RoundSums, ring: tuple[int, ...], skipped: tuple[int, ...]
+                  ) -> Optional[RoundSolution]:
+    """Solve every sum as it comes (per-patch models, no prior): the default ``decide``."""
+    return solve_sums(sums)
 
 
 @dataclass
@@ -191,14 +232,19 @@ class _Pending:
 class _Round:
     created: float
     collect_from: Optional[tuple[int, int]] = None     # (sender, hop) of the copy processed
-    accepted: Optional[Token] = None                   # the distribute set accepted
-    terminal: bool = False                             # this robot started the second pass
+    closed: bool = False                               # the full sum was taken (the leader)
+    accepted: Optional[RoundResult] = None             # the model taken for the round
     emitted: bool = False
 
 
-def _set_key(estimates: dict[int, LocalInformation]) -> tuple[tuple[int, int], ...]:
-    # A robot contributes once per round, so (robot, fit_index) pairs identify the set.
-    return tuple(sorted((rid, info.fit_index) for rid, info in estimates.items()))
+@dataclass
+class _Held:
+    token: Token
+    since: float
+
+
+def _result_key(r: RoundResult) -> tuple:
+    return (r.key, r.contributors)
 
 
 class RingNode:
@@ -206,7 +252,8 @@ class RingNode:
 
     def __init__(self, robot_id: int, ring: Sequence[int],
                  config: ProtocolConfig = ProtocolConfig(),
-                 on_result: Optional[Callable[[RoundResult], None]] = None) -> None:
+                 on_result: Optional[Callable[[RoundResult], None]] = None,
+                 decide: Optional[Decider] = None) -> None:
         ids = [int(r) for r in ring]
         if len(set(ids)) != len(ids) or not ids:
             raise ValueError("ring must be a non-empty list of distinct robot ids")
@@ -217,13 +264,17 @@ class RingNode:
         self.config = config
         self.stats: dict[str, int] = {k: 0 for k in STAT_KEYS}
         self._on_result = on_result
+        self._decide: Decider = decide if decide is not None else exact_decider
         self._results: list[RoundResult] = []
         self._rank = self.ring.index(self.id)
+        self._known = frozenset(self.ring)
         self._now = 0.0
         self._started = False
         self._local: Optional[LocalInformation] = None
-        self._local_wire: Optional[dict] = None
         self._local_dirty = False
+        self._solutions: OrderedDict[int, RoundResult] = OrderedDict()   # key -> model held
+        self._held: Optional[_Held] = None
+        self._contributed: Optional[int] = None    # key of the estimate we last added to a sum
         self._suspected: set[int] = set()
         self._last_heard: dict[int, float] = {}
         self._latest: dict[int, int] = {}          # origin -> newest round id seen
@@ -255,13 +306,19 @@ class RingNode:
         """The id of the round this robot started and has not seen back yet, or None."""
         return None if self._active is None else self._active[0]
 
+    def solution_for(self, key: int) -> Optional[RoundResult]:
+        """The model this robot holds for ``key`` (one of the last few), or None."""
+        return self._solutions.get(int(key))
+
     def pop_results(self) -> list[RoundResult]:
         out, self._results = self._results, []
         return out
 
     # ---------------------------------------------------------------------------- events
-    def on_local_estimate(self, info: LocalInformation) -> None:
-        """Store this robot's latest estimate; it goes into the next round that passes here.
+    def on_local_estimate(self, info: LocalInformation, now: Optional[float] = None
+                          ) -> list[Outgoing]:
+        """Store this robot's latest estimate; it goes into the next collect that passes here
+        (a collect held for it goes on now: what to send is returned).
 
         Raises ValueError (TokenError) if it is not this robot's, or fails the wire checks.
         """
@@ -270,11 +327,20 @@ class RingNode:
         p = (self.config.meta or {}).get("p")
         if p is not None and any(pi.num_features != p for pi in info.patches.values()):
             raise ValueError(f"every patch must have p = {p} features (config.meta)")
-        wire = local_information_to_wire(info, self.config.bounds)
-        # Keep the form peers will decode (upper triangle mirrored): all results agree bit-exactly.
-        self._local = wire_to_local_information(self.id, wire, self.config.bounds)
-        self._local_wire = wire
+        own = RoundSums.of(info)
+        wire = sums_to_wire(own, self.config.bounds)
+        # Keep the form peers will decode, so every sum is formed from the same floats.
+        decoded = wire_to_sums(wire, self.config.bounds)
+        self._local = LocalInformation(self.id, decoded.key, decoded.patches)
         self._local_dirty = True
+        if now is not None:
+            self._now = float(now)
+        out: list[Outgoing] = []
+        held = self._held
+        if held is not None and held.token.sums is not None and info.fit_index >= held.token.sums.key:
+            self._held = None
+            self._pass_collect(held.token, out)
+        return out
 
     def start_round(self, now: float) -> list[Outgoing]:
         """Start a round with this robot as origin (whatever its rank)."""
@@ -311,6 +377,15 @@ class RingNode:
             self._next_round_at = now + cfg.startup_delay_s
             self._last_lower = self._last_token = now
             self._send_hello(out)
+        # a collect kept for our next estimate goes on without it
+        held = self._held
+        if held is not None and now - held.since >= cfg.hold_timeout:
+            self._held = None
+            self.stats["hold_timeouts"] += 1
+            # the model our estimate waited for is not coming (its round ended without us):
+            # the next collect goes on at once, and we take the model that comes back
+            self._contributed = None
+            self._forward_collect(held.token, held.token.sums, held.token.wire, out)
         # retransmissions and skips
         for key in [k for k, p in self._pending.items() if p.deadline <= now]:
             p = self._pending.get(key)
@@ -368,16 +443,10 @@ class RingNode:
                 token, text, self._now + self.config.ack_timeout)
         self._emit_text(token.to, text, out)
 
-    def _reply(self, kind: str, token: Token, out: list[Outgoing],
-               accepted: Optional[Token] = None) -> None:
-        """ack or nack to the sender of ``token``; a nack carries ``accepted`` or refuses."""
-        if kind == "nack" and accepted is not None:
-            reply = Token("nack", token.round, token.origin, token.hop, self.id, token.sender,
-                          accepted.ring, accepted.skipped, accepted.estimates, token.kind,
-                          self.config.meta, wire=accepted.wire)
-        else:
-            reply = Token(kind, token.round, token.origin, token.hop, self.id, token.sender,
-                          of=token.kind, meta=self.config.meta)
+    def _reply(self, kind: str, token: Token, out: list[Outgoing]) -> None:
+        """ack to the sender of ``token``, or a nack that refuses its (stale) round."""
+        reply = Token(kind, token.round, token.origin, token.hop, self.id, token.sender,
+                      of=token.kind, meta=self.config.meta)
         self.stats["acks_sent" if kind == "ack" else "nacks_sent"] += 1
         self._send(reply, out, reliable=False)
 
@@ -400,7 +469,10 @@ class RingNode:
         if rnd <= self._latest.get(origin, -1):
             return
         self._latest[origin] = rnd
-        for key in [k for k in self._pending if k[0] == origin and k[1] < rnd]:
+        # the previous round's model may still be on its way (the leader starts the next round
+        # as soon as it has its next estimate): only older sends are given up
+        for key in [k for k in self._pending if k[0] == origin
+                    and (k[1] < rnd - 1 or (k[1] < rnd and k[2] == "collect"))]:
             del self._pending[key]
         for key in [k for k in self._rounds if k[0] == origin and k[1] < rnd - 1]:
             del self._rounds[key]
@@ -411,6 +483,7 @@ class RingNode:
         if self.ring.index(peer) < self._rank:
             self._last_lower = self._now
 
+    # ---- first pass
     def _start_round(self, out: list[Outgoing]) -> None:
         if self._active is not None:
             old = self._active[0]
@@ -429,60 +502,133 @@ class RingNode:
         self.stats["rounds_started"] += 1
         st = self._round_state(self.id, rnd)
         st.collect_from = (self.id, 0)
-        estimates, wire = self._with_own({}, {})
-        self._forward_collect(self.id, rnd, ring, (), estimates, wire, 0, out)
+        sums = None
+        if self._local is not None and self._local.fit_index not in self._solutions:
+            sums = RoundSums.of(self._local)
+            self._contributed = self._local.fit_index
+        token = Token("collect", rnd, self.id, 0, self.id, self.id, ring, (), sums,
+                      meta=self.config.meta)
+        self._forward_collect(token, sums, None, out)
 
-    def _with_own(self, estimates: dict[int, LocalInformation], wire: dict[int, dict]
-                  ) -> tuple[dict[int, LocalInformation], dict[int, dict]]:
-        """Copies of a token's estimates (and their wire form) with this robot's latest put in."""
-        estimates, wire = dict(estimates), dict(wire)
-        if self._local is not None:
-            estimates[self.id], wire[self.id] = self._local, self._local_wire
-        else:   # we have nothing yet: nobody may speak for us
-            estimates.pop(self.id, None)
-            wire.pop(self.id, None)
-        return estimates, wire
-
-    def _forward_collect(self, origin: int, rnd: int, ring: tuple[int, ...],
-                         skipped: tuple[int, ...], estimates: dict[int, LocalInformation],
-                         wire: dict[int, dict], hop_in: int, out: list[Outgoing]) -> None:
-        i = ring.index(self.id)
-        if i + 1 >= len(ring):
-            self._become_terminal(origin, rnd, ring, skipped, estimates, wire, hop_in, out)
+    def _pass_collect(self, token: Token, out: list[Outgoing]) -> None:
+        """Add our estimate to a collect (module docstring, "Keys") and forward it, or keep it
+        for our next estimate."""
+        mine, sums = self._local, token.sums
+        if mine is None:
+            self._forward_collect(token, sums, token.wire, out)
             return
-        token = Token("collect", rnd, origin, hop_in + 1, self.id, ring[i + 1], ring, skipped,
-                      estimates, meta=self.config.meta, wire=wire)
+        settled = mine.fit_index in self._solutions     # we hold the model of our own key
+        if sums is not None and mine.fit_index < sums.key:
+            if (settled or mine.fit_index == self._contributed) and self._held is None:
+                # our estimate of the sum's key is being computed (or the model it needs is on
+                # its way: our estimate is in a round not back yet): keep the collect for it
+                self.stats["holds"] += 1
+                self._held = _Held(token, self._now)
+                return
+            self.stats["not_added_older"] += 1
+            self._forward_collect(token, sums, token.wire, out)
+            return
+        if settled:
+            self.stats["not_added"] += 1
+            self._forward_collect(token, sums, token.wire, out)
+            return
+        if sums is None or mine.fit_index > sums.key:
+            if sums is not None:
+                self.stats["replaced_older"] += 1
+            self._contributed = mine.fit_index
+            self._forward_collect(token, RoundSums.of(mine), None, out)
+            return
         try:
-            self._send(token, out, reliable=True)
-        except TokenError:
-            # Too large with our estimate: forward the others' rather than stall the round.
-            self.stats["oversize_own"] += 1
-            token.estimates = {k: v for k, v in estimates.items() if k != self.id}
-            self._send(token, out, reliable=True)
+            total = sums.plus(mine)
+        except ValueError:
+            self.stats["not_added"] += 1
+            self._forward_collect(token, sums, token.wire, out)
+            return
+        self._contributed = mine.fit_index
+        self._forward_collect(token, total, None, out)
 
-    def _become_terminal(self, origin: int, rnd: int, ring: tuple[int, ...],
-                         skipped: tuple[int, ...], estimates: dict[int, LocalInformation],
-                         wire: dict[int, dict], hop_in: int, out: list[Outgoing]) -> None:
-        st = self._round_state(origin, rnd)
-        st.terminal = True
+    def _forward_collect(self, token: Token, sums: Optional[RoundSums], wire: Optional[dict],
+                         out: list[Outgoing]) -> None:
+        """Send the collect on: to our successor in the token's ring, or back to the leader."""
+        ring, origin = token.ring, token.origin
         i = ring.index(self.id)
-        token = Token("distribute", rnd, origin, hop_in + 1, self.id,
-                      ring[i - 1] if i > 0 else self.id, ring, skipped, estimates,
-                      meta=self.config.meta, wire=wire)
-        st.accepted = token
-        if i == 0:
-            self._emit(origin, rnd, st)
+        to = ring[i + 1] if i + 1 < len(ring) else origin
+        if to == self.id or origin not in ring:
+            # a ring of one, or the leader was skipped: the last robot decides in its place
+            self._close_round(token, sums, token.skipped, ring, out)
+            return
+        fwd = Token("collect", token.round, origin, token.hop + 1, self.id, to, ring,
+                    token.skipped, sums, meta=self.config.meta, wire=wire)
+        try:
+            self._send(fwd, out, reliable=True)
+        except TokenError:
+            # Too large with our estimate: forward the sum without it rather than stall the round.
+            self.stats["oversize_own"] += 1
+            if sums is token.sums:
+                return        # not even the others' sum fits: the leader restarts the round
+            fwd.sums, fwd.wire = token.sums, token.wire
+            self._send(fwd, out, reliable=True)
+
+    def _close_round(self, token: Token, sums: Optional[RoundSums], skipped: tuple[int, ...],
+                     ring: tuple[int, ...], out: list[Outgoing]) -> None:
+        """The full sum is here (we lead, or the leader was skipped): decide and distribute."""
+        st = self._round_state(token.origin, token.round)
+        if st.closed:
+            return
+        st.closed = True
+        self._learn_skipped(skipped, st)
+        if token.origin == self.id and self._active is not None and self._active[0] == token.round:
+            self._active = None
+        elif token.origin != self.id:
+            self.stats["decided_for_leader"] += 1
+        if sums is None:
+            self.stats["rounds_empty"] += 1
+            return
+        held = self._solutions.get(sums.key)
+        if held is not None:
+            self.stats["resent_models"] += 1
+            solution = held.solution
         else:
-            self._send(token, out, reliable=True)   # emit when acknowledged
+            solution = self._decide(sums, ring, skipped)
+            if solution is None:
+                return
+            # what the robots will decode, so the leader holds the same floats as everyone
+            solution = wire_to_solution(solution_to_wire(solution, self.config.bounds),
+                                        self.config.bounds)
+        result = RoundResult(token.origin, token.round, solution.key, solution.contributors,
+                             skipped, solution)
+        st.accepted = result
+        self._emit(st)
+        nxt = self._distribute_next(ring, token.origin)
+        if nxt is not None:
+            self._send(Token("distribute", token.round, token.origin, token.hop + 1, self.id, nxt,
+                             ring, skipped, result=solution, meta=self.config.meta), out,
+                       reliable=True)
+
+    # ---- second pass
+    @staticmethod
+    def _distribute_order(ring: tuple[int, ...], origin: int) -> tuple[int, list[int]]:
+        """(decider, robots the model goes to in turn): from the leader to the second, third, ...
+        robot; when the leader was skipped the last robot decided and starts at the second."""
+        decider = origin if origin in ring else ring[-1]
+        i = ring.index(decider)
+        return decider, [r for r in ring[i + 1:] + ring[:i] if r != origin]
+
+    def _distribute_next(self, ring: tuple[int, ...], origin: int) -> Optional[int]:
+        """Who the model goes to from here (None: the pass ends here). It runs the way the sum
+        did, so the next round's sum, which the leader starts once it has computed its next
+        estimate, finds every robot it reaches already holding the model."""
+        decider, order = self._distribute_order(ring, origin)
+        rest = order if self.id == decider else order[order.index(self.id) + 1:]
+        return rest[0] if rest else None
 
     def _forward_distribute(self, token: Token, out: list[Outgoing]) -> None:
-        """Pass the accepted set to our predecessor in token.ring (or finish: we are first)."""
-        i = token.ring.index(self.id)
-        if i == 0:
+        nxt = self._distribute_next(token.ring, token.origin)
+        if nxt is None:
             return
-        fwd = Token("distribute", token.round, token.origin, token.hop + 1, self.id,
-                    token.ring[i - 1], token.ring, token.skipped, token.estimates,
-                    meta=self.config.meta, wire=token.wire)
+        fwd = Token("distribute", token.round, token.origin, token.hop + 1, self.id, nxt,
+                    token.ring, token.skipped, result=token.result, meta=self.config.meta,
+                    wire=token.wire)
         self._send(fwd, out, reliable=True)
 
     def _skip_peer(self, token: Token, out: list[Outgoing]) -> None:
@@ -491,34 +637,34 @@ class RingNode:
         self.stats["skipped_peers"] += 1
         self._suspected.add(dead)
         ring = tuple(r for r in token.ring if r != dead)
-        st = self._rounds.get((token.origin, token.round))
         if token.kind == "collect":
-            self._forward_collect(token.origin, token.round, ring, token.skipped + (dead,),
-                                  token.estimates, token.wire or {}, token.hop - 1, out)
+            prev = Token("collect", token.round, token.origin, token.hop - 1, self.id, self.id,
+                         ring, token.skipped + (dead,), token.sums, meta=self.config.meta,
+                         wire=token.wire)
+            self._forward_collect(prev, token.sums, token.wire, out)
             return
-        # distribute: try the next predecessor; with none left, the pass ends here
-        if st is None:
-            return
-        i = ring.index(self.id)
-        if i == 0:
-            if st.terminal and not st.emitted:
-                # Nobody confirmed our set: emitting it could contradict what the others hold.
-                self.stats["unconfirmed"] += 1
-            return
-        fwd = Token("distribute", token.round, token.origin, token.hop, self.id, ring[i - 1],
-                    ring, token.skipped, token.estimates, meta=self.config.meta, wire=token.wire)
-        self._send(fwd, out, reliable=True)
+        rest = Token("distribute", token.round, token.origin, token.hop - 1, self.id, self.id,
+                     ring, token.skipped, result=token.result, meta=self.config.meta,
+                     wire=token.wire)
+        self._forward_distribute(rest, out)
 
-    def _emit(self, origin: int, rnd: int, st: _Round) -> None:
+    def _learn_skipped(self, skipped: tuple[int, ...], st: _Round) -> None:
+        """Learn who did not answer this round (unless we heard from them since it began)."""
+        for r in skipped:
+            if r != self.id and self._last_heard.get(r, -1.0) <= st.created:
+                self._suspected.add(r)
+
+    def _emit(self, st: _Round) -> None:
         if st.emitted or st.accepted is None:
             return
         st.emitted = True
-        tok = st.accepted
-        result = RoundResult(origin, rnd, dict(sorted(tok.estimates.items())),
-                             tuple(sorted(tok.estimates)), tuple(sorted(tok.skipped)))
+        result = st.accepted
+        self._solutions[result.key] = result
+        self._solutions.move_to_end(result.key)
+        while len(self._solutions) > SOLUTIONS_KEPT:
+            self._solutions.popitem(last=False)
         self.stats["rounds_completed"] += 1
-        if origin == self.id and self._active is not None and self._active[0] == rnd:
-            self._active = None
+        if result.origin == self.id:
             self.stats["rounds_led_completed"] += 1
         self._results.append(result)
         if self._on_result is not None:
@@ -559,24 +705,55 @@ class RingNode:
             if self.id not in ring or token.sender not in ring:
                 raise TokenError("protocol", "sender or receiver not in the token's ring")
             before = ring.index(token.sender) < ring.index(self.id)
-            if before != (token.kind == "collect"):
-                raise TokenError("protocol", f"{token.kind} from the wrong side of the ring")
-            if token.kind == "collect" and ring[0] != token.origin:
-                raise TokenError("protocol", "collect ring must start at its origin")
+            if token.kind == "collect":
+                if ring[0] != token.origin:
+                    raise TokenError("protocol", "collect ring must start at its origin")
+                if not before and self.id != token.origin:
+                    raise TokenError("protocol", "collect from the wrong side of the ring")
+            else:
+                decider, order = self._distribute_order(ring, token.origin)
+                if self.id not in order:
+                    raise TokenError("protocol", "a distribute goes to neither its leader nor its decider")
+                if token.sender != decider and (token.sender not in order
+                                                or order.index(token.sender) > order.index(self.id)):
+                    raise TokenError("protocol", "distribute from the wrong side of the ring")
+            # a robot skipped in this pass cannot have added to its sum (the leader, skipped on
+            # the way back, added first)
+            added = token.sums.contributors if token.sums is not None else ()
+            if any(r in token.skipped and r != token.origin for r in added):
+                raise TokenError("protocol", "a skipped robot is in the sum")
 
     def _on_collect(self, token: Token, out: list[Outgoing]) -> None:
         self._last_token = self._now
         self._see_round(token.origin, token.round)
         st = self._round_state(token.origin, token.round)
         self._reply("ack", token, out)
+        if token.origin == self.id:       # the full sum is back
+            if st.closed:
+                self.stats["duplicates" if st.collect_from == (token.sender, token.hop)
+                           else "forks"] += 1
+                return
+            st.collect_from = (token.sender, token.hop)
+            total, mine = token.sums, self._local
+            if total is not None and mine is not None and mine.fit_index == total.key \
+                    and self.id not in total.contributors and mine.fit_index not in self._solutions:
+                # our estimate of the sum's key arrived while the round was out: it belongs in it
+                try:
+                    total = total.plus(mine)
+                except ValueError:
+                    pass
+            self._close_round(token, total, token.skipped, token.ring, out)
+            return
         if st.collect_from is not None:
             self.stats["duplicates" if st.collect_from == (token.sender, token.hop)
                        else "forks"] += 1
             return
         st.collect_from = (token.sender, token.hop)
-        estimates, wire = self._with_own(token.estimates, token.wire or {})
-        self._forward_collect(token.origin, token.round, token.ring, token.skipped, estimates,
-                              wire, token.hop, out)
+        held = self._held
+        if held is not None:       # a newer round came: the kept one goes on as it is
+            self._held = None
+            self._forward_collect(held.token, held.token.sums, held.token.wire, out)
+        self._pass_collect(token, out)
 
     def _on_distribute(self, token: Token, out: list[Outgoing]) -> None:
         self._last_token = self._now
@@ -587,19 +764,19 @@ class RingNode:
             del self._pending[key]          # it got our collect: that is an acknowledgement
             self.stats["implicit_acks"] += 1
         st = self._round_state(token.origin, token.round)
+        self._reply("ack", token, out)
+        assert token.result is not None     # decode_token: a distribute carries a result
+        result = RoundResult(token.origin, token.round, token.result.key,
+                             token.result.contributors, token.skipped, token.result)
         if st.accepted is None:
-            st.accepted = token
-            self._reply("ack", token, out)
-            for s in token.skipped:         # learn who did not answer this round
-                if s != self.id and self._last_heard.get(s, -1.0) < st.created:
-                    self._suspected.add(s)
-            self._emit(token.origin, token.round, st)
+            st.accepted = result
+            self._learn_skipped(token.skipped, st)
+            self._emit(st)
             self._forward_distribute(token, out)
-        elif _set_key(st.accepted.estimates) == _set_key(token.estimates):
+        elif _result_key(st.accepted) == _result_key(result):
             self.stats["duplicates"] += 1
-            self._reply("ack", token, out)
         else:
-            self._reply("nack", token, out, accepted=st.accepted)
+            self.stats["conflicts"] += 1
 
     def _on_ack(self, token: Token, out: list[Outgoing]) -> None:
         key = (token.origin, token.round, token.of)
@@ -608,9 +785,6 @@ class RingNode:
             self.stats["late_acks"] += 1
             return
         del self._pending[key]
-        st = self._rounds.get((token.origin, token.round))
-        if token.of == "distribute" and st is not None and st.terminal:
-            self._emit(token.origin, token.round, st)
 
     def _on_nack(self, token: Token, out: list[Outgoing]) -> None:
         key = (token.origin, token.round, token.of)
@@ -619,21 +793,7 @@ class RingNode:
             self.stats["late_acks"] += 1
             return
         del self._pending[key]
-        st = self._rounds.get((token.origin, token.round))
-        if not token.ring:                  # refused: the round is stale over there
-            self.stats["refusals_received"] += 1
-            return
-        if st is None:
-            return
-        if not st.emitted:
-            # we are a terminal whose set lost: adopt the one the ring already carries
-            self.stats["adopted"] += 1
-            st.accepted = Token("distribute", token.round, token.origin, token.hop, token.sender,
-                                self.id, token.ring, token.skipped, token.estimates,
-                                wire=token.wire)
-            self._emit(token.origin, token.round, st)
-        elif _set_key(st.accepted.estimates) != _set_key(token.estimates):
-            self.stats["conflicts"] += 1
+        self.stats["refusals_received"] += 1
 
     def _on_hello(self, token: Token, out: list[Outgoing]) -> None:
         if token.hop == 0:                  # greeting: answer with the last round we saw from it

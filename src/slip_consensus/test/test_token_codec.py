@@ -1,21 +1,30 @@
-"""Ring token codec: bit-exact round trip, upper triangles on the wire, canonical text, HMAC,
-and one rejection per error kind (expected values computed independently of the codec)."""
+"""Ring token codec: bit-exact round trip, packed upper triangles on the wire, canonical text,
+HMAC, and one rejection per error kind (expected values computed independently of the codec)."""
+import base64
 import hashlib
 import hmac
 import json
+import struct
 
 import numpy as np
 import pytest
 
 from slip_consensus.token_codec import (
     ERROR_KINDS,
+    PatchSolution,
     PhysicalBounds,
+    RoundSolution,
+    RoundSums,
     Token,
     TokenError,
     decode_token,
     encode_token,
-    local_information_to_wire,
-    wire_to_local_information,
+    pack_array,
+    solution_to_wire,
+    sums_to_wire,
+    unpack_array,
+    wire_to_solution,
+    wire_to_sums,
 )
 from slip_consensus.token_protocol import ProtocolConfig
 from slip_estimator.features import FeatureMap
@@ -43,12 +52,28 @@ def make_info(robot, seed=0, fmap=None, patches=(0, 4, 8), fit_index=3):
     return LocalInformation(robot, fit_index, {pid: make_patch(rng, fmap) for pid in patches})
 
 
-def make_token(kind="collect", estimates=None, **kw):
+def make_sums(robots=(0, 1), **kw):
+    total = RoundSums.of(make_info(robots[0], **kw))
+    for r in robots[1:]:
+        total = total.plus(make_info(r, **kw))
+    return total
+
+
+def make_solution(p=7, patches=(0, 4), key=3, contributors=(0, 1, 2)):
+    rng = np.random.default_rng(11)
+    return RoundSolution(key, contributors, {
+        pid: PatchSolution(600, rng.normal(0.0, 0.1, (3, p)), np.array([0.01, 0.02, 0.005]),
+                           np.array([[1.5, 10.0], [2.0, 9.5]])) for pid in patches})
+
+
+def make_token(kind="collect", sums="default", result="default", **kw):
     base = dict(kind=kind, round=7, origin=0, hop=2, sender=1, to=2, ring=RING, skipped=())
     base.update(kw)
-    if estimates is None:
-        estimates = {r: make_info(r) for r in (0, 1)} if kind in ("collect", "distribute") else {}
-    return Token(estimates=estimates, **base)
+    if sums == "default":
+        sums = make_sums() if kind == "collect" else None
+    if result == "default":
+        result = make_solution() if kind == "distribute" else None
+    return Token(sums=sums, result=result, **base)
 
 
 def dumps(obj, key=None):
@@ -64,81 +89,118 @@ def valid_obj():
     return json.loads(encode_token(make_token()))
 
 
-def assert_info_bit_equal(got, want):
-    assert got.robot == want.robot and got.fit_index == want.fit_index
-    assert sorted(got.patches) == sorted(want.patches)
-    for pid, pw in want.patches.items():
-        pg = got.patches[pid]
+def independent_pack(values):
+    """The packed-array text, from its definition (mask bits, then little-endian doubles)."""
+    flat = [float(v) for v in np.asarray(values).ravel()]
+    bits = "".join("1" if v != 0.0 else "0" for v in flat)
+    bits += "0" * (-len(bits) % 8)
+    mask = bytes(int(bits[i:i + 8], 2) for i in range(0, len(bits), 8))
+    values = b"".join(struct.pack("<d", v) for v in flat if v != 0.0)
+    return base64.b64encode(mask).decode() + "." + base64.b64encode(values).decode()
+
+
+def assert_patches_bit_equal(got, want):
+    assert sorted(got) == sorted(want)
+    for pid, pw in want.items():
+        pg = got[pid]
         assert pg.num_samples == pw.num_samples
         assert pg.F.dtype == np.float64 and pg.F.tobytes() == pw.F.tobytes()
         assert pg.a.dtype == np.float64 and pg.a.tobytes() == pw.a.tobytes()
 
 
 # ------------------------------------------------------------------------------- round trip
-def test_round_trip_is_bit_exact_including_awkward_floats():
-    info = make_info(3)
-    patch = info.patches[4]
-    # -0.0, a subnormal, 0.1 + 0.2 and 1/3 survive only with repr-exact float text
-    patch.a[0, 0], patch.a[1, 1], patch.a[2, 2], patch.a[0, 3] = -0.0, 5e-324, 0.1 + 0.2, 1 / 3
+def test_sum_round_trip_is_bit_exact_including_awkward_floats():
+    sums = make_sums((3, 1))
+    patch = sums.patches[4]
+    # a subnormal, 0.1 + 0.2, 1/3 and a last-bit difference survive exactly
+    patch.a[1, 1], patch.a[2, 2], patch.a[0, 3] = 5e-324, 0.1 + 0.2, 1 / 3
     patch.F[1, 0, 1] = patch.F[1, 1, 0] = patch.F[1, 0, 1] * (1 + 2**-52)
-    token = make_token(estimates={3: info, 1: make_info(1)}, meta={"features": "seed3", "p": 7})
+    token = make_token(sums=sums, meta={"features": "seed3", "p": 7})
     back = decode_token(encode_token(token, KEY), KEY, RING)
     assert (back.kind, back.round, back.origin, back.hop, back.sender, back.to) == \
         ("collect", 7, 0, 2, 1, 2)
     assert back.ring == RING and back.skipped == () and back.meta == {"features": "seed3", "p": 7}
-    assert sorted(back.estimates) == [1, 3]
-    assert_info_bit_equal(back.estimates[3], info)
-    assert_info_bit_equal(back.estimates[1], make_info(1))
-    assert np.signbit(back.estimates[3].patches[4].a[0, 0])
+    assert back.sums.key == 3 and back.sums.contributors == (3, 1)
+    assert_patches_bit_equal(back.sums.patches, sums.patches)
 
 
-def test_full_cubic_round_trip_and_wire_conversion():
-    info = make_info(2, fmap=FeatureMap.full(3), patches=(0, 5))
-    wire = local_information_to_wire(info)
-    assert_info_bit_equal(wire_to_local_information(2, json.loads(json.dumps(wire))), info)
+def test_the_sum_is_the_contributions_added_in_order():
+    a, b, c = make_info(0), make_info(1), make_info(2)
+    total = RoundSums.of(a).plus(b).plus(c)
+    for pid in a.patches:
+        want = (a.patches[pid].F + b.patches[pid].F) + c.patches[pid].F
+        assert total.patches[pid].F.tobytes() == want.tobytes()
+        assert total.patches[pid].num_samples == 600
+    with pytest.raises(ValueError):
+        total.plus(make_info(1))                       # a robot is in a sum once
+    with pytest.raises(ValueError):
+        total.plus(make_info(4, fit_index=9))          # one key per sum
+
+
+def test_result_round_trip_is_bit_exact():
+    sol = make_solution()
+    sol.patches[9] = PatchSolution(0)                  # a patch the sum did not determine
+    sol.patches[4].instantaneous = np.arange(1.0, 31.0).reshape(3, 10) / 7
+    back = decode_token(encode_token(make_token("distribute", result=sol), KEY), KEY, RING).result
+    assert back.key == 3 and back.contributors == (0, 1, 2)
+    for pid, want in sol.patches.items():
+        got = back.patches[pid]
+        assert got.num_samples == want.num_samples
+        for name in ("theta", "scale", "input_range", "instantaneous"):
+            w, g = getattr(want, name), getattr(got, name)
+            assert (w is None and g is None) or np.asarray(w, float).tobytes() == g.tobytes(), name
+
+
+def test_full_cubic_wire_conversion():
+    sums = make_sums((2,), fmap=FeatureMap.full(3), patches=(0, 5))
+    back = wire_to_sums(json.loads(json.dumps(sums_to_wire(sums))))
+    assert_patches_bit_equal(back.patches, sums.patches)
 
 
 # ------------------------------------------------------------------------------- wire layout
+def test_packed_arrays_are_their_definition():
+    values = np.array([0.0, -2.5, 1 / 3, 0.0, 5e-324, 0.0, 0.0, 0.0, 7.0, 0.0])
+    text = pack_array(values)
+    assert text == independent_pack(values)
+    assert unpack_array(text, values.size, "x").tobytes() == values.tobytes()
+    assert pack_array(np.zeros(16)) == "AAA=."                        # zeros cost one bit each
+    assert unpack_array(pack_array([-0.0]), 1, "x").tolist() == [0.0]  # -0.0 travels as 0.0
+
+
 @pytest.mark.parametrize("fmap,p", [(FeatureMap.seed(), 7), (FeatureMap.full(3), 10)])
 def test_only_upper_triangle_goes_on_the_wire(fmap, p):
-    info = make_info(0, fmap=fmap, patches=(6,))
-    obj = json.loads(encode_token(make_token(estimates={0: info})))
-    patch = obj["estimates"]["0"]["patches"]["6"]
-    assert set(patch) == {"n", "F", "a"} and patch["n"] == 200
-    F = info.patches[6].F
-    for b in range(3):
-        expected = [F[b, i, j] for i in range(p) for j in range(i, p)]  # row-major upper
-        assert patch["F"][b] == expected
-        assert patch["a"][b] == list(info.patches[6].a[b])
-    numbers = sum(len(r) for r in patch["F"]) + sum(len(r) for r in patch["a"])
-    assert numbers == 3 * p * (p + 1) // 2 + 3 * p == {7: 105, 10: 195}[p]
-    full = json.dumps({"F": F.tolist(), "a": info.patches[6].a.tolist()}, separators=(",", ":"))
-    sent = json.dumps(patch, separators=(",", ":"))
-    # symmetric p x p as a full matrix would cost about p^2 / (p(p+1)/2) times more for F
-    assert len(sent) < 0.75 * len(full)
+    sums = make_sums((0,), fmap=fmap, patches=(6,))
+    obj = json.loads(encode_token(make_token(sums=sums)))
+    patch = obj["sum"]["patches"]["6"]
+    assert set(patch) == {"p", "n", "F", "a"} and (patch["p"], patch["n"]) == (p, 200)
+    F = sums.patches[6].F
+    upper = [F[b, i, j] for b in range(3) for i in range(p) for j in range(i, p)]  # row-major
+    assert patch["F"] == independent_pack(upper)
+    assert patch["a"] == independent_pack(sums.patches[6].a)
+    assert len(upper) + sums.patches[6].a.size == 3 * p * (p + 1) // 2 + 3 * p == {7: 105, 10: 195}[p]
+    # the upper triangle at about 10.7 characters a number, against the full blocks as decimal
+    # text (about 19 a number)
+    decimal = json.dumps({"F": F.tolist(), "a": sums.patches[6].a.tolist()}, separators=(",", ":"))
+    assert len(json.dumps(patch, separators=(",", ":"))) < 0.45 * len(decimal)
 
 
-def test_canonical_encoding_is_stable_and_order_independent():
-    a, b = make_info(0), make_info(1)
-    t1 = make_token(estimates={0: a, 1: b})
-    t2 = make_token(estimates={1: b, 0: a})
-    text = encode_token(t1, KEY)
-    assert text == encode_token(t2, KEY)
+def test_canonical_encoding_is_stable_and_signed_first():
+    text = encode_token(make_token(), KEY)
     assert encode_token(decode_token(text, KEY, RING), KEY) == text
-    assert " " not in text and "\n" not in text
+    assert " " not in text and "\n" not in text and text.startswith('{"hmac":"')
     pairs = json.loads(text, object_pairs_hook=lambda kv: [k for k, _ in kv])
     assert pairs == sorted(pairs)
 
 
 def test_known_answer_for_a_tiny_token():
-    info = LocalInformation(1, 2, {3: PatchInformation(np.full((3, 1, 1), 2.5),
-                                                       np.array([[0.5], [-0.25], [-0.0]]), 4)})
-    token = Token("distribute", 9, 0, 5, 1, 0, (0, 1), (2,), {1: info})
-    expected = ('{"estimates":{"1":{"fit_index":2,"patches":{"3":{"F":[[2.5],[2.5],[2.5]],'
-                '"a":[[0.5],[-0.25],[-0.0]],"n":4}}}},"hop":5,"kind":"distribute","origin":0,'
-                '"ring":[0,1],"round":9,"schema":"slip-token","sender":1,"skipped":[2],"to":0,'
-                '"version":1}')
+    sol = RoundSolution(2, (1,), {3: PatchSolution(4, np.array([[0.5], [-0.25], [2.0]]))})
+    token = Token("distribute", 9, 0, 5, 1, 2, (0, 1, 2), (), result=sol)
+    theta = independent_pack([0.5, -0.25, 2.0])
+    expected = ('{"hop":5,"kind":"distribute","origin":0,"result":{"contributors":[1],"key":2,'
+                '"patches":{"3":{"n":4,"p":1,"theta":"' + theta + '"}}},"ring":[0,1,2],"round":9,'
+                '"schema":"slip-token","sender":1,"skipped":[],"to":2,"version":2}')
     assert encode_token(token) == expected
+    assert json.loads(encode_token(make_token("collect", sums=None)))["sum"] is None
 
 
 # ------------------------------------------------------------------------------- HMAC
@@ -172,8 +234,8 @@ def test_signature_failures_and_key_never_leaks():
 
 
 # ------------------------------------------------------------------------------- rejections
-def _mutated(path, value, key=None):
-    obj = valid_obj()
+def _mutated(path, value, key=None, obj=None):
+    obj = obj or valid_obj()
     node = obj
     for k in path[:-1]:
         node = node[k]
@@ -184,11 +246,20 @@ def _mutated(path, value, key=None):
     return dumps(obj, key)
 
 
-PATCH = ("estimates", "0", "patches", "0")
+PATCH = ("sum", "patches", "0")
+
+
+def _result_obj():
+    return json.loads(encode_token(make_token("distribute", ring=RING, sender=1, to=2)))
+
+
+RESULT = ("result", "patches", "0")
 
 
 def _bad_cases():
     good = encode_token(make_token())
+    F = valid_obj()["sum"]["patches"]["0"]["F"]
+    mask, values = F.split(".")
     return [
         ("truncated", good[:-7], "bad_json"),
         ("invalid", "{not json", "bad_json"),
@@ -196,29 +267,46 @@ def _bad_cases():
         ("not utf-8", b"\xff\xfe{}", "bad_json"),
         ("top-level list", "[1,2]", "schema"),
         ("schema name", _mutated(("schema",), "other"), "schema"),
-        ("version 2", _mutated(("version",), 2), "version"),
-        ("version string", _mutated(("version",), "1"), "version"),
-        ("NaN", good.replace('"n":200', '"n":NaN', 1), "non_finite"),
+        ("version 1", _mutated(("version",), 1), "version"),
+        ("version string", _mutated(("version",), "2"), "version"),
+        ("NaN", good.replace('"n":400', '"n":NaN', 1), "non_finite"),
         ("Infinity", good.replace('"hop":2', '"hop":Infinity'), "non_finite"),
         ("-Infinity", good.replace('"hop":2', '"hop":-Infinity'), "non_finite"),
         ("overflow", good.replace('"hop":2', '"hop":1e999'), "non_finite"),
+        ("packed inf", _mutated(PATCH + ("a",), independent_pack([np.inf] + [1.0] * 20)), "non_finite"),
         ("dup key", good.replace('"hop":2', '"hop":2,"hop":3'), "duplicate"),
-        ("nested dup", good.replace('"n":200', '"n":200,"n":200', 1), "duplicate"),
+        ("nested dup", good.replace('"n":400', '"n":400,"n":400', 1), "duplicate"),
         ("ring dup", _mutated(("ring",), [0, 1, 1]), "duplicate"),
+        ("contributor twice", _mutated(("sum", "contributors"), [0, 0]), "duplicate"),
         ("unknown sender", _mutated(("sender",), 9), "unknown_robot"),
         ("unknown in ring", _mutated(("ring",), [0, 1, 7]), "unknown_robot"),
-        ("unknown estimate", good.replace('"estimates":{"0"', '"estimates":{"5"'), "unknown_robot"),
+        ("unknown contributor", _mutated(("sum", "contributors"), [0, 5]), "unknown_robot"),
         ("extra field", _mutated(("extra",), 1), "schema"),
         ("missing field", _mutated(("ring",), KeyError), "schema"),
+        ("collect without sum", _mutated(("sum",), KeyError), "schema"),
+        ("collect with result", _mutated(("result",), _result_obj()["result"]), "schema"),
+        ("distribute without result", _mutated(("result",), KeyError, obj=_result_obj()), "schema"),
         ("bad kind", _mutated(("kind",), "steal"), "schema"),
         ("bool n", _mutated(PATCH + ("n",), True), "schema"),
-        ("string number", _mutated(PATCH + ("a",), [["1"] * 7] * 3), "schema"),
-        ("short F row", _mutated(PATCH + ("F",), [[1.0] * 27] * 3), "schema"),
-        ("non-canonical id", good.replace('"estimates":{"0"', '"estimates":{"00"'), "schema"),
+        ("numbers as a list", _mutated(PATCH + ("a",), [[1.0] * 7] * 3), "schema"),
+        ("short F", _mutated(PATCH + ("F",), independent_pack([1.0] * 80)), "schema"),
+        ("mask pad bits", _mutated(PATCH + ("a",), "////." + base64.b64encode(b"\0" * 8 * 24).decode()),
+         "schema"),
+        ("not base64", _mutated(PATCH + ("F",), mask + ".!!!!"), "schema"),
+        ("zero among values", _mutated(PATCH + ("a",), independent_pack([1.0] * 21).split(".")[0] + "."
+                                       + base64.b64encode(struct.pack("<21d", *([0.0] + [1.0] * 20))).decode()),
+         "schema"),
+        ("no contributors", _mutated(("sum", "contributors"), []), "schema"),
+        ("non-canonical id", good.replace('"patches":{"0"', '"patches":{"00"'), "schema"),
         ("ack with payload", _mutated(("kind",), "ack"), "schema"),
-        ("n over cap", _mutated(PATCH + ("n",), 10**8), "out_of_bounds"),
+        ("n over cap", _mutated(PATCH + ("n",), 10**8 * 3), "out_of_bounds"),
         ("negative round", _mutated(("round",), -1), "out_of_bounds"),
-        ("huge int", _mutated(PATCH + ("a",), [[10**400] * 7] * 3), "out_of_bounds"),
+        ("huge p", _mutated(PATCH + ("p",), 10**4), "out_of_bounds"),
+        ("theta without p", _mutated(RESULT + ("p",), KeyError, obj=_result_obj()), "schema"),
+        ("scale not positive", _mutated(RESULT + ("scale",), independent_pack([0.01, -0.02, 0.1]),
+                                        obj=_result_obj()), "out_of_bounds"),
+        ("theta over cap", _mutated(RESULT + ("theta",), independent_pack([1e13] * 21),
+                                    obj=_result_obj()), "out_of_bounds"),
     ]
 
 
@@ -246,28 +334,28 @@ def test_size_is_checked_before_parsing():
     assert decode_token(good, None, RING, max_bytes=len(good)).round == 7
 
 
-def _patch_obj(F_full, a, n):
+def _sum_wire(F_full, a, n, contributors=(0,)):
     p = F_full.shape[1]
     iu, ju = np.triu_indices(p)
-    return {"n": n, "F": F_full[:, iu, ju].tolist(), "a": a.tolist()}
+    return {"key": 0, "contributors": list(contributors),
+            "patches": {"1": {"p": p, "n": n, "F": independent_pack(F_full[:, iu, ju]),
+                              "a": independent_pack(a)}}}
 
 
-def test_physical_bounds():
+def test_physical_bounds_hold_for_sums():
     rng = np.random.default_rng(5)
     good = make_patch(rng, FeatureMap.seed())
     bounds = PhysicalBounds()
     # the seed's largest weights (1 / 1e-10) on unscaled cubic features are physical
     big = make_patch(rng, FeatureMap.seed(), n=50, weight_max=1e10)
-    wire_to_local_information(0, {"fit_index": 0, "patches": {"0": _patch_obj(big.F, big.a, 50)}})
+    wire_to_sums(_sum_wire(big.F, big.a, 50))
 
-    def kind_of(F, a, n):
+    def kind_of(F, a, n, contributors=(0,)):
         with pytest.raises(TokenError) as exc:
-            wire_to_local_information(0, {"fit_index": 0, "patches": {"1": _patch_obj(F, a, n)}},
-                                      bounds)
+            wire_to_sums(_sum_wire(F, a, n, contributors), bounds)
         return exc.value.kind
 
     F = good.F.copy()
-
     F[0, 2, 2] = -1.0
     assert kind_of(F, good.a, 200) == "out_of_bounds"                   # negative diagonal
     F = good.F.copy()
@@ -282,33 +370,42 @@ def test_physical_bounds():
     F[0, 0, 0] = 3 * bounds.entry_bounds(1)[0]
     assert kind_of(F, np.zeros_like(good.a), 1) == "out_of_bounds"      # |F| over n-scaled bound
     assert kind_of(good.F, good.a, 0) == "out_of_bounds"                # n = 0 must be all zeros
+    # n is bounded per contributor: one robot's cap, or k robots' together
     assert kind_of(good.F, good.a, bounds.max_samples + 1) == "out_of_bounds"
+    wire_to_sums(_sum_wire(good.F, good.a, bounds.max_samples + 1, contributors=(0, 1)))
     zero = PatchInformation.zeros(7)
-    wire_to_local_information(0, {"fit_index": 0, "patches": {"1": _patch_obj(zero.F, zero.a, 0)}})
+    wire_to_sums(_sum_wire(zero.F, zero.a, 0))
 
 
 def test_encoder_refuses_what_it_cannot_send_faithfully():
-    info = make_info(0)
-    info.patches[0].F[0, 1, 2] += 1e-3 * abs(info.patches[0].F[0, 1, 2]) + 1.0   # asymmetric
+    sums = make_sums((0,))
+    sums.patches[0].F[0, 1, 2] += 1e-3 * abs(sums.patches[0].F[0, 1, 2]) + 1.0   # asymmetric
     with pytest.raises(ValueError):
-        local_information_to_wire(info)
-    info = make_info(0)
-    info.patches[0].a[1, 1] = np.nan
+        sums_to_wire(sums)
+    sums = make_sums((0,))
+    sums.patches[0].a[1, 1] = np.nan
     with pytest.raises(TokenError) as exc:
-        encode_token(make_token(estimates={0: info}))
+        encode_token(make_token(sums=sums))
     assert exc.value.kind == "non_finite"
     with pytest.raises(TokenError) as exc:
         encode_token(make_token(), max_bytes=100)
     assert exc.value.kind == "too_large"
+    with pytest.raises(TokenError):
+        solution_to_wire(make_solution(), PhysicalBounds(max_coefficient_abs=1e-6))
 
 
-def test_stale_round_carries_the_token_and_only_applies_to_payload_kinds():
+def test_stale_round_carries_the_token_and_spares_the_previous_model():
     text = encode_token(make_token(round=4), KEY)
     with pytest.raises(TokenError) as exc:
         decode_token(text, KEY, RING, min_round={0: 5})
     assert exc.value.kind == "stale_round" and exc.value.token.round == 4
     assert decode_token(text, KEY, RING, min_round={0: 4}).round == 4
     assert decode_token(text, KEY, RING, min_round={1: 9}).round == 4   # other origin
+    model = encode_token(make_token("distribute", round=4), KEY)
+    assert decode_token(model, KEY, RING, min_round={0: 5}).round == 4  # the round before
+    with pytest.raises(TokenError) as exc:
+        decode_token(model, KEY, RING, min_round={0: 6})
+    assert exc.value.kind == "stale_round"
     ack = encode_token(make_token("ack", round=1, of="collect", ring=()), KEY)
     assert decode_token(ack, KEY, RING, min_round={0: 5}).kind == "ack"
 
@@ -326,34 +423,41 @@ def _with_histogram(info, seed=3):
 
 def test_histogram_and_input_range_travel_bit_exactly():
     from slip_estimator.fleet_irls import NUM_BINS
-    info = _with_histogram(make_info(2))
-    back = decode_token(encode_token(make_token(estimates={2: info}), KEY), KEY, RING)
-    for pid, want in info.patches.items():
-        got = back.estimates[2].patches[pid]
+    sums = RoundSums.of(_with_histogram(make_info(2)))
+    back = decode_token(encode_token(make_token(sums=sums), KEY), KEY, RING).sums
+    for pid, want in sums.patches.items():
+        got = back.patches[pid]
         assert got.histogram.dtype == np.int64 and got.histogram.shape == (3, NUM_BINS)
         assert np.array_equal(got.histogram, want.histogram)
         assert got.histogram.sum(axis=1).tolist() == [want.num_samples] * 3
         assert got.input_range.tobytes() == want.input_range.tobytes()
     # a patch without them stays without them
-    plain = decode_token(encode_token(make_token()), None, RING).estimates[0].patches[0]
+    plain = decode_token(encode_token(make_token()), None, RING).sums.patches[0]
     assert plain.histogram is None and plain.input_range is None
 
 
-@pytest.mark.parametrize("field,value,kind", [
-    ("histogram", [[-1] + [0] * 96] * 3, "out_of_bounds"),
-    ("histogram", [[201] + [0] * 96] * 3, "out_of_bounds"),          # more than n = 200
-    ("histogram", [[150, 60] + [0] * 95] * 3, "out_of_bounds"),      # total over n
-    ("histogram", [[1.0] + [0] * 96] * 3, "schema"),
-    ("histogram", [[0] * 97, [0] * 97], "schema"),
-    ("histogram", [[0] * 2000] * 3, "out_of_bounds"),
-    ("input_range", [[5.0, 1.0], [0.0, 1.0]], "out_of_bounds"),     # min > max
-    ("input_range", [[0.0, 1e9], [0.0, 1.0]], "out_of_bounds"),
-    ("input_range", [[0.0, 1.0]], "schema"),
-    ("other", 1, "schema"),
+def _hist(rows):
+    return independent_pack(np.array(rows, dtype=float))
+
+
+@pytest.mark.parametrize("fields,kind", [
+    ({"bins": 97, "histogram": _hist([[-1] + [0] * 96] * 3)}, "out_of_bounds"),
+    ({"bins": 97, "histogram": _hist([[401] + [0] * 96] * 3)}, "out_of_bounds"),   # over n = 400
+    ({"bins": 97, "histogram": _hist([[300, 110] + [0] * 95] * 3)}, "out_of_bounds"),  # total over n
+    ({"bins": 97, "histogram": _hist([[1.5] + [0] * 96] * 3)}, "schema"),
+    ({"bins": 97, "histogram": _hist([[0] * 97] * 2)}, "schema"),
+    ({"histogram": _hist([[0] * 97] * 3)}, "schema"),                              # no bins
+    ({"bins": 2000, "histogram": _hist([[0] * 2000] * 3)}, "out_of_bounds"),
+    ({"input_range": [[5.0, 1.0], [0.0, 1.0]]}, "out_of_bounds"),     # min > max
+    ({"input_range": [[0.0, 1e9], [0.0, 1.0]]}, "out_of_bounds"),
+    ({"input_range": [[0.0, 1.0]]}, "schema"),
+    ({"other": 1}, "schema"),
 ])
-def test_optional_field_rejections(field, value, kind):
+def test_optional_field_rejections(fields, kind):
+    obj = valid_obj()
+    obj["sum"]["patches"]["0"].update(fields)
     with pytest.raises(TokenError) as exc:
-        decode_token(_mutated(PATCH + (field,), value), None, RING)
+        decode_token(dumps(obj), None, RING)
     assert exc.value.kind == kind
 
 
@@ -369,3 +473,9 @@ def test_non_ascii_and_odd_text_never_raise_anything_but_token_error():
             decode_token(text, None, RING)
         except TokenError:
             pass
+
+
+def test_solution_wire_conversion_checks_as_a_receiver_would():
+    wire = solution_to_wire(make_solution(), PhysicalBounds())
+    back = wire_to_solution(json.loads(json.dumps(wire)))
+    assert back.patches[0].theta.tobytes() == make_solution().patches[0].theta.tobytes()

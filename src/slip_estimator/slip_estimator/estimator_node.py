@@ -7,7 +7,8 @@ end of lap 1 and then every half lap (seed schedule, parameters) it starts an up
 - `distributed_irls` (default): `irls_rounds` rounds of slip_estimator.fleet_irls. Each round it
   publishes its per-patch information (and residual histogram) on `local_information`; its
   consensus node agrees on the sums with the ring and answers with the global model on
-  `slip_model`; the estimator re-weights its samples against it for the next round.
+  `slip_model`; the estimator re-weights its samples against it for the next round (against a
+  later round's model, when the ring concluded rounds without this robot).
 - `one_shot`: the seed's scheme, one round carrying the locally converged IRLS information.
 
 Every step's sample goes out on `slip_samples` (accepted or why not); in lockstep that message
@@ -279,8 +280,13 @@ class EstimatorNode(Node):
         if refusal is not None:
             self._reject_input(*refusal)
             return
-        if not self.updating or msg.update != self.update or msg.irls_iteration != self.round_in_update:
-            return  # a model of another update or round (e.g. replayed by transient local)
+        if not self.updating or msg.update != self.update or msg.irls_iteration < self.round_in_update:
+            return  # a model of another update or of a round before ours (e.g. replayed by transient local)
+        if msg.irls_iteration >= self.rounds:
+            return
+        # A later round's model: the ring concluded rounds without us (we were cut off). Each round
+        # weights against the previous round's global model only, so we go on from this one.
+        self.round_in_update = int(msg.irls_iteration)
         if self.round_in_update + 1 >= self.rounds:
             self.final_round_id = int(msg.round)
             if not self.p["wait_for_controller"] or self.controller_round >= self.final_round_id:

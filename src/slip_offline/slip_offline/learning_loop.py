@@ -108,12 +108,13 @@ class UpdateSchedule:
 
 
 def information_bytes(patches: dict[int, Any], fit_index: int = 1) -> int:
-    """Bytes of one robot's estimate in a ring token (slip_consensus.token_codec's canonical JSON:
-    per patch the upper triangles of F per output, a, n, residual histogram, input range)."""
-    from slip_consensus.token_codec import canonical_json, local_information_to_wire
+    """Bytes of one robot's estimate as a ring token carries it (slip_consensus.token_codec: the
+    canonical JSON of a sum with one contributor; per patch the packed upper triangles of F per
+    output, a, n, p, residual histogram, input range). A sum of many robots costs the same."""
+    from slip_consensus.token_codec import RoundSums, canonical_json, sums_to_wire
     from slip_estimator.information import LocalInformation
 
-    wire = local_information_to_wire(LocalInformation(0, int(fit_index), dict(patches)))
+    wire = sums_to_wire(RoundSums.of(LocalInformation(0, int(fit_index), dict(patches))))
     return len(canonical_json(wire).encode("ascii"))
 
 

@@ -116,11 +116,15 @@ def test_position_learner_is_the_pooled_penalised_fit():
 
 
 def test_information_bytes_by_hand():
+    import base64
+    import struct
+
     from slip_estimator.information import PatchInformation
     info = PatchInformation(np.stack([np.eye(2)] * 3), np.zeros((3, 2)), 5)
-    # {"fit_index":1,"patches":{"3":{"F":[[1.0,0.0,1.0],...x3],"a":[[0.0,0.0],...x3],"n":5}}}
-    text = ('{"fit_index":1,"patches":{"3":{"F":[[1.0,0.0,1.0],[1.0,0.0,1.0],[1.0,0.0,1.0]],'
-            '"a":[[0.0,0.0],[0.0,0.0],[0.0,0.0]],"n":5}}}')
+    # F's upper triangles [1, 0, 1] x 3: mask 101101101 (two bytes), six doubles 1.0; a: all zero
+    F = base64.b64encode(bytes([0b10110110, 0b10000000])).decode() + "." \
+        + base64.b64encode(struct.pack("<6d", *[1.0] * 6)).decode()
+    text = '{"contributors":[0],"key":1,"patches":{"3":{"F":"' + F + '","a":"AA==.","n":5,"p":2}}}'
     assert information_bytes({3: info}) == len(text)
 
 
