@@ -86,7 +86,8 @@ class Forger:
         update = max(est.update, 1)
         # false ring tokens, unsigned: a collect of robot 0's "estimate" to robot 1
         for rnd in (1, 2, 50):
-            token = Token("collect", rnd, 0, 1, 0, 1, (0, 1), (), RoundSums.of(_false_information(0, self.features, 1000)))
+            false = RoundSums.of(_false_information(0, self.features, 1000))
+            token = Token("collect", rnd, 0, 1, 0, 1, (0, 1), (), false)
             self.inbox.publish(String(data=encode_token(token)))
             self._count("token")
         # a forged model with a far higher round, unsigned and under another key

@@ -41,7 +41,8 @@ CONSENSUS_PARAMS: tuple[Param, ...] = (
           "leader (s)", positive, "consensus.round_period"),
     Param("hold_timeout", ProtocolConfig.hold_timeout, "Wall seconds a robot keeps a ring token for the estimate "
           "its estimator is computing before passing it on without (s)", non_negative, "consensus.hold_timeout"),
-    Param("resync_delay", 0.05, "Wall seconds before the leader runs again a round it did not conclude (robots missing, not yet taken as dead) (s)",
+    Param("resync_delay", 0.05, "Wall seconds before the leader runs again a round it did not conclude (robots "
+          "missing, not yet taken as dead) (s)",
           positive, "consensus.resync_delay"),
     Param("partial_after", 3.0, "Wall seconds after which a round missing some robots is accepted (they are "
           "taken as dead) (s)", positive, "consensus.partial_after"),

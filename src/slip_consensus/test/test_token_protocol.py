@@ -11,7 +11,6 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from slip_consensus.fleet_round import solve_sums
 from slip_consensus.token_codec import ERROR_KINDS, RoundSums, Token, encode_token
 from slip_consensus.token_protocol import Outgoing, ProtocolConfig, RingNode, RoundResult
 from slip_estimator.features import FeatureMap
