@@ -17,7 +17,8 @@ holds the one model the leader solved: bit-identical by construction.
 ``RingNode`` runs that scheme for one robot. It has no ROS, no threads and no clock: the caller
 feeds events and sends what comes back.
 
-    on_local_estimate(info, now)     store this robot's latest LocalInformation -> list[Outgoing]
+    on_local_estimate(info, now)     store this robot's latest LocalInformation (a leader with no
+                                     round out starts one) -> list[Outgoing]
     on_message(sender, text, now)    one received text -> list[Outgoing] (never raises)
     on_tick(now)                     timers: retransmissions, skips, holds, round start/restart,
                                      leader take-over, hello -> list[Outgoing]
@@ -340,6 +341,9 @@ class RingNode:
         if held is not None and held.token.sums is not None and info.fit_index >= held.token.sums.key:
             self._held = None
             self._pass_collect(held.token, out)
+        elif (self.config.start_on_new_estimate and self._started and self.is_leader
+              and self._active is None and self.stats["rounds_started"] > 0):
+            self._start_round(out)     # now, not at the next tick: each IRLS round waits for it
         return out
 
     def start_round(self, now: float) -> list[Outgoing]:
