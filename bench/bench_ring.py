@@ -107,9 +107,10 @@ def run(n: int, model: str, updates: int, rounds: int, seed: int) -> dict:
                 deliver(i, _give(nodes[i], infos[i], now))
             done: set[int] = set()
             while len(done) < n:
-                now += 0.001
-                for i in ids:
-                    deliver(i, nodes[i].on_tick(now))
+                if not queue:           # timers only when nothing is on its way
+                    now += 0.001
+                    for i in ids:
+                        deliver(i, nodes[i].on_tick(now))
                 while queue:
                     sender, o = queue.popleft()
                     deliver(o.to, nodes[o.to].on_message(sender, o.text, now))

@@ -328,10 +328,9 @@ class RingNode:
         p = (self.config.meta or {}).get("p")
         if p is not None and any(pi.num_features != p for pi in info.patches.values()):
             raise ValueError(f"every patch must have p = {p} features (config.meta)")
-        own = RoundSums.of(info)
-        wire = sums_to_wire(own, self.config.bounds)
-        # Keep the form peers will decode, so every sum is formed from the same floats.
-        decoded = wire_to_sums(wire, self.config.bounds)
+        # Checked as peers will check it, and kept in the form they decode, so every sum is
+        # formed from the same floats.
+        decoded = wire_to_sums(sums_to_wire(RoundSums.of(info)), self.config.bounds)
         self._local = LocalInformation(self.id, decoded.key, decoded.patches)
         self._local_dirty = True
         if now is not None:
