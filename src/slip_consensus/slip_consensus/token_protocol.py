@@ -62,10 +62,12 @@ so the ring closes around it. If the leader does not take the full sum back, the
 decides in its place and starts the second pass itself, at the second robot. A "distribute" from
 a peer also acknowledges an unanswered "collect" to that peer (it could only come from a robot
 that got it).
-A robot that sends anything valid is no longer suspected and is in the next round's ring. A
-robot that has not been sent a token for ``hello_interval`` (a fresh start, or it was skipped)
-sends "hello" to everyone; the answer carries the last round id the peer saw from it, so a
-restarted leader continues above it.
+A robot that sends anything valid but a greeting is no longer suspected and is in the next round's
+ring. A robot that has not been sent a token for ``hello_interval`` (a fresh start, or it was
+skipped) sends "hello" to everyone; the answer carries the last round id the peer saw from it, so
+a restarted leader continues above it. A suspected robot's greeting is answered with a greeting
+back, and only its answer takes it back in: a greeting shows that a peer can send, not that it
+receives (one whose subscription never matched would be skipped again in every round).
 
 Duplicates: a copy of a collect/distribute already processed for the round (same hop, or another
 branch of a fork) is acknowledged again but processed once. Stale rounds (a collect older than
@@ -480,8 +482,11 @@ class RingNode:
         for key in [k for k in self._rounds if k[0] == origin and k[1] < rnd - 1]:
             del self._rounds[key]
 
-    def _heard_from(self, peer: int) -> None:
-        self._suspected.discard(peer)
+    def _heard_from(self, peer: int, receives: bool = True) -> None:
+        """A valid message from ``peer``; ``receives``: it also shows the peer gets what we send
+        (anything but a greeting), which is what takes it back into the ring."""
+        if receives:
+            self._suspected.discard(peer)
         self._last_heard[peer] = self._now
         if self.ring.index(peer) < self._rank:
             self._last_lower = self._now
@@ -693,7 +698,7 @@ class RingNode:
                                  origin, meta=cfg.meta), out, reliable=False)
             return
         self._check_addressing(sender, token)
-        self._heard_from(token.sender)
+        self._heard_from(token.sender, receives=not (token.kind == "hello" and token.hop == 0))
         getattr(self, f"_on_{token.kind}")(token, out)
 
     def _check_addressing(self, sender: Optional[int], token: Token) -> None:
@@ -802,6 +807,11 @@ class RingNode:
         if token.hop == 0:                  # greeting: answer with the last round we saw from it
             self._send(Token("hello", self._latest.get(token.sender, 0), self.id, 1, self.id,
                              token.sender, meta=self.config.meta), out, reliable=False)
+            if token.sender in self._suspected:
+                # it can send; greet it back, and its answer shows it also receives
+                self.stats["hellos_sent"] += 1
+                self._send(Token("hello", self._counter, self.id, 0, self.id, token.sender,
+                                 meta=self.config.meta), out, reliable=False)
             return
         if token.round > self._counter:
             self._counter = token.round

@@ -694,3 +694,19 @@ def test_a_round_preempted_in_flight_gives_no_model_anywhere():
     assert not any(r.round == rnd for i in IDS for _, r in net.results[i][counts[i]:])
     assert leader.stats["rejected_stale_round"] >= 1
     assert_round_agreement(net)
+
+
+def test_a_robot_that_sends_but_never_receives_is_skipped_once():
+    """Robot 3's subscription never matched: its greetings reach everyone, nothing reaches it.
+    Its greetings must not take it back into the ring, or every round would pay the retries to
+    skip it again."""
+    net = SimNet(CFG, last_key=10_000, fault=lambda idx, rec: "drop" if rec["to"] == 3 else None)
+    assert net.run(12.0, lambda n: False) is False
+    live = [0, 1, 2, 4]
+    skips = sum(net.nodes[i].stats["skipped_peers"] for i in live)
+    assert skips <= 2, skips
+    assert 3 in net.nodes[0].suspected
+    assert len(net.results[0]) >= 40              # rounds go on at full pace without it
+    for _, r in net.results[0][1:]:
+        assert r.contributors == (0, 1, 2, 4)
+    assert_round_agreement(net)
