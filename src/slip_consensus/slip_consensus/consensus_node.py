@@ -270,7 +270,7 @@ class ConsensusNode(Node):
                 instantaneous = (nested, ps.instantaneous)
         self.model_round += 1
         msg = patch_models_to_msg(models, map_features, robot=self.robot, round_id=self.model_round,
-                                  update=update, irls_iteration=iteration, contributors=result.contributors,
+                                  update=update, irls_iteration=iteration, contributors=sorted(result.contributors),
                                   skipped=result.skipped, scales=scales, instantaneous=instantaneous)
         msg.header.stamp = self.update_stamp
         self.model_pub.publish(sign(msg, self.key))
@@ -282,7 +282,7 @@ class ConsensusNode(Node):
         s = ConsensusStatus()
         s.header.stamp = self.update_stamp
         s.robot, s.round, s.irls_iteration = self.robot, self.model_round, int(iteration)
-        s.contributors = [int(c) for c in result.contributors]
+        s.contributors = sorted(int(c) for c in result.contributors)
         s.skipped = [int(c) for c in result.skipped]
         s.rounds_completed = int(st["rounds_completed"])
         s.messages_sent, s.messages_received = int(st["sent"]), int(st["received"])

@@ -33,7 +33,9 @@ Keys. A LocalInformation's fit_index is its key (which update and IRLS round it 
 sum holds contributions of one key only, and keys are ordered. A robot passed a collect adds its
 latest estimate when the sum is empty or of the same key; its estimate of a NEWER key replaces
 the sum (the older contributions are dropped: their round is over for this robot); an estimate
-of an OLDER key is never added. A robot whose estimate is older than the sum's while it already
+of an OLDER key is never added. A leader whose own estimate came while its round was out runs the
+round again with its estimate first: a sum is always added in ring order, so its floats do not
+depend on timing. A robot whose estimate is older than the sum's while it already
 holds the model of its own key is computing the next one (and one whose estimate is in a round
 not back yet will get that model soon): it keeps the collect (acknowledged) until its estimate
 arrives, at most ``hold_timeout``, then forwards it without. A robot that lacks the model of its
@@ -120,7 +122,7 @@ STAT_KEYS = (
     "late_acks", "skipped_peers", "rounds_started", "rounds_restarted", "rounds_completed",
     "rounds_led_completed", "rounds_empty", "takeovers", "hellos_sent", "nacks_sent",
     "refusals_received", "conflicts", "decided_for_leader", "resent_models", "holds",
-    "hold_timeouts", "replaced_older", "not_added_older", "not_added", "oversize_own",
+    "hold_timeouts", "replaced_older", "not_added_older", "not_added", "rounds_rerun", "oversize_own",
     "rejected", "internal_errors",
 ) + tuple(f"rejected_{k}" for k in ERROR_KINDS)
 
@@ -743,13 +745,14 @@ class RingNode:
                 return
             st.collect_from = (token.sender, token.hop)
             total, mine = token.sums, self._local
-            if total is not None and mine is not None and mine.fit_index == total.key \
-                    and self.id not in total.contributors and mine.fit_index not in self._solutions:
-                # our estimate of the sum's key arrived while the round was out: it belongs in it
-                try:
-                    total = total.plus(mine)
-                except ValueError:
-                    pass
+            if mine is not None and mine.fit_index not in self._solutions and (
+                    total is None or (mine.fit_index >= total.key and self.id not in total.contributors)):
+                # our estimate came while the round was out: run it again with ours first, so a sum
+                # is always added in ring order (the same floats, whatever the timing)
+                st.closed = True
+                self.stats["rounds_rerun"] += 1
+                self._start_round(out)
+                return
             self._close_round(token, total, token.skipped, token.ring, out)
             return
         if st.collect_from is not None:
