@@ -1,11 +1,12 @@
 #!/usr/bin/env python3
 """Ring token size and codec speed (seed section II-A token; docs/model.md section 9 payload).
 
-Prints, for the seed's features (p = 7) and the full cubic (p = 10): numbers and bytes per robot
-per patch on the wire (and what full symmetric matrices would cost), the size of a full
-second-pass token (5 robots x 9 patches, signed), and best-of-N times to encode it from arrays,
-to re-encode a decoded token (what a forwarding robot does: the wire form is reused) and to
-decode + validate it. Run from the repository root:
+Prints, for the seed's features (p = 7) and the full cubic (p = 10): numbers and bytes per patch
+on the wire (and what full symmetric matrices would cost as decimal text), the size of a
+first-pass token holding the sum of 5 robots x 9 patches (signed; a sum of any number of robots
+is the same size), and best-of-N times to encode it from arrays, to re-encode a decoded token
+(what a robot that adds nothing does: the wire form is reused) and to decode + validate it. Run
+from the repository root:
 
     ./bench/bench_token.py [--repeats 20] [--seed 0]
 """
@@ -21,7 +22,14 @@ if __name__ == "__main__":
 
 import numpy as np
 
-from slip_consensus.token_codec import Token, canonical_json, decode_token, encode_token, local_information_to_wire  # noqa: E402
+from slip_consensus.token_codec import (  # noqa: E402
+    RoundSums,
+    Token,
+    canonical_json,
+    decode_token,
+    encode_token,
+    sums_to_wire,
+)
 from slip_estimator.features import FeatureMap  # noqa: E402
 from slip_estimator.information import LocalInformation, PatchInformation  # noqa: E402
 
@@ -61,22 +69,23 @@ def main() -> None:
     rng = np.random.default_rng(args.seed)
     ring = tuple(range(ROBOTS))
     print(f"{ROBOTS} robots x {PATCHES} patches, {SAMPLES} samples per patch, HMAC-SHA256 signed")
-    print(f"{'features':>10} {'p':>3} {'numbers/patch':>13} {'bytes/robot/patch':>17} "
+    print(f"{'features':>10} {'p':>3} {'numbers/patch':>13} {'bytes/patch':>17} "
           f"{'full-matrix bytes':>17} {'token bytes':>11} {'encode ms':>9} {'forward ms':>10} "
           f"{'decode ms':>9}")
     for name, fmap in (("seed", FeatureMap.seed()), ("full3", FeatureMap.full(3))):
         p = fmap.num_features
         infos = {r: make_info(r, fmap, rng) for r in ring}
-        token = Token("distribute", 12, 0, 5, 4, 3, ring, (), infos,
-                      meta={"features": name, "p": p})
-        empty = Token("distribute", 12, 0, 5, 4, 3, ring, (), {}, meta={"features": name, "p": p})
+        sums = RoundSums.of(infos[0])
+        for r in ring[1:]:
+            sums = sums.plus(infos[r])
+        token = Token("collect", 12, 0, 5, 4, 0, ring, (), sums, meta={"features": name, "p": p})
+        empty = Token("collect", 12, 0, 5, 4, 0, ring, (), None, meta={"features": name, "p": p})
         text = encode_token(token, KEY)
-        per_patch = (len(text) - len(encode_token(empty, KEY))) / (ROBOTS * PATCHES)
+        per_patch = (len(text) - len(encode_token(empty, KEY))) / PATCHES
         full = np.mean([len(canonical_json({"n": pi.num_samples, "F": pi.F.tolist(),
                                             "a": pi.a.tolist()}))
                         for info in infos.values() for pi in info.patches.values()])
-        wire = local_information_to_wire(infos[0])["patches"]["0"]
-        numbers = sum(map(len, wire["F"])) + sum(map(len, wire["a"]))
+        numbers = 3 * p * (p + 1) // 2 + 3 * p
         t_enc = best_time(lambda: encode_token(token, KEY), args.repeats)
         t_dec = best_time(lambda: decode_token(text, KEY, ring), args.repeats)
         decoded = decode_token(text, KEY, ring)
@@ -84,7 +93,7 @@ def main() -> None:
         t_fwd = best_time(lambda: encode_token(decoded, KEY), args.repeats)
         print(f"{name:>10} {p:>3} {numbers:>13} {per_patch:>17.0f} {full:>17.0f} "
               f"{len(text):>11} {1e3 * t_enc:>9.2f} {1e3 * t_fwd:>10.2f} {1e3 * t_dec:>9.2f}")
-    print(f"optional residual histogram (3 x 97 counts) + input range: "
+    print(f"optional residual histogram (3 x 98 counts) + input range: "
           f"+{histogram_overhead(rng):.0f} bytes per robot per patch")
 
 
@@ -92,11 +101,11 @@ def histogram_overhead(rng: np.random.Generator) -> float:
     """Extra bytes per patch when the fleet IRLS residual histogram and input range ride along."""
     from slip_estimator.fleet_irls import residual_histogram
     info = make_info(0, FeatureMap.seed(), rng)
-    plain = len(canonical_json(local_information_to_wire(info)))
+    plain = len(canonical_json(sums_to_wire(RoundSums.of(info))))
     for patch in info.patches.values():
         patch.histogram = residual_histogram(rng.normal(0.0, 0.02, (3, SAMPLES)))
         patch.input_range = np.array([[1.5, 10.5], [1.5, 10.5]])
-    return (len(canonical_json(local_information_to_wire(info))) - plain) / PATCHES
+    return (len(canonical_json(sums_to_wire(RoundSums.of(info)))) - plain) / PATCHES
 
 
 if __name__ == "__main__":
