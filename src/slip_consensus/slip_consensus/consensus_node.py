@@ -204,7 +204,7 @@ class ConsensusNode(Node):
         self.features, self.current_key, self.key_since_wall = features, key, time.monotonic()
         if isinstance(features, InstantaneousFeatureMap):
             self.nested_features = features
-        self.update_seen.setdefault(info.fit_index // 1000, self.key_since_wall)
+        self.update_seen.setdefault(split_key(key)[0], self.key_since_wall)
         while len(self.update_seen) > DONE_KEYS_KEPT:     # bounded, as done_keys
             del self.update_seen[min(self.update_seen)]
         self.update_stamp = msg.header.stamp
@@ -236,7 +236,7 @@ class ConsensusNode(Node):
         if self.features is None or (self.done_keys and sums.key < max(self.done_keys)):
             return None      # nothing to solve with yet, or a sum of a round the fleet is past
         now = time.monotonic()
-        seen = self.update_seen.setdefault(sums.key // 1000, now)
+        seen = self.update_seen.setdefault(split_key(sums.key)[0], now)
         missing = set(self.ring_order) - set(sums.contributors)
         if missing and now - seen < self.p["partial_after"]:
             delay = self.p["resync_delay"]

@@ -206,17 +206,24 @@ class Outgoing:
 class RoundResult:
     """The global model of one round, as every robot that emits the round holds it.
 
-    key: the fit_index of the contributions; contributors: the robots in the sum (in the order
-    they were added); skipped: robots dropped from the ring during the first pass. The arrays
-    are shared with the node: treat them as read-only.
+    skipped: robots dropped from the ring during the first pass. The arrays are shared with the
+    node: treat them as read-only.
     """
 
     origin: int
     round: int
-    key: int
-    contributors: tuple[int, ...]
     skipped: tuple[int, ...]
     solution: RoundSolution
+
+    @property
+    def key(self) -> int:
+        """The fit_index of the contributions."""
+        return self.solution.key
+
+    @property
+    def contributors(self) -> tuple[int, ...]:
+        """The robots in the sum, in the order they were added."""
+        return self.solution.contributors
 
 
 def exact_decider(sums: RoundSums, ring: tuple[int, ...], skipped: tuple[int, ...]
@@ -605,8 +612,7 @@ class RingNode:
             # what the robots will decode, so the leader holds the same floats as everyone
             solution = wire_to_solution(solution_to_wire(solution, self.config.bounds),
                                         self.config.bounds)
-        result = RoundResult(token.origin, token.round, solution.key, solution.contributors,
-                             skipped, solution)
+        result = RoundResult(token.origin, token.round, skipped, solution)
         st.accepted = result
         self._emit(st)
         nxt = self._distribute_next(ring, token.origin)
@@ -777,8 +783,7 @@ class RingNode:
         st = self._round_state(token.origin, token.round)
         self._reply("ack", token, out)
         assert token.result is not None     # decode_token: a distribute carries a result
-        result = RoundResult(token.origin, token.round, token.result.key,
-                             token.result.contributors, token.skipped, token.result)
+        result = RoundResult(token.origin, token.round, token.skipped, token.result)
         if st.accepted is None:
             st.accepted = result
             self._learn_skipped(token.skipped, st)
