@@ -150,13 +150,19 @@ def exponential_slip(v: Any, omega: Any, constants: ExponentialConstants):
     return beta_l[()], beta_r[()], alpha[()]
 
 
-def fit_exponential(radii: Sequence[float], values: Sequence[float]) -> tuple[float, float]:
+def fit_exponential(radii: Sequence[float], values: Sequence[float], decay: int = 0) -> tuple[float, float]:
     """Least-squares fit of ``values ~ a exp(b R)``.
 
     Initialised by a log-linear fit of log|values| when all values share a sign (else a = mean,
     b = 0), then refined with ``scipy.optimize.least_squares`` on the plain residuals.
+    decay: -1 or +1 asks for the sign of b that makes the term vanish away from R = 0 (the rule
+    of ExponentialConstants); when the free fit has the other sign (the slip changes sign or grows
+    along the radii, as alpha does at high friction), the fit is redone with b bounded to decay at
+    least e-fold over the largest |R| given: the best exponential the model allows.
     Needs at least two distinct radii; returns (a, b).
     """
+    if decay not in (-1, 0, 1):
+        raise ValueError(f"decay must be -1, 0 or 1, got {decay}")
     R = np.asarray(radii, dtype=float).ravel()
     y = np.asarray(values, dtype=float).ravel()
     if R.size != y.size:
@@ -183,6 +189,13 @@ def fit_exponential(radii: Sequence[float], values: Sequence[float]) -> tuple[fl
                         x_scale=[max(abs(a0), 1e-6), 1.0 / r_ref], xtol=1e-14, ftol=1e-14, gtol=1e-14,
                         max_nfev=2000)
     a, b = (float(x) for x in sol.x)
+    if decay and not decay * b > 0.0:
+        slowest = decay / r_ref
+        bounds = ([-np.inf, slowest], [np.inf, np.inf]) if decay > 0 else ([-np.inf, -np.inf], [np.inf, slowest])
+        sol = least_squares(resid, x0=[float(np.mean(y)) or 1e-9, 2.0 * slowest], jac=jac, method="trf",
+                            bounds=bounds, x_scale=[max(abs(float(np.mean(y))), 1e-6), 1.0 / r_ref],
+                            xtol=1e-14, ftol=1e-14, gtol=1e-14, max_nfev=2000)
+        a, b = (float(x) for x in sol.x)
     if not (math.isfinite(a) and math.isfinite(b)):
         raise ValueError("exponential fit did not converge")
     return a, b

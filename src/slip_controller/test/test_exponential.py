@@ -44,6 +44,28 @@ def test_fit_with_noise_and_mixed_signs():
         fit_exponential([0.2, 0.2], [1.0, 1.0])
 
 
+def test_a_fit_asked_to_decay_stays_a_valid_term():
+    # alpha of a wide, fast loop at high friction changes sign along R: the free fit grows
+    # (the simulator's steady state at mu = 0.596, 0.41 m/s; 1e-3 rad)
+    R = np.array([1.6012, 1.7943, 2.0107, 2.2532, 2.5249, 2.8295, 3.1707, 3.5531, 3.9816, 4.4619, 5.0])
+    y = 1e-3 * np.array([-0.5603, -0.0556, 0.356, 0.6802, 0.9228, 1.0896, 1.1943, 1.2696, 1.3494,
+                         1.4345, 1.5077])
+    free = fit_exponential(R, y)
+    assert free[1] > 0.0
+    a, b = fit_exponential(R, y, decay=-1)
+    assert b <= -1.0 / R.max() + 1e-12 and np.isfinite(a)
+    ExponentialConstants(a, b, (0.1, -1.0), (0.1, -1.0), (0.1, 1.0), (0.1, 1.0))   # a valid C1, C2
+    # no decaying exponential of that rate fits better (a is the least-squares a for it)
+    e = np.exp(b * R)
+    assert a == pytest.approx(float(e @ y / (e @ e)), rel=1e-6)
+    # a fit that already decays is the free fit
+    good = 0.3 * np.exp(-6.0 * R[:5] / 5.0)
+    assert fit_exponential(R[:5], good, decay=-1) == pytest.approx(fit_exponential(R[:5], good), rel=1e-12)
+    assert fit_exponential(-R, 0.3 * np.exp(1.2 * -R), decay=1)[1] == pytest.approx(1.2, rel=1e-8)
+    with pytest.raises(ValueError, match="decay"):
+        fit_exponential(R, y, decay=2)
+
+
 def test_model_branches_by_hand():
     c = ExponentialConstants(**LOCO)
     v, w = 0.2, 1.0  # R = 0.2, left turn

@@ -13,6 +13,10 @@ Then (fits of ``a exp(b R)``):
 - inner_left: beta_L(R), outer_left: beta_R(R) on left turns (R > 0)
 - inner_right: beta_R(R), outer_right: beta_L(R) on right turns (R < 0)
 
+Each term must vanish on straights (``ExponentialConstants``); where the slip changes sign or grows
+along the radii (alpha at high friction and wide turns does), the fit is the best exponential that
+still decays (``fit_exponential``'s ``decay``).
+
 Two protocols (``--protocol``), differing only in speed and radii:
 
 - ``seed``: docs/model.md section 8 as above (0.2 m/s, R = 0.1..0.6 m); the controller ships its
@@ -130,9 +134,11 @@ def fit_constants(sweep: dict[str, np.ndarray]) -> tuple[ExponentialConstants, d
         "inner_right": (R[right], sweep["beta_r"][right]),
         "outer_right": (R[right], sweep["beta_l"][right]),
     }
+    # the sign of b that makes each term vanish on straights (ExponentialConstants)
+    decay = {"alpha": -1, "inner_left": -1, "outer_left": -1, "inner_right": 1, "outer_right": 1}
     fits, rms = {}, {}
     for name, (r, y) in curves.items():
-        a, b = fit_exponential(r, y)
+        a, b = fit_exponential(r, y, decay[name])
         fits[name] = (a, b)
         rms[name] = float(np.sqrt(np.mean((a * np.exp(b * r) - y) ** 2)))
     consts = ExponentialConstants(fits["alpha"][0], fits["alpha"][1], fits["inner_left"],

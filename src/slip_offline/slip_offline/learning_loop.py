@@ -40,7 +40,7 @@ from slip_offline.closed_loop import ClosedLoopResult, simulate_fleet
 
 __all__ = ["UpdateSchedule", "FleetLearner", "PatchFleetLearner", "OnlineLearningFleet",
            "LearningRun", "UpdateRecord", "simulate_learning_fleet", "plan_from_config",
-           "fleet_kwargs", "information_bytes"]
+           "fleet_kwargs", "information_bytes", "simulate_side_by_side"]
 
 
 # ------------------------------------------------------------------------------ plan
@@ -356,3 +356,75 @@ def simulate_learning_fleet(plan: Any, learner: Any, *, duration: Optional[float
     t0 = time.perf_counter()
     results = simulate_fleet(plan.trajectory, hooks.predictors(), duration, hooks=hooks, **kw)
     return LearningRun(results, hooks.updates, time.perf_counter() - t0)
+
+
+class _SideBySide:
+    """closed_loop hooks of several strategies in one batch: robots [start, stop) are one
+    strategy's, and its hooks (if any) see only theirs."""
+
+    def __init__(self, groups: Sequence[tuple[slice, Any]]) -> None:
+        self.groups = [(s, h) for s, h in groups if h is not None]
+
+    def before_control(self, k: int, t: float, batch: Any, measurements: Sequence[Any],
+                       references: Sequence[Any]) -> None:
+        for s, h in self.groups:
+            h.before_control(k, t, batch, measurements[s], references[s])
+
+    def after_control(self, k: int, t: float, measurements: Sequence[Any], cmd_l: np.ndarray,
+                      cmd_r: np.ndarray) -> None:
+        for s, h in self.groups:
+            h.after_control(k, t, measurements[s], cmd_l[s], cmd_r[s])
+
+
+def simulate_side_by_side(plan: Any, strategies: dict[str, Any], *, duration: Optional[float] = None,
+                          schedule: Optional[UpdateSchedule] = None, snapshot: Any = None,
+                          **overrides: Any) -> dict[str, LearningRun]:
+    """Several strategies on the same plan, all their robots in one vehicle batch.
+
+    strategies: name -> a list of predictors, one per robot (a fixed strategy, e.g.
+    NoCompensation), or a learner (online learning exactly as ``simulate_learning_fleet``). Each
+    strategy's robots get the plan's phases and sensor seeds, and the vehicles of a batch do not
+    interact, so every strategy's results equal its own run (test_learning_loop checks it); the
+    physics is vectorised over the vehicles, so k strategies cost far less than k runs.
+    duration, schedule, snapshot and overrides as ``simulate_learning_fleet``;
+    ``wall_time`` of every run is the batch's. The hooks of a learner see only the measurements
+    of its robots; ``before_control`` gets the whole batch, so oracles that read the true state
+    from the batch are not for this runner.
+    """
+    from slip_sim.vehicle import VehicleParams
+
+    kw = {**fleet_kwargs(plan), **overrides}
+    params = kw.get("params") or VehicleParams()
+    n = len(kw["phases"])
+    duration = float(plan.duration if duration is None else duration)
+    schedule = schedule or UpdateSchedule.from_plan(plan)
+    n_steps = int(round(duration / kw["control_dt"]))
+    predictors: list[Any] = []
+    groups: list[tuple[slice, Any]] = []
+    learners: dict[str, OnlineLearningFleet] = {}
+    for name, what in strategies.items():
+        start = len(predictors)
+        if isinstance(what, (list, tuple)):
+            if len(what) != n:
+                raise ValueError(f"strategy {name}: {len(what)} predictors for {n} robots")
+            predictors.extend(what)
+            groups.append((slice(start, start + n), None))
+        else:
+            hooks = OnlineLearningFleet(what, n, schedule.steps(n_steps), track_spacing=params.track_spacing,
+                                        sprocket_radius=params.sprocket_radius, snapshot=snapshot)
+            learners[name] = hooks
+            predictors.extend(hooks.predictors())
+            groups.append((slice(start, start + n), hooks))
+    k = len(strategies)
+    batch_kw = dict(kw, phases=list(kw["phases"]) * k, seeds=list(kw["seeds"]) * k)
+    if kw.get("initial_offsets") is not None:
+        batch_kw["initial_offsets"] = list(kw["initial_offsets"]) * k
+    t0 = time.perf_counter()
+    results = simulate_fleet(plan.trajectory, predictors, duration, hooks=_SideBySide(groups),
+                             **batch_kw)
+    wall = time.perf_counter() - t0
+    out = {}
+    for (name, _), (s, _) in zip(strategies.items(), groups):
+        hooks = learners.get(name)
+        out[name] = LearningRun(results[s], hooks.updates if hooks else [], wall)
+    return out

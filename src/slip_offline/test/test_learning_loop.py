@@ -19,6 +19,7 @@ from slip_offline.learning_loop import (
     information_bytes,
     plan_from_config,
     simulate_learning_fleet,
+    simulate_side_by_side,
 )
 from slip_offline.position_learning import PositionFleetLearner, default_features
 
@@ -175,3 +176,29 @@ def test_a_non_finite_sensor_value_is_a_non_finite_sample_only():
         m = M(x=0.5, y=0.5, wheel_l=wl, wheel_r=6.0, vx=0.4, vy=0.01, yaw=0.0, yaw_rate=0.3)
         hooks.after_control(k, 1.0 + 0.02 * k, [m], None, None)
     assert learner.maps[0].rejected["non_finite"] == 1 and learner.maps[0].accepted == 2
+
+
+def test_strategies_side_by_side_equal_their_own_runs():
+    from slip_controller.predictors import NoCompensation
+    from slip_offline.closed_loop import simulate_fleet
+
+    plan = plan_from_config(load_config(None, {"robots": 2}))
+    sch = UpdateSchedule(14.0, 6.0, 0.02)
+    both = simulate_side_by_side(plan, {"none": [NoCompensation(), NoCompensation()],
+                                        "irls": PatchFleetLearner(plan.terrain, 2),
+                                        "position": PositionFleetLearner.for_extent(plan.terrain, 2)},
+                                 duration=22.0, schedule=sch)
+    alone = {"none": simulate_fleet(plan.trajectory, [NoCompensation(), NoCompensation()], 22.0,
+                                    **fleet_kwargs(plan)),
+             "irls": simulate_learning_fleet(plan, PatchFleetLearner(plan.terrain, 2), duration=22.0,
+                                             schedule=sch).results,
+             "position": simulate_learning_fleet(plan, PositionFleetLearner.for_extent(plan.terrain, 2),
+                                                 duration=22.0, schedule=sch).results}
+    assert [u.step for u in both["irls"].updates] == [700, 1000] and not both["none"].updates
+    for name, runs in alone.items():
+        for a, b in zip(runs, both[name].results, strict=True):
+            for key in ("x", "y", "theta", "e_xy", "pred_beta_l", "pred_alpha", "cmd_wheel_r", "beta_l"):
+                assert np.array_equal(getattr(a, key), getattr(b, key)), (name, key)
+    assert np.any(both["position"].results[0].pred_alpha != 0.0)
+    with pytest.raises(ValueError, match="3 predictors for 2 robots"):
+        simulate_side_by_side(plan, {"none": [NoCompensation()] * 3})

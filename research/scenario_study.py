@@ -1,0 +1,325 @@
+#!/usr/bin/env python3
+"""The strategies over seeded random scenarios (maps, loops, fleets) in the pure closed loop.
+
+    research/scenario_study.py OUT [--scenarios 30] [--study-seed 0] [--jobs N]
+                                   [--strategies none exponential irls irls_position ...]
+    research/scenario_study.py OUT --tables-only
+
+Scenario i of the study is ``slip_offline.scenarios.generate(i, study_seed)``: a patch map or a
+smooth field, a random drivable loop inside it, 3-5 robots, 6 laps. Every strategy of a scenario
+runs side by side in one vehicle batch (``learning_loop.simulate_side_by_side``: each equals its
+own run), the scenarios in parallel over ``--jobs`` processes (default: the machine's cores).
+
+Strategies (``name[:key=value,...]``):
+  none            no compensation
+  exponential     docs/model.md section 8, identified for the scenario: the loop protocol at the
+                  scenario loop's speed and turning radii, at every friction the robots meet
+                  within 0.5 m of the loop (patch maps), or at 6 frictions spanning the field's
+                  range there (fields; interpolated by the friction under the robot)
+  irls            the per-patch estimator, told the patches (a 3 x 3 layout of the extent on a field)
+  irls_position   the position-aware map, told only the extent; options override
+                  position_learning.DEFAULT_SPATIAL (nx, ny, degree, smoothing, ridge, ...) and
+                  capacity (samples a robot keeps)
+
+Each scenario is cached as OUT/runs/<scenario>.json (per strategy, per robot, per lap: mean xy
+and theta error) and skipped when cached, so the study resumes and a new strategy runs only
+itself; OUT/scenarios/<scenario>.yaml is the scenario as a fleet config
+(``./scripts/fleet.py --config OUT/scenarios/<scenario>.yaml --strategy irls``). At the end it
+prints and writes OUT/tables.md and OUT/scenario_study.png: per strategy, the distribution over
+the scenarios (median, 90th percentile, worst) of laps 4-6 xy and theta as a ratio to none and to
+exponential, and of the regression: how much worse the worst later lap is than the best earlier
+lap (lap k against the best of laps 2 to k - 1, for k = 3..6; laps 2 on have a learned model). It
+measures and prints; it asserts nothing.
+"""
+from __future__ import annotations
+
+import os
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")    # one process per core: no thread pools fighting over them
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
+
+from project_env import enter_environment  # noqa: E402  (research/project_env.py: a link to scripts/project_env.py)
+
+if __name__ == "__main__":
+    enter_environment(__file__)     # a fresh clone: ./scripts/setup.sh, then into scripts/env.sh
+
+import numpy as np  # noqa: E402
+
+DEFAULT_STRATEGIES = ("none", "exponential", "irls", "irls_position")
+LATER_LAPS = (4, 5, 6)
+FIELD_IDENTIFY_POINTS = 6
+NEAR_LOOP = 0.5     # m either side of the loop: the frictions the robots meet
+FLOAT_OPTIONS = {"smoothing", "ridge"}
+INT_OPTIONS = {"nx", "ny", "degree", "wheel_degree", "capacity", "rounds"}
+TEXT_OPTIONS = {"modulated"}
+
+
+# ------------------------------------------------------------------------------ strategies
+def parse_strategy(spec: str) -> tuple[str, dict[str, Any]]:
+    name, _, rest = spec.partition(":")
+    if name not in DEFAULT_STRATEGIES:
+        raise ValueError(f"unknown strategy {name!r}; one of {', '.join(DEFAULT_STRATEGIES)}")
+    options: dict[str, Any] = {}
+    for item in filter(None, rest.split(",")):
+        key, _, value = item.partition("=")
+        if name != "irls_position" or key not in FLOAT_OPTIONS | INT_OPTIONS | TEXT_OPTIONS:
+            raise ValueError(f"{spec}: {name} takes no option {key!r}")
+        options[key] = float(value) if key in FLOAT_OPTIONS else int(value) if key in INT_OPTIONS else value
+    return name, options
+
+
+def layout_of(terrain: Any) -> Any:
+    from slip_domain.friction_field import patch_layout
+    from slip_domain.terrain import TerrainMap
+
+    return terrain if isinstance(terrain, TerrainMap) else patch_layout(terrain, 3, 3)
+
+
+def identification_frictions(scenario: Any, terrain: Any) -> list[float]:
+    """The frictions the exponential model is identified at (module docstring)."""
+    from slip_controller.trajectory import Trajectory
+    from slip_domain.terrain import TerrainMap
+
+    tr = Trajectory(scenario.via_points, lap_time=scenario.lap_time)
+    ref = tr.sample(tr.ramp_time + np.arange(0.0, tr.lap_time, 0.02))
+    # where the robots drive: the loop and a band of NEAR_LOOP either side of it
+    off = np.linspace(-NEAR_LOOP, NEAR_LOOP, 5)
+    xs = np.asarray(ref.x)[:, None] - np.sin(np.asarray(ref.theta))[:, None] * off
+    ys = np.asarray(ref.y)[:, None] + np.cos(np.asarray(ref.theta))[:, None] * off
+    mu = np.asarray(terrain.friction_at(xs, ys), dtype=float)
+    if isinstance(terrain, TerrainMap):
+        return sorted({round(float(m), 6) for m in np.unique(mu)})
+    return [round(float(m), 4) for m in np.geomspace(mu.min(), mu.max(), FIELD_IDENTIFY_POINTS)]
+
+
+def exponential_table(scenario: Any, plan: Any, cache: Path) -> dict[float, Any]:
+    from slip_controller.exponential import load_constants, save_constants
+    from slip_offline.identify_exponential import identify, loop_operating_point
+
+    if not cache.exists():
+        speed, radii = loop_operating_point(plan.trajectory)
+        table, _ = identify(identification_frictions(scenario, plan.terrain), speed=speed, radii=radii)
+        save_constants(cache, table, {"identification": {"protocol": "loop", "speed": speed, "radii": list(radii)}},
+                       header=f"loop protocol (identify_exponential) for {scenario.name}")
+    return load_constants(cache)
+
+
+def build(spec: str, scenario: Any, plan: Any, out: Path) -> Any:
+    """What simulate_side_by_side takes for one strategy: predictors or a learner."""
+    from slip_controller.predictors import NoCompensation
+    from slip_offline.learning_loop import PatchFleetLearner
+    from slip_offline.oracles import FieldExponentialPredictor
+    from slip_offline.position_learning import PositionFleetLearner, default_features
+
+    name, options = parse_strategy(spec)
+    n = scenario.robots
+    if name == "none":
+        return [NoCompensation() for _ in range(n)]
+    if name == "exponential":
+        table = exponential_table(scenario, plan, out / "exponential" / f"{scenario.name}.yaml")
+        return [FieldExponentialPredictor(plan.terrain, table) for _ in range(n)]
+    if name == "irls":
+        return PatchFleetLearner(layout_of(plan.terrain), n)
+    learner_kw = {k: options.pop(k) for k in ("capacity", "rounds") if k in options}
+    return PositionFleetLearner(scenario.extent, n, features=default_features(scenario.extent, **options),
+                                measure_bytes=False, **learner_kw)
+
+
+def run_scenario(job: tuple[Path, int, int, list[str]]) -> dict[str, Any]:
+    """Run the strategies of one scenario not cached yet; returns its cached record."""
+    from slip_offline.closed_loop import per_lap_mean_errors
+    from slip_offline.learning_loop import plan_from_config, simulate_side_by_side
+    from slip_offline.scenarios import generate
+
+    out, index, study_seed, strategies = job
+    scenario = generate(index, study_seed)
+    path = out / "runs" / f"{scenario.name}.json"
+    record = json.loads(path.read_text()) if path.exists() else {
+        "scenario": scenario.name, "describe": scenario.describe(), "kind": scenario.kind,
+        "robots": scenario.robots, "lap_time": scenario.lap_time, "strategies": {}}
+    todo = [s for s in strategies if s not in record["strategies"]]
+    if not todo:
+        return record
+    (out / "scenarios" / f"{scenario.name}.yaml").write_text(scenario.to_yaml())
+    plan = plan_from_config(scenario.config())
+    t0, c0 = time.perf_counter(), time.process_time()
+    built = {s: build(s, scenario, plan, out) for s in todo}
+    t_identify = time.perf_counter() - t0
+    runs = simulate_side_by_side(plan, built)
+    for s, run in runs.items():
+        laps = np.array([per_lap_mean_errors(r) for r in run.results])     # (robots, laps, 2)
+        record["strategies"][s] = {"xy": laps[:, :, 0].tolist(), "theta": laps[:, :, 1].tolist(),
+                                   "updates": len(run.updates)}
+    record.setdefault("timing", []).append({"strategies": todo, "wall_s": round(time.perf_counter() - t0, 1),
+                                            "cpu_s": round(time.process_time() - c0, 1),
+                                            "identify_s": round(t_identify, 1)})
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(record))
+    tmp.replace(path)
+    return record
+
+
+# ------------------------------------------------------------------------------ metrics
+def lap_means(record: dict[str, Any], strategy: str, what: str) -> np.ndarray:
+    """Per lap, the fleet's mean (over robots) of the per-lap mean error."""
+    return np.nanmean(np.array(record["strategies"][strategy][what]), axis=0)
+
+
+def later(record: dict[str, Any], strategy: str, what: str) -> float:
+    laps = lap_means(record, strategy, what)
+    return float(np.mean(laps[[k - 1 for k in LATER_LAPS]]))
+
+
+def regression(laps: np.ndarray) -> float:
+    """How much worse (fraction) the worst lap k >= 3 is than the best of laps 2..k-1; 0 if none."""
+    worst = 0.0
+    for k in range(3, laps.size + 1):
+        best = float(np.min(laps[1:k - 1]))
+        worst = max(worst, float(laps[k - 1]) / best - 1.0)
+    return worst
+
+
+def summary(records: list[dict[str, Any]], strategies: list[str]) -> dict[str, dict[str, np.ndarray]]:
+    """Per strategy, per metric: the value in each scenario (scenarios in the order given)."""
+    out: dict[str, dict[str, np.ndarray]] = {}
+    for s in strategies:
+        m: dict[str, list[float]] = {k: [] for k in ("xy", "theta", "xy/none", "xy/exp", "theta/none",
+                                                       "theta/exp", "regression xy", "regression theta")}
+        for rec in records:
+            xy, th = later(rec, s, "xy"), later(rec, s, "theta")
+            m["xy"].append(xy)
+            m["theta"].append(th)
+            m["xy/none"].append(xy / later(rec, "none", "xy"))
+            m["theta/none"].append(th / later(rec, "none", "theta"))
+            has_exp = "exponential" in rec["strategies"]
+            m["xy/exp"].append(xy / later(rec, "exponential", "xy") if has_exp else np.nan)
+            m["theta/exp"].append(th / later(rec, "exponential", "theta") if has_exp else np.nan)
+            m["regression xy"].append(regression(lap_means(rec, s, "xy")))
+            m["regression theta"].append(regression(lap_means(rec, s, "theta")))
+        out[s] = {k: np.array(v) for k, v in m.items()}
+    return out
+
+
+def tables(records: list[dict[str, Any]], strategies: list[str]) -> str:
+    stats = summary(records, strategies)
+    n = len(records)
+    kinds = {k: sum(r["kind"] == k for r in records) for k in ("patches", "gaussian_bumps")}
+    lines = [f"{n} scenarios ({kinds['patches']} patch maps, {kinds['gaussian_bumps']} smooth fields); "
+             f"laps {LATER_LAPS[0]}-{LATER_LAPS[-1]}, mean over robots and laps; median / 90th percentile / worst "
+             "over the scenarios", "",
+             "| strategy | xy / none | xy / exponential | theta / none | theta / exponential | regression xy | "
+             "regression theta |", "|---|---|---|---|---|---|---|"]
+
+    def dist(v: np.ndarray, pct: bool = False) -> str:
+        if np.all(np.isnan(v)):
+            return "-"
+        q = (np.nanmedian(v), np.nanpercentile(v, 90), np.nanmax(v))
+        return " / ".join(f"{100 * x:.1f} %" if pct else f"{x:.3f}" for x in q)
+
+    for s in strategies:
+        m = stats[s]
+        lines.append(f"| {s} | {dist(m['xy/none'])} | {dist(m['xy/exp'])} | {dist(m['theta/none'])} | "
+                     f"{dist(m['theta/exp'])} | {dist(m['regression xy'], True)} | "
+                     f"{dist(m['regression theta'], True)} |")
+    lines += ["", "Targets: share of the scenarios where laps 4-6 xy <= 0.3x none and <= 0.7x exponential; "
+              "below both in every scenario; regression xy <= 5 %", "",
+              "| strategy | xy <= 0.3x none and <= 0.7x exp. | below none and exp. | regression xy <= 5 % | "
+              "regression theta <= 5 % |", "|---|---|---|---|---|"]
+    for s in strategies:
+        m = stats[s]
+        good = np.mean((m["xy/none"] <= 0.3) & (m["xy/exp"] <= 0.7))
+        below = int(np.sum((m["xy/none"] < 1.0) & (m["xy/exp"] < 1.0)))
+        reg_xy, reg_th = (100 * np.mean(m[k] <= 0.05) for k in ("regression xy", "regression theta"))
+        lines.append(f"| {s} | {100 * good:.0f} % | {below} of {n} | {reg_xy:.0f} % | {reg_th:.0f} % |")
+    worst = {s: records[int(np.nanargmax(stats[s]["regression xy"]))]["scenario"] for s in strategies}
+    lines += ["", "Largest regression xy: " + ", ".join(f"{s} {worst[s]}" for s in strategies)]
+    return "\n".join(lines) + "\n"
+
+
+def figure(path: Path, records: list[dict[str, Any]], strategies: list[str]) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    stats = summary(records, strategies)
+    learned = [s for s in strategies if s not in ("none", "exponential")]
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.5))
+    panels = (("xy/none", "laps 4-6 xy / none", 0.3), ("xy/exp", "laps 4-6 xy / exponential", 0.7),
+              ("regression xy", "regression xy (worst later lap / best earlier lap - 1)", 0.05))
+    rng = np.random.default_rng(0)
+    for ax, (key, title, target) in zip(axes, panels):
+        shown = [s for s in (learned if key != "xy/none" else [s for s in strategies if s != "none"])
+                 if not np.all(np.isnan(stats[s][key]))]
+        for j, s in enumerate(shown):
+            v = stats[s][key]
+            ax.scatter(j + rng.uniform(-0.15, 0.15, v.size), v, s=14, alpha=0.7)
+            ax.hlines([np.nanmedian(v)], j - 0.3, j + 0.3, color="k")
+        ax.axhline(target, color="tab:red", ls="--", lw=1, label=f"target {target:g}")
+        ax.set_xticks(range(len(shown)), shown, rotation=15)
+        ax.set_title(title, fontsize=10)
+        ax.legend(loc="upper right", fontsize=8)
+    fig.suptitle(f"{len(records)} random scenarios, pure closed loop (bar: median)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# ------------------------------------------------------------------------------ main
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("out", type=Path)
+    ap.add_argument("--scenarios", type=int, default=30, help="how many (scenarios 0..N-1 of the study)")
+    ap.add_argument("--study-seed", type=int, default=0, help="which study's scenarios")
+    ap.add_argument("--strategies", nargs="+", default=list(DEFAULT_STRATEGIES),
+                    help="name[:key=value,...] (module docstring); none is always run")
+    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="processes (default: the cores)")
+    ap.add_argument("--tables-only", action="store_true", help="tables and figure from the cached runs only")
+    args = ap.parse_args(argv)
+    strategies = list(dict.fromkeys(["none", *args.strategies]))
+    try:
+        for s in strategies:
+            parse_strategy(s)
+    except ValueError as exc:
+        ap.error(str(exc))
+    for sub in ("runs", "scenarios", "exponential"):
+        (args.out / sub).mkdir(parents=True, exist_ok=True)
+    jobs = [(args.out, i, args.study_seed, strategies) for i in range(args.scenarios)]
+    t0 = time.perf_counter()
+    records: list[dict[str, Any]] = []
+    if args.tables_only:
+        from slip_offline.scenarios import generate
+        for i in range(args.scenarios):
+            path = args.out / "runs" / f"{generate(i, args.study_seed).name}.json"
+            if path.exists():
+                records.append(json.loads(path.read_text()))
+    else:
+        import multiprocessing as mp
+        with mp.get_context("spawn").Pool(max(1, args.jobs)) as pool:
+            for done, rec in enumerate(pool.imap_unordered(run_scenario, jobs), 1):
+                records.append(rec)
+                last = rec.get("timing", [{}])[-1]
+                print(f"[{done}/{len(jobs)}] {rec['describe']}: {last.get('wall_s', 0):.0f} s "
+                      f"({time.perf_counter() - t0:.0f} s since start)", flush=True)
+    records = [r for r in records if all(s in r["strategies"] for s in strategies)]
+    if not records:
+        print("no scenario has every strategy yet", file=sys.stderr)
+        return 1
+    records.sort(key=lambda r: r["scenario"])
+    text = tables(records, strategies)
+    print(text)
+    (args.out / "tables.md").write_text(text)
+    figure(args.out / "scenario_study.png", records, strategies)
+    print(f"wrote {args.out / 'tables.md'} and {args.out / 'scenario_study.png'} "
+          f"({time.perf_counter() - t0:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
