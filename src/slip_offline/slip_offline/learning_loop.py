@@ -416,7 +416,7 @@ def simulate_side_by_side(plan: Any, strategies: dict[str, Any], *, duration: Op
             predictors.extend(hooks.predictors())
             groups.append((slice(start, start + n), hooks))
     k = len(strategies)
-    batch_kw = dict(kw, phases=list(kw["phases"]) * k, seeds=list(kw["seeds"]) * k)
+    batch_kw: dict[str, Any] = dict(kw, phases=list(kw["phases"]) * k, seeds=list(kw["seeds"]) * k)
     if kw.get("initial_offsets") is not None:
         batch_kw["initial_offsets"] = list(kw["initial_offsets"]) * k
     t0 = time.perf_counter()
@@ -424,7 +424,7 @@ def simulate_side_by_side(plan: Any, strategies: dict[str, Any], *, duration: Op
                              **batch_kw)
     wall = time.perf_counter() - t0
     out = {}
-    for (name, _), (s, _) in zip(strategies.items(), groups):
-        hooks = learners.get(name)
-        out[name] = LearningRun(results[s], hooks.updates if hooks else [], wall)
+    for name, (s, _) in zip(strategies, groups):
+        learned = learners.get(name)
+        out[name] = LearningRun(results[s], learned.updates if learned is not None else [], wall)
     return out
