@@ -13,7 +13,8 @@ own run), the scenarios in parallel over ``--jobs`` processes (default: the mach
 Strategies (``name[:key=value,...]``):
   none            no compensation
   exponential     docs/model.md section 8, identified for the scenario: the loop protocol at the
-                  scenario loop's speed and turning radii, at every friction the robots meet
+                  scenario loop's speed and turning radii (from the exact steady state:
+                  identify_exponential.exact_sweep), at every friction the robots meet
                   within 0.5 m of the loop (patch maps), or at 6 frictions spanning the field's
                   range there (fields; interpolated by the friction under the robot)
   irls            the per-patch estimator, told the patches (a 3 x 3 layout of the extent on a field)
@@ -105,7 +106,7 @@ def exponential_table(scenario: Any, plan: Any, cache: Path) -> dict[float, Any]
 
     if not cache.exists():
         speed, radii = loop_operating_point(plan.trajectory)
-        table, _ = identify(identification_frictions(scenario, plan.terrain), speed=speed, radii=radii)
+        table, _ = identify(identification_frictions(scenario, plan.terrain), exact=True, speed=speed, radii=radii)
         save_constants(cache, table, {"identification": {"protocol": "loop", "speed": speed, "radii": list(radii)}},
                        header=f"loop protocol (identify_exponential) for {scenario.name}")
     return load_constants(cache)

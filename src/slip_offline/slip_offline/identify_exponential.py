@@ -49,7 +49,7 @@ from slip_domain.slip import slip_from_measurements
 from slip_domain.terrain import TerrainMap
 from slip_sim.vehicle import DEFAULT_DT, VehicleBatch, VehicleParams, wheel_speeds_for
 
-__all__ = ["steady_state_sweep", "fit_constants", "identify", "DEFAULT_RADII", "loop_operating_point"]
+__all__ = ["steady_state_sweep", "exact_sweep", "fit_constants", "identify", "DEFAULT_RADII", "loop_operating_point"]
 
 DEFAULT_SPEED = 0.2  # m/s
 DEFAULT_RADII = tuple(round(0.1 + 0.05 * k, 2) for k in range(11))  # 0.1 .. 0.6 m
@@ -122,6 +122,26 @@ def steady_state_sweep(mu: float, speed: float = DEFAULT_SPEED, radii: Sequence[
     return res
 
 
+def exact_sweep(mu: float, speed: float = DEFAULT_SPEED, radii: Sequence[float] = DEFAULT_RADII,
+                params: VehicleParams | None = None) -> dict[str, np.ndarray]:
+    """``steady_state_sweep`` from the simulator's exact steady state (closed_loop.
+    steady_state_slips: the body velocities at which the contact forces balance) instead of
+    simulating each radius: the same slips to about 1e-11 (test_identify_exponential), in
+    milliseconds instead of seconds; ``spread`` is 0."""
+    from slip_offline.closed_loop import steady_state_slips
+
+    radii_arr = np.asarray(radii, dtype=float).ravel()
+    if radii_arr.size < 2 or not np.all(np.isfinite(radii_arr)) or np.any(radii_arr <= 0):
+        raise ValueError("radii must be at least two positive finite values")
+    if not (math.isfinite(speed) and speed > 0):
+        raise ValueError(f"speed must be > 0, got {speed}")
+    params = params or VehicleParams()
+    signed = np.concatenate([radii_arr, -radii_arr])
+    wl, wr = wheel_speeds_for(speed, speed / signed, params)
+    bl, br, al = steady_state_slips(wl, wr, float(mu), params)
+    return {"beta_l": bl, "beta_r": br, "alpha": al, "spread": np.zeros(signed.size), "radius": signed}
+
+
 def fit_constants(sweep: dict[str, np.ndarray]) -> tuple[ExponentialConstants, dict[str, float]]:
     """Fit the docs/model.md section 8 constants to a sweep; returns (constants, rms residual per curve)."""
     R = np.asarray(sweep["radius"], dtype=float)
@@ -146,12 +166,13 @@ def fit_constants(sweep: dict[str, np.ndarray]) -> tuple[ExponentialConstants, d
     return consts, rms
 
 
-def identify(frictions: Sequence[float], progress: bool = False, **kwargs: Any):
-    """Run the sweep and fit for every friction; returns ({mu: constants}, {mu: details})."""
+def identify(frictions: Sequence[float], progress: bool = False, exact: bool = False, **kwargs: Any):
+    """Run the sweep and fit for every friction; returns ({mu: constants}, {mu: details}).
+    exact: the sweep from the exact steady state (``exact_sweep``), not simulated."""
     table, details = {}, {}
     for mu in frictions:
         t0 = time.monotonic()
-        sweep = steady_state_sweep(float(mu), **kwargs)
+        sweep = exact_sweep(float(mu), **kwargs) if exact else steady_state_sweep(float(mu), **kwargs)
         consts, rms = fit_constants(sweep)
         table[float(mu)] = consts
         details[float(mu)] = {"fit_rms": rms, "max_window_spread": float(np.max(sweep["spread"])),

@@ -6,7 +6,7 @@ import yaml
 
 from slip_bringup.fleet_config import default_config, load_config, make_plan
 from slip_controller.exponential import CONSTANT_TABLES, ExponentialConstants, default_constants_path, load_constants
-from slip_offline.identify_exponential import loop_operating_point, main
+from slip_offline.identify_exponential import exact_sweep, identify, loop_operating_point, main, steady_state_sweep
 
 # The identification is an iterative least-squares fit of a simulated sweep: the same command gives
 # constants that differ in the 9th digit across CPUs and BLAS builds (5e-9 relative seen). A real
@@ -59,3 +59,15 @@ def test_loop_protocol_operating_point_and_shipped_table(tmp_path):
         default_constants_path("fast")
     with pytest.raises(OSError):
         load_constants(tmp_path / "missing.yaml")
+
+
+def test_the_exact_sweep_is_the_simulated_one():
+    # a high friction on a wide, fast loop: alpha changes sign along the radii there
+    radii = (1.6, 2.2, 3.0, 4.0, 5.0)
+    for mu in (0.08, 0.5):
+        sim, exact = steady_state_sweep(mu, 0.41, radii), exact_sweep(mu, 0.41, radii)
+        assert np.array_equal(sim["radius"], exact["radius"])
+        for key in ("beta_l", "beta_r", "alpha"):
+            assert np.max(np.abs(sim[key] - exact[key])) < 1e-9
+    table, _ = identify([0.5], exact=True, speed=0.41, radii=radii)
+    assert table[0.5].C2 < 0.0      # a valid term (the free fit of alpha would grow with R)
