@@ -4,6 +4,7 @@
     research/scenario_study.py OUT [--scenarios 30] [--study-seed 0] [--jobs N]
                                    [--strategies none exponential irls irls_position ...]
     research/scenario_study.py OUT --tables-only
+    research/scenario_study.py OUT --only 2 5 --strategies irls irls+compbeta   # variants on a few
 
 Scenario i of the study is ``slip_offline.scenarios.generate(i, study_seed)``: a patch map or a
 smooth field, a random drivable loop inside it, 3-5 robots, 6 laps. Every strategy of a scenario
@@ -17,10 +18,14 @@ Strategies (``name[:key=value,...]``):
                   identify_exponential.exact_sweep), at every friction the robots meet
                   within 0.5 m of the loop (patch maps), or at 6 frictions spanning the field's
                   range there (fields; interpolated by the friction under the robot)
-  irls            the per-patch estimator, told the patches (a 3 x 3 layout of the extent on a field)
+  irls            the per-patch estimator, told the patches (a 3 x 3 layout of the extent on a field);
+                  options capacity (samples a robot keeps per patch), rounds (reweightings) and
+                  wheel_degree (of the wheel-speed polynomial)
   irls_position   the position-aware map, told only the extent; options override
                   position_learning.DEFAULT_SPATIAL (nx, ny, degree, smoothing, ridge, ...) and
-                  capacity (samples a robot keeps)
+                  capacity (samples a robot keeps) and rounds
+  +compbeta       after a learned strategy: beta evaluated at the wheel speeds the compensated
+                  command turns (controller.beta_at_commanded_speeds)
 
 Each scenario is cached as OUT/runs/<scenario>.json (per strategy, per robot, per lap: mean xy
 and theta error) and skipped when cached, so the study resumes and a new strategy runs only
@@ -63,17 +68,27 @@ TEXT_OPTIONS = {"modulated"}
 
 
 # ------------------------------------------------------------------------------ strategies
-def parse_strategy(spec: str) -> tuple[str, dict[str, Any]]:
-    name, _, rest = spec.partition(":")
+OPTIONS = {"none": set(), "exponential": set(), "irls": {"capacity", "rounds", "wheel_degree"},
+           "irls_position": FLOAT_OPTIONS | INT_OPTIONS | TEXT_OPTIONS}
+
+
+def parse_strategy(spec: str) -> tuple[str, dict[str, Any], bool]:
+    """(name, options, at_commanded_speeds) of ``name[:key=value,...][+compbeta]``."""
+    base, plus, mod = spec.partition("+")
+    if plus and mod != "compbeta":
+        raise ValueError(f"{spec}: the only modifier is +compbeta")
+    name, _, rest = base.partition(":")
     if name not in DEFAULT_STRATEGIES:
         raise ValueError(f"unknown strategy {name!r}; one of {', '.join(DEFAULT_STRATEGIES)}")
+    if plus and name in ("none", "exponential"):
+        raise ValueError(f"{spec}: +compbeta is for the learned strategies")
     options: dict[str, Any] = {}
     for item in filter(None, rest.split(",")):
         key, _, value = item.partition("=")
-        if name != "irls_position" or key not in FLOAT_OPTIONS | INT_OPTIONS | TEXT_OPTIONS:
+        if key not in OPTIONS[name]:
             raise ValueError(f"{spec}: {name} takes no option {key!r}")
         options[key] = float(value) if key in FLOAT_OPTIONS else int(value) if key in INT_OPTIONS else value
-    return name, options
+    return name, options, bool(plus)
 
 
 def layout_of(terrain: Any) -> Any:
@@ -119,7 +134,7 @@ def build(spec: str, scenario: Any, plan: Any, out: Path) -> Any:
     from slip_offline.oracles import FieldExponentialPredictor
     from slip_offline.position_learning import PositionFleetLearner, default_features
 
-    name, options = parse_strategy(spec)
+    name, options, _ = parse_strategy(spec)
     n = scenario.robots
     if name == "none":
         return [NoCompensation() for _ in range(n)]
@@ -127,10 +142,26 @@ def build(spec: str, scenario: Any, plan: Any, out: Path) -> Any:
         table = exponential_table(scenario, plan, out / "exponential" / f"{scenario.name}.yaml")
         return [FieldExponentialPredictor(plan.terrain, table) for _ in range(n)]
     if name == "irls":
-        return PatchFleetLearner(layout_of(plan.terrain), n)
+        from slip_estimator.features import FeatureMap
+
+        kw: dict[str, Any] = {"max_samples_per_patch": options.pop("capacity")} if "capacity" in options else {}
+        if "wheel_degree" in options:
+            kw["feature_map"] = FeatureMap.full(options.pop("wheel_degree"), (0.0, 11.0))
+        return PatchFleetLearner(layout_of(plan.terrain), n, **kw, **options)
     learner_kw = {k: options.pop(k) for k in ("capacity", "rounds") if k in options}
     return PositionFleetLearner(scenario.extent, n, features=default_features(scenario.extent, **options),
                                 measure_bytes=False, **learner_kw)
+
+
+def wraps_for(specs: list[str]) -> dict[str, Any]:
+    """The +compbeta strategies' wrap: beta evaluated at the wheel speeds the compensated
+    command turns (the controller's beta_at_commanded_speeds)."""
+    from slip_controller.compensated_inputs import CompensatedInputPredictor
+    from slip_sim.vehicle import VehicleParams
+
+    r = VehicleParams().sprocket_radius
+    return {s: (lambda p: CompensatedInputPredictor(p, r, 2, components="beta"))
+            for s in specs if parse_strategy(s)[2]}
 
 
 def run_scenario(job: tuple[Path, int, int, list[str]]) -> dict[str, Any]:
@@ -153,7 +184,7 @@ def run_scenario(job: tuple[Path, int, int, list[str]]) -> dict[str, Any]:
     t0, c0 = time.perf_counter(), time.process_time()
     built = {s: build(s, scenario, plan, out) for s in todo}
     t_identify = time.perf_counter() - t0
-    runs = simulate_side_by_side(plan, built)
+    runs = simulate_side_by_side(plan, built, wraps=wraps_for(todo))
     for s, run in runs.items():
         laps = np.array([per_lap_mean_errors(r) for r in run.results])     # (robots, laps, 2)
         record["strategies"][s] = {"xy": laps[:, :, 0].tolist(), "theta": laps[:, :, 1].tolist(),
@@ -233,7 +264,7 @@ def tables(records: list[dict[str, Any]], strategies: list[str]) -> str:
               "below both in every scenario; regression xy <= 5 %", "",
               "| strategy | xy <= 0.3x none and <= 0.7x exp. | below none and exp. | regression xy <= 5 % | "
               "regression theta <= 5 % |", "|---|---|---|---|---|"]
-    for s in strategies:
+    for s in (s for s in strategies if s not in ("none", "exponential")):
         m = stats[s]
         good = np.mean((m["xy/none"] <= 0.3) & (m["xy/exp"] <= 0.7))
         below = int(np.sum((m["xy/none"] < 1.0) & (m["xy/exp"] < 1.0)))
@@ -277,6 +308,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("out", type=Path)
     ap.add_argument("--scenarios", type=int, default=30, help="how many (scenarios 0..N-1 of the study)")
+    ap.add_argument("--only", type=int, nargs="+", metavar="INDEX",
+                    help="run and tabulate only these scenarios (e.g. to try a variant on a few)")
     ap.add_argument("--study-seed", type=int, default=0, help="which study's scenarios")
     ap.add_argument("--strategies", nargs="+", default=list(DEFAULT_STRATEGIES),
                     help="name[:key=value,...] (module docstring); none is always run")
@@ -291,12 +324,13 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(str(exc))
     for sub in ("runs", "scenarios", "exponential"):
         (args.out / sub).mkdir(parents=True, exist_ok=True)
-    jobs = [(args.out, i, args.study_seed, strategies) for i in range(args.scenarios)]
+    indices = sorted(set(args.only)) if args.only else list(range(args.scenarios))
+    jobs = [(args.out, i, args.study_seed, strategies) for i in indices]
     t0 = time.perf_counter()
     records: list[dict[str, Any]] = []
     if args.tables_only:
         from slip_offline.scenarios import generate
-        for i in range(args.scenarios):
+        for i in indices:
             path = args.out / "runs" / f"{generate(i, args.study_seed).name}.json"
             if path.exists():
                 records.append(json.loads(path.read_text()))

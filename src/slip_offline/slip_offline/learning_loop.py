@@ -378,7 +378,7 @@ class _SideBySide:
 
 def simulate_side_by_side(plan: Any, strategies: dict[str, Any], *, duration: Optional[float] = None,
                           schedule: Optional[UpdateSchedule] = None, snapshot: Any = None,
-                          **overrides: Any) -> dict[str, LearningRun]:
+                          wraps: Optional[dict[str, Any]] = None, **overrides: Any) -> dict[str, LearningRun]:
     """Several strategies on the same plan, all their robots in one vehicle batch.
 
     strategies: name -> a list of predictors, one per robot (a fixed strategy, e.g.
@@ -386,7 +386,8 @@ def simulate_side_by_side(plan: Any, strategies: dict[str, Any], *, duration: Op
     strategy's robots get the plan's phases and sensor seeds, and the vehicles of a batch do not
     interact, so every strategy's results equal its own run (test_learning_loop checks it); the
     physics is vectorised over the vehicles, so k strategies cost far less than k runs.
-    duration, schedule, snapshot and overrides as ``simulate_learning_fleet``;
+    duration, schedule, snapshot and overrides as ``simulate_learning_fleet``; wraps: name -> the
+    ``wrap`` of that learner (``simulate_learning_fleet``);
     ``wall_time`` of every run is the batch's. The hooks of a learner see only the measurements
     of its robots; ``before_control`` gets the whole batch, so oracles that read the true state
     from the batch are not for this runner.
@@ -411,7 +412,8 @@ def simulate_side_by_side(plan: Any, strategies: dict[str, Any], *, duration: Op
             groups.append((slice(start, start + n), None))
         else:
             hooks = OnlineLearningFleet(what, n, schedule.steps(n_steps), track_spacing=params.track_spacing,
-                                        sprocket_radius=params.sprocket_radius, snapshot=snapshot)
+                                        sprocket_radius=params.sprocket_radius, snapshot=snapshot,
+                                        wrap=(wraps or {}).get(name))
             learners[name] = hooks
             predictors.extend(hooks.predictors())
             groups.append((slice(start, start + n), hooks))
