@@ -184,11 +184,11 @@ def run_scenario(job: tuple[Path, int, int, list[str]]) -> dict[str, Any]:
     t0, c0 = time.perf_counter(), time.process_time()
     built = {s: build(s, scenario, plan, out) for s in todo}
     t_identify = time.perf_counter() - t0
-    runs = simulate_side_by_side(plan, built, wraps=wraps_for(todo))
+    runs = simulate_side_by_side(plan, built, wraps=wraps_for(todo), snapshot=lambda lr: lr.scoring_function())
     for s, run in runs.items():
         laps = np.array([per_lap_mean_errors(r) for r in run.results])     # (robots, laps, 2)
         record["strategies"][s] = {"xy": laps[:, :, 0].tolist(), "theta": laps[:, :, 1].tolist(),
-                                   "updates": len(run.updates)}
+                                   "updates": len(run.updates), "model_rms": model_errors(run)}
     record.setdefault("timing", []).append({"strategies": todo, "wall_s": round(time.perf_counter() - t0, 1),
                                             "cpu_s": round(time.process_time() - c0, 1),
                                             "identify_s": round(t_identify, 1)})
@@ -196,6 +196,31 @@ def run_scenario(job: tuple[Path, int, int, list[str]]) -> dict[str, Any]:
     tmp.write_text(json.dumps(record))
     tmp.replace(path)
     return record
+
+
+def model_errors(run: Any) -> list[list[float]]:
+    """Per update of a learned strategy: [step, rms of beta_l, beta_r, alpha against the true slip
+    at the measured wheel speeds, the same at the feedforward wheel speeds], the model of that
+    update evaluated on every robot's last lap (measured position; the true slip is that of the
+    state the robot was in). The first three say how well the model fits where it learned, the
+    last three how well it serves where the controller asks it (seed eq. 19, at w_ff)."""
+    if not run.updates:
+        return []
+    last = [(r.lap == r.lap.max()) for r in run.results]
+
+    def cat(name: str) -> np.ndarray:
+        return np.concatenate([getattr(r, name)[w] for r, w in zip(run.results, last)])
+
+    x, y = cat("meas_x"), cat("meas_y")
+    truth = np.stack([cat("true_beta_l"), cat("true_beta_r"), cat("true_alpha")])
+    out = []
+    for u in run.updates:
+        f = u.learner_state
+        at_measured = f(cat("meas_wheel_l"), cat("meas_wheel_r"), x, y) - truth
+        at_ff = f(cat("ff_wheel_l"), cat("ff_wheel_r"), x, y) - truth
+        out.append([int(u.step), *(float(v) for v in np.sqrt(np.mean(at_measured ** 2, axis=1))),
+                    *(float(v) for v in np.sqrt(np.mean(at_ff ** 2, axis=1)))])
+    return out
 
 
 # ------------------------------------------------------------------------------ metrics
@@ -275,6 +300,21 @@ def tables(records: list[dict[str, Any]], strategies: list[str]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def model_error_tables(records: list[dict[str, Any]], strategies: list[str]) -> str:
+    lines = []
+    for rec in records:
+        for s in strategies:
+            rows = rec["strategies"][s].get("model_rms")
+            if not rows:
+                continue
+            lines += [f"{rec['scenario']} {s}: rms against the true slip on the last lap (rad, m/s)", "",
+                      "| update step | measured: beta_l | beta_r | alpha | feedforward: beta_l | beta_r | alpha |",
+                      "|---|---|---|---|---|---|---|"]
+            lines += ["| " + " | ".join([str(int(r[0]))] + [f"{v:.4f}" for v in r[1:]]) + " |" for r in rows]
+            lines.append("")
+    return "\n".join(lines)
+
+
 def figure(path: Path, records: list[dict[str, Any]], strategies: list[str]) -> None:
     import matplotlib
     matplotlib.use("Agg")
@@ -315,6 +355,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="name[:key=value,...] (module docstring); none is always run")
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="processes (default: the cores)")
     ap.add_argument("--tables-only", action="store_true", help="tables and figure from the cached runs only")
+    ap.add_argument("--model-errors", action="store_true",
+                    help="also print, per scenario and learned strategy, each update's model error against the "
+                         "true slip at the measured and at the feedforward wheel speeds (model_errors)")
     args = ap.parse_args(argv)
     strategies = list(dict.fromkeys(["none", *args.strategies]))
     try:
@@ -349,6 +392,8 @@ def main(argv: list[str] | None = None) -> int:
     records.sort(key=lambda r: r["scenario"])
     text = tables(records, strategies)
     print(text)
+    if args.model_errors:
+        print(model_error_tables(records, strategies))
     (args.out / "tables.md").write_text(text)
     figure(args.out / "scenario_study.png", records, strategies)
     print(f"wrote {args.out / 'tables.md'} and {args.out / 'scenario_study.png'} "

@@ -205,6 +205,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--segment-time", type=float, default=DEFAULT_SEGMENT, help="seconds per radius")
     ap.add_argument("--average-last", type=float, default=DEFAULT_AVERAGE, help="seconds averaged")
     ap.add_argument("--dt", type=float, default=DEFAULT_DT, help="physics step (s)")
+    ap.add_argument("--exact", action="store_true",
+                    help="the steady state solved exactly instead of simulated per radius (the same slips to "
+                         "about 1e-11, in milliseconds; --segment-time, --average-last and --dt do not apply)")
     args = ap.parse_args(argv)
     out = args.out or Path(f"exponential_constants_{args.protocol}.yaml")
     try:
@@ -218,20 +221,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         speed = speed if args.speed is None else args.speed
         print(f"protocol {args.protocol}: speed {speed:g} m/s, radii {', '.join(f'{r:g}' for r in radii)} m",
               flush=True)
-        table, details = identify(frictions, progress=True, speed=speed, radii=radii,
-                                  segment_time=args.segment_time, average_last=args.average_last,
-                                  dt=args.dt)
+        timing = {} if args.exact else {"segment_time": args.segment_time, "average_last": args.average_last,
+                                        "dt": args.dt}
+        table, details = identify(frictions, progress=True, exact=args.exact, speed=speed, radii=radii, **timing)
     except (OSError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     meta = {
         "identification": {"protocol": args.protocol, "speed": speed, "radii": list(radii),
-                           "segment_time": args.segment_time, "average_last": args.average_last,
-                           "dt": args.dt, "simulator": "slip_sim.vehicle (Wong firm ground, defaults)"},
+                           **(timing or {"steady_state": "exact"}),
+                           "simulator": "slip_sim.vehicle (Wong firm ground, defaults)"},
         "details": details,
     }
     header = ("Exponential slip constants per friction value (docs/model.md section 8), identified on\n"
-              f"slip_sim by: python -m slip_offline.identify_exponential --protocol {args.protocol}\n"
+              f"slip_sim by: python -m slip_offline.identify_exponential --protocol {args.protocol}"
+              f"{' --exact' if args.exact else ''}\n"
               "alpha = C1 exp(C2 R) (R >= 0), -C1 exp(-C2 R) (R < 0); pairs are (a, b) of a exp(b R).\n"
               "details: fit rms per curve and the steady-state sweep the fit used.")
     save_constants(out, table, meta, header)

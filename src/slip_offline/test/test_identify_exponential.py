@@ -71,3 +71,11 @@ def test_the_exact_sweep_is_the_simulated_one():
             assert np.max(np.abs(sim[key] - exact[key])) < 1e-9
     table, _ = identify([0.5], exact=True, speed=0.41, radii=radii)
     assert table[0.5].C2 < 0.0      # a valid term (the free fit of alpha would grow with R)
+
+
+def test_the_command_identifies_from_the_exact_steady_state(tmp_path, capsys):
+    out = tmp_path / "exact.yaml"
+    assert main(["--mu", "0.1", "0.5", "--protocol", "loop", "--exact", "--out", str(out)]) == 0
+    table = load_constants(out)
+    assert sorted(table) == [0.1, 0.5] and "--exact" in out.read_text()
+    assert yaml.safe_load(out.read_text())["identification"]["steady_state"] == "exact"
