@@ -101,7 +101,7 @@ def ring_figures(out: Path) -> dict:
     """Per update: round wall times and ring payload bytes from the bag's consensus_status."""
     from rosbags.highlevel import AnyReader
 
-    from slip_recording.typestore import fleet_typestore
+    from slip_common.typestore import fleet_typestore
     per_update: dict[int, dict] = {}
     with AnyReader([out / "A" / "bag"], default_typestore=fleet_typestore()) as reader:
         conns = [c for c in reader.connections if c.topic.endswith("/consensus_status")]

@@ -584,7 +584,7 @@ def test_ill_conditioned_or_empty_patch_keeps_the_previous_model(ros_context, ex
 def test_ctrl_c_during_recording_leaves_a_complete_bag(tmp_path, clock_watcher):
     from rosbags.highlevel import AnyReader
 
-    from slip_recording.typestore import fleet_typestore
+    from slip_common.typestore import fleet_typestore
     out = tmp_path / "run"
     proc = _start_fleet(out, "--strategy", "none", "--laps", "3")
     try:

@@ -140,7 +140,7 @@ def test_emulated_hosts_are_separate_hosts_and_always_torn_down(tmp_path):
 def test_split_run_equals_the_single_host_run_and_records_every_robot(tmp_path, three_hosts):
     from rosbags.highlevel import AnyReader
 
-    from slip_recording.typestore import fleet_typestore
+    from slip_common.typestore import fleet_typestore
     args = [*FIVE, *IRLS, "--laps", "0.6"]          # 12.8 s of sim time, one model update
     # the same run on one host (this suite's localhost discovery and domain)
     single = subprocess.run([FLEET, "--out", str(tmp_path / "single"), "--quiet", *args],

@@ -3,7 +3,7 @@
 <package format="3">
   <name>slip_common</name>
   <version>0.1.0</version>
-  <description>What every node of the slip fleet shares: parameter declarations (its own and the ones several nodes share), the topic table, QoS profiles, the lockstep READY handshake, sensor stamp rules, CDR field readers and the lookup of shipped files.</description>
+  <description>What every node of the slip fleet shares: parameter declarations (its own and the ones several nodes share), the topic table, QoS profiles, the lockstep READY handshake, sensor stamp rules, CDR field readers, the message type store (rosbags) and the lookup of shipped files.</description>
   <maintainer email="maintainers@slipfleet.org">slip-fleet maintainers</maintainer>
   <license>Apache-2.0</license>
 

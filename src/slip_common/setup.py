@@ -17,7 +17,7 @@ setup(
     maintainer_email="maintainers@slipfleet.org",
     description=("What every node of the slip fleet shares: parameter declarations (its own and the ones several "
                  "nodes share), the topic table, QoS profiles, the lockstep READY handshake, sensor stamp rules, "
-                 "CDR field readers and the lookup of shipped files."),
+                 "CDR field readers, the message type store (rosbags) and the lookup of shipped files."),
     license="Apache-2.0",
     tests_require=["pytest"],
     entry_points={

@@ -3,7 +3,7 @@
 <package format="3">
   <name>slip_recording</name>
   <version>0.1.0</version>
-  <description>Recording and playback of fleet runs: the recorder node, the rosbag2 (MCAP) writer, recovery of a bag whose recorder died, the bag reader, the message type store, play.</description>
+  <description>Recording and playback of fleet runs: the recorder node, the rosbag2 (MCAP) writer, recovery of a bag whose recorder died, the bag reader, play.</description>
   <maintainer email="maintainers@slipfleet.org">slip-fleet maintainers</maintainer>
   <license>Apache-2.0</license>
 

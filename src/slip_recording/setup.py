@@ -16,7 +16,7 @@ setup(
     maintainer="slip-fleet maintainers",
     maintainer_email="maintainers@slipfleet.org",
     description=("Recording and playback of fleet runs: the recorder node, the rosbag2 (MCAP) writer, recovery of "
-                 "a bag whose recorder died, the bag reader, the message type store, play."),
+                 "a bag whose recorder died, the bag reader, play."),
     license="Apache-2.0",
     tests_require=["pytest"],
     entry_points={

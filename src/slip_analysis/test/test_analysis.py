@@ -106,7 +106,7 @@ def build_run(run_dir: Path) -> dict:
     """Write fleet.yaml, params/ and bag/ of a synthetic 2-robot run; returns what was put in."""
     from rosbags.rosbag2 import StoragePlugin, Writer
 
-    from slip_recording.typestore import fleet_typestore as typestore
+    from slip_common.typestore import fleet_typestore as typestore
 
     ts = typestore()
     T = ts.types
@@ -265,7 +265,7 @@ def test_fast_decoder_matches_full_deserialisation(synthetic_run):
         checked[name] = checked.get(name, 0) + 1
     assert checked == {"ground_truth": 50, "slip_samples": 50, "tracking_status": 50}
     # a field behind a sequence cannot be reached by fixed reads: no decoder, full decoding instead
-    from slip_recording.typestore import fleet_typestore as typestore
+    from slip_common.typestore import fleet_typestore as typestore
 
     assert FlatDecoder.compile(typestore(), "slip_msgs/msg/ConsensusStatus", ["bytes_sent"]) is None
     assert FlatDecoder.compile(typestore(), "slip_msgs/msg/ConsensusStatus", ["round"]) is not None

@@ -1,2 +1,2 @@
 """Recording and playback: the recorder node, the rosbag2 (MCAP) writer, recovery of an unfinished
-bag, the bag reader, the message type store, and play."""
+bag, the bag reader and play."""

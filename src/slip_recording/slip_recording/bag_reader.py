@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Iterator, Optional, Sequence
 
-from slip_recording.typestore import fleet_typestore
+from slip_common.typestore import fleet_typestore
 
 PROGRESS_EVERY = 2.0   # wall s between progress lines
 

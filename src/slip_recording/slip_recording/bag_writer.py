@@ -44,7 +44,7 @@ from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, Qo
 from rosbags.rosbag2.metadata import dump_qos_v9, parse_qos
 from rosbags.typesys.store import Typestore
 
-from slip_recording.typestore import fleet_typestore
+from slip_common.typestore import fleet_typestore
 
 BAG_VERSION = 9
 ROS_DISTRO = "jazzy"

@@ -24,10 +24,10 @@ from std_msgs.msg import String  # noqa: E402
 from visualization_msgs.msg import Marker, MarkerArray  # noqa: E402
 
 from slip_common.ros_util import parameter_overrides  # noqa: E402
+from slip_common.typestore import fleet_typestore  # noqa: E402
 from slip_msgs.msg import ConsensusStatus, LocalInformation, SlipModel, SlipSample, StepAck, TrackingStatus  # noqa: E402
 from slip_recording.recorder_node import RecorderNode  # noqa: E402
 from slip_recording.recovery import bag_state, recover  # noqa: E402
-from slip_recording.typestore import fleet_typestore  # noqa: E402
 
 from ros_testing import spin_until  # noqa: E402
 

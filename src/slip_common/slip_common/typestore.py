@@ -1,5 +1,5 @@
 """The one rosbags typestore of the project: ROS 2 Jazzy's types plus slip_msgs, read from its .msg
-files (the bag writer, the bag reader and the analysis all decode with it)."""
+files (the bag writer, the bag reader, the analysis and the viewer all decode with it)."""
 from __future__ import annotations
 
 from functools import lru_cache
