@@ -14,7 +14,7 @@ import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 PACKAGES = ["slip_domain", "slip_common", "slip_sim", "slip_estimator", "slip_controller", "slip_consensus",
-            "slip_recording", "slip_bringup", "slip_analysis", "slip_offline"]
+            "slip_recording", "slip_view", "slip_bringup", "slip_analysis", "slip_offline"]
 ROBOT_SIDE = ["slip_controller", "slip_estimator", "slip_consensus"]
 PURE = ["slip_domain", "slip_analysis", "slip_offline"]     # no rclpy anywhere in these
 
