@@ -19,6 +19,7 @@
   <exec_depend>slip_msgs</exec_depend>
   <exec_depend>slip_recording</exec_depend>
   <exec_depend>slip_sim</exec_depend>
+  <exec_depend>slip_view</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>

@@ -44,11 +44,13 @@ from slip_domain.terrain import SEED_FRICTION, TerrainMap
 from slip_estimator.params import ESTIMATOR_PARAMS
 from slip_recording.recorder_params import RECORDER_PARAMS
 from slip_sim.params import SIMULATOR_PARAMS, WORLD_PARAMS
+from slip_view.params import VIEWER_PARAMS
 
 # every node kind the fleet starts, and the parameters it declares
 NODE_PARAMS: dict[str, tuple[Param, ...]] = {
     "world": WORLD_PARAMS, "recorder": RECORDER_PARAMS, "simulator": SIMULATOR_PARAMS,
     "controller": CONTROLLER_PARAMS, "estimator": ESTIMATOR_PARAMS, "consensus": CONSENSUS_PARAMS,
+    "viewer": VIEWER_PARAMS,
 }
 # parameters the fleet sets that no declaration lists: rclpy's own
 ROS_BUILTIN_PARAMS = ("use_sim_time",)

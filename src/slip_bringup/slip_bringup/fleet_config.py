@@ -25,7 +25,7 @@ from slip_domain.friction_field import terrain_from_config
 
 __all__ = ["FleetPlan", "NODE_KINDS", "config_path", "default_config", "default_run_dir", "load_config", "make_plan",
            "node_parameters", "presets", "recorder_parameters", "robot_parameters", "start_gaps", "validate_config",
-           "world_parameters"]
+           "viewer_parameters", "world_parameters"]
 
 
 
@@ -209,6 +209,14 @@ def recorder_parameters(plan: FleetPlan, output: str | Path) -> dict[str, Any]:
             "overwrite": True, "require_publishers": True}
 
 
+def viewer_parameters(plan: FleetPlan, host: str = "127.0.0.1", port: int = 8765) -> dict[str, Any]:
+    """The viewer's parameters (fleet.py --view [HOST:]PORT): the fleet's robots and terrain, so it
+    draws the learned slip map where the robots drive. It reads the wall clock: the fleet's sim time
+    reaches it in the messages themselves."""
+    return {**configured("viewer", plan.config), "use_sim_time": False, "host": str(host), "port": int(port),
+            "slip_map": True, **terrain_parameters(plan.terrain)}
+
+
 def robot_parameters(plan: FleetPlan, robot: int) -> dict[str, dict[str, Any]]:
     """Parameters of the four nodes of one robot, keyed by node kind."""
     cfg = plan.config
@@ -247,4 +255,6 @@ def node_parameters(plan: FleetPlan, kind: str, robot: int = -1, **kw: Any) -> d
         return world_parameters(plan, **kw)
     if kind == "recorder":
         return recorder_parameters(plan, **kw)
+    if kind == "viewer":
+        return viewer_parameters(plan, **kw)
     return robot_parameters(plan, robot)[kind]

@@ -22,6 +22,7 @@ from slip_bringup.parts import DEFAULT_PEER_TIMEOUT, PART_HELP, parse_part
 from slip_bringup.ros_session import shutdown_hung
 from slip_bringup.runtime import FleetRun, describe_security, key_environment, parse_overrides
 from slip_controller.params import ORACLE_STRATEGIES, STRATEGIES
+from slip_view.address import DEFAULT_ADDRESS, VIEW_HELP, check_free, how_to_connect, parse_view
 
 PARTS_EPILOG = """\
 several hosts (--part; docs/multihost.md):
@@ -60,6 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="when a robot's node dies, report it and let the rest finish the run")
     ap.add_argument("--no-record", action="store_true", help="do not record a bag")
     ap.add_argument("--quiet", action="store_true", help="no progress lines")
+    ap.add_argument("--view", nargs="?", const=DEFAULT_ADDRESS, metavar="[HOST:]PORT", help=VIEW_HELP)
     ap.add_argument("--insecure", action="store_true",
                     help="run without a fleet key: anything on the ROS domain can forge ring tokens, models and "
                          "estimates (a fleet on one host otherwise makes a key for the run; --part needs one)")
@@ -88,6 +90,11 @@ def main(argv: list[str] | None = None) -> int:
         if not args.peer_timeout > 0:
             raise ValueError(f"--peer-timeout must be > 0, got {args.peer_timeout:g}")
         run.env = key_environment(run.plan.config, run.part.split)
+        if args.view is not None:
+            if not run.part.world:
+                raise ValueError("--view serves the fleet from the world's part: give it to that part")
+            run.view = parse_view(args.view)
+            check_free(*run.view)
     except OSError as exc:              # an unreadable key file
         print(f"fleet.py: key_file {run.plan.config['key_file']}: {exc.strerror}", file=sys.stderr)
         return 2
@@ -95,6 +102,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"fleet.py: {exc}", file=sys.stderr)
         return 2
     print(describe_security(run.plan.config, run.env), flush=True)
+    if run.view is not None:
+        print(f"fleet: {how_to_connect(*run.view)}", flush=True)
     status = run.execute()
     if shutdown_hung():           # the results are written; the blocked ROS shutdown is not waited for
         sys.stdout.flush()

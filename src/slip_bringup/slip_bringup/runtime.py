@@ -25,6 +25,7 @@ from slip_bringup.fleet_config import (
     make_plan,
     recorder_parameters,
     robot_parameters,
+    viewer_parameters,
     world_parameters,
 )
 from slip_bringup.part_run import WorldPartGuard, run_robots_part
@@ -35,7 +36,8 @@ from slip_common.fleet_key import HOW_TO_MAKE, KEY_ENV, load_key, make_key
 from slip_sim.lockstep import parse_late_steps
 
 PACKAGE_OF = {"world": "slip_sim", "simulator": "slip_sim", "controller": "slip_controller",
-              "estimator": "slip_estimator", "consensus": "slip_consensus", "recorder": "slip_recording"}
+              "estimator": "slip_estimator", "consensus": "slip_consensus", "recorder": "slip_recording",
+              "viewer": "slip_view"}
 STOP_GRACE = 5.0     # s after SIGINT before SIGTERM, and again before SIGKILL
 
 
@@ -160,6 +162,7 @@ class FleetRun:
     progress: bool = True
     part: Part | None = None         # fleet.py --part (slip_bringup.parts); None: the whole fleet
     peer_timeout: float = 120.0      # split runs: wall s to wait for the other parts
+    view: tuple[str, int] | None = None   # fleet.py --view: the viewer's (host, port); None: no viewer
     processes: list[NodeProcess] = field(default_factory=list)
     env: dict[str, str] = field(default_factory=dict)   # added to the nodes' environment (key_environment)
     shm_before: set[str] = field(default_factory=set)    # Fast DDS files before the nodes started (dds_shm)
@@ -221,6 +224,9 @@ class FleetRun:
             self._spawn("world", -1, world)
         if recording and self.part.world:
             self._spawn("recorder", -1, recorder_parameters(self.plan, self.out / "bag"))
+        if self.view is not None and self.part.world:
+            # not among the READY nodes: the fleet never waits for the viewer
+            self._spawn("viewer", -1, viewer_parameters(self.plan, *self.view))
         for robot in self.part.robots:
             params = robot_parameters(self.plan, robot)
             for kind in NODE_KINDS:
@@ -342,6 +348,10 @@ class FleetRun:
                 next_check = time.monotonic() + 0.1
                 for p in self.dead_processes():
                     p.reported = True
+                    if p.kind == "viewer":      # it serves the user, the fleet does not need it
+                        print(f"\nfleet: the viewer ended (exit code {p.popen.returncode}); the run goes on "
+                              f"without it; last log lines:\n{p.tail()}", file=sys.stderr, flush=True)
+                        continue
                     print(f"\nfleet: node {p.name} died (exit code {p.popen.returncode}); last log lines:\n"
                           f"{p.tail()}", file=sys.stderr, flush=True)
                     if not self.keep_going or p.robot < 0:

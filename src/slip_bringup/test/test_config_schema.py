@@ -11,6 +11,7 @@ from slip_bringup.fleet_config import (
     make_plan,
     recorder_parameters,
     robot_parameters,
+    viewer_parameters,
     world_parameters,
 )
 from slip_common.params import DERIVED, Param, ParameterValidationError, closest, coerce
@@ -33,7 +34,7 @@ def test_every_key_of_fleet_yaml_is_declared_and_every_declared_key_is_in_fleet_
 def test_every_node_parameter_is_set_by_a_key_derived_by_the_plan_or_left_at_its_default():
     plan = make_plan(load_config())
     built = {"world": world_parameters(plan), "recorder": recorder_parameters(plan, "/tmp/bag"),
-             **robot_parameters(plan, 1)}
+             **robot_parameters(plan, 1), "viewer": viewer_parameters(plan)}
     assert set(built) == set(NODE_PARAMS)
     keys = schema()
     for kind, specs in NODE_PARAMS.items():
@@ -44,7 +45,8 @@ def test_every_node_parameter_is_set_by_a_key_derived_by_the_plan_or_left_at_its
         for p in specs:
             if p.config not in (None, DERIVED):
                 assert p.config in keys, (kind, p.name)
-                assert built[kind][p.name] == p.default or kind == "recorder" and p.name == "robots", (kind, p.name)
+                assert built[kind][p.name] == p.default or kind in ("recorder", "viewer") and p.name == "robots", \
+                    (kind, p.name)
 
 
 def test_a_key_several_nodes_declare_has_one_default_and_one_type():
