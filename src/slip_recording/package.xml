@@ -12,6 +12,7 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>slip_common</exec_depend>
   <exec_depend>slip_msgs</exec_depend>
+  <exec_depend>slip_view</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
 

@@ -6,13 +6,16 @@
     ./scripts/play.py runs/irls/bag --topics /world/terrain_markers /robot_0/actual_path
     ./scripts/play.py runs/irls/bag --recover           # salvage a bag whose recorder died, then play
     ./scripts/play.py runs/irls/bag --recover-only      # only salvage it (= ros2 bag reindex of tools/ros2)
+    ./scripts/play.py runs/irls/bag --view              # and serve it to the Foxglove app on ws://localhost:8765
 
 It publishes /clock from the bag stamps (the recorded /clock topic itself is not replayed, so
 there is one clock) and every recorded topic with its recorded QoS: reliable or best effort,
 transient local for latched topics, so RViz or `use_sim_time` nodes joining late see the maps.
 Messages go out as the recorded CDR bytes, in stamp order, at wall time (stamp - start) / rate.
+With --view, a viewer (slip_view) serves what is played to the Foxglove app, with the bag's time,
+from before the first message until the end (docs/viewer.md).
 On a fresh clone it runs ./scripts/setup.sh first and enters the project environment itself.
-Exit status: 0 when done, 1 on a bad bag, 130 on Ctrl-C.
+Exit status: 0 when done, 1 on a bad bag or a viewer that could not start, 2 bad arguments, 130 on Ctrl-C.
 """
 from __future__ import annotations
 
@@ -20,7 +23,9 @@ import argparse
 import heapq
 import importlib
 import signal
+import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -80,7 +85,38 @@ def message_class(msgtype: str):
     return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
 
 
-def play(bag: Path, *, rate: float, loop: bool, only: list[str] | None, delay: float, quiet: bool) -> int:
+VIEWER_TIMEOUT = 30.0     # wall s for the viewer to subscribe to every played topic
+
+
+def _wait_for_viewer(viewer: subprocess.Popen, pubs: dict) -> None:
+    """Until the viewer has subscribed to every topic that is played (so it sees the bag from its
+    first message); ValueError when it exits or takes longer than VIEWER_TIMEOUT."""
+    deadline = time.monotonic() + VIEWER_TIMEOUT
+    while any(pub.get_subscription_count() == 0 for pub in pubs.values()):
+        if viewer.poll() is not None:
+            raise ValueError(f"the viewer ended (exit code {viewer.returncode}) before it served the bag")
+        if time.monotonic() > deadline:
+            raise ValueError(f"the viewer did not subscribe to the bag's topics within {VIEWER_TIMEOUT:g} s")
+        time.sleep(0.1)
+
+
+def _stop_viewer(viewer: subprocess.Popen) -> None:
+    import os
+    for sig in (signal.SIGINT, signal.SIGKILL):
+        if viewer.poll() is not None:
+            return
+        try:
+            os.killpg(viewer.pid, sig)
+        except ProcessLookupError:
+            return
+        try:
+            viewer.wait(10)
+        except subprocess.TimeoutExpired:
+            continue
+
+
+def play(bag: Path, *, rate: float, loop: bool, only: list[str] | None, delay: float, quiet: bool,
+         view: tuple[str, int] | None = None) -> int:
     import rclpy
     from builtin_interfaces.msg import Time
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -99,6 +135,8 @@ def play(bag: Path, *, rate: float, loop: bool, only: list[str] | None, delay: f
     from rclpy.signals import SignalHandlerOptions
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)   # Ctrl-C: KeyboardInterrupt, clean exit
     node = rclpy.create_node("player")
+    viewer = None
+    scratch = tempfile.TemporaryDirectory(prefix="slip-play-")
     try:
         pubs = {}
         for t in wanted:
@@ -121,6 +159,14 @@ def play(bag: Path, *, rate: float, loop: bool, only: list[str] | None, delay: f
         if not quiet:
             print(f"play: {bag}: {count} messages on {len(pubs)} topics, {duration * 1e-9:.2f} s of bag time "
                   f"at rate {rate:g}{' (loop)' if loop else ''}", flush=True)
+        if view is not None:
+            from slip_view.address import how_to_connect
+            from slip_view.bag_view import bag_viewer_parameters, start_viewer
+            params = bag_viewer_parameters(bag, info, [t.name for t in topics], *view)
+            viewer = start_viewer(params, Path(scratch.name) / "viewer.yaml")
+            _wait_for_viewer(viewer, pubs)
+            print(f"play: {how_to_connect(*view)}" + ("" if params["slip_map"] else
+                  "; no run parameters beside the bag, so no learned slip map"), flush=True)
         time.sleep(delay)                       # let subscribers discover the publishers
         played = 0
         while True:
@@ -141,6 +187,9 @@ def play(bag: Path, *, rate: float, loop: bool, only: list[str] | None, delay: f
             print(f"play: done, {played} messages published", flush=True)
         return 0
     finally:
+        if viewer is not None:
+            _stop_viewer(viewer)
+        scratch.cleanup()
         node.destroy_node()
         rclpy.try_shutdown()
 
@@ -158,9 +207,19 @@ def main(argv: list[str] | None = None) -> int:
                     help="first salvage a bag left by a dead recorder (rebuilds metadata.yaml)")
     ap.add_argument("--recover-only", action="store_true", help="salvage (as --recover) and exit without playing")
     ap.add_argument("--quiet", action="store_true", help="no progress lines")
+    from slip_view.address import DEFAULT_ADDRESS, VIEW_HELP, check_free, parse_view
+    ap.add_argument("--view", nargs="?", const=DEFAULT_ADDRESS, metavar="[HOST:]PORT",
+                    help=VIEW_HELP.replace("the fleet", "the bag") + "; the app's time is the bag's")
     args = ap.parse_args(argv)
     if not args.rate > 0:
         ap.error("--rate must be > 0")
+    view = None
+    if args.view is not None:
+        try:
+            view = parse_view(args.view)
+            check_free(*view)
+        except ValueError as exc:
+            ap.error(str(exc))
     bag = Path(args.bag)
 
     def interrupted(signum, frame):
@@ -175,7 +234,8 @@ def main(argv: list[str] | None = None) -> int:
                   + "".join(f"; {name}: {n} salvaged" for name, n in report.recovered.items()), flush=True)
             if args.recover_only:
                 return 0
-        return play(bag, rate=args.rate, loop=args.loop, only=args.topics, delay=args.delay, quiet=args.quiet)
+        return play(bag, rate=args.rate, loop=args.loop, only=args.topics, delay=args.delay, quiet=args.quiet,
+                    view=view)
     except KeyboardInterrupt:
         print("\nplay: interrupted", file=sys.stderr)
         return 130
