@@ -1,5 +1,5 @@
 """Type check as a test: mypy (mypy.ini) over the pure packages, which need no rclpy: slip_domain,
-slip_analysis and slip_offline."""
+slip_analysis and slip_offline; and over slip_view, whose node module only wraps its pure ones."""
 import pathlib
 import subprocess
 import sys

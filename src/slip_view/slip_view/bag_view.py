@@ -21,12 +21,11 @@ from slip_view.fleet_view import robot_topic
 
 def bag_robots(info: dict[str, Any], topic_names: list[str]) -> int:
     """How many robots a bag holds (its rosbag2 metadata ``info``, the names of its topics)."""
-    recorded = (info.get("custom_data") or {}).get("slip.recorder.robots")
-    try:
+    recorded = str((info.get("custom_data") or {}).get("slip.recorder.robots", ""))
+    if recorded.isdigit():
         return int(recorded)
-    except (TypeError, ValueError):
-        robots = {found[0] for found in map(robot_topic, topic_names) if found}
-        return max(robots) + 1 if robots else 0
+    robots = {found[0] for found in map(robot_topic, topic_names) if found}
+    return max(robots) + 1 if robots else 0
 
 
 def run_terrain(bag: Path) -> dict[str, Any] | None:

@@ -14,13 +14,15 @@ from __future__ import annotations
 import threading
 from typing import Any
 
+from foxglove.websocket import ServerListener
+
 from slip_view.channels import JSON, ChannelSpec
 
 SERVER_NAME = "slip-fleet"
 
 
-class _Listener:
-    """foxglove.websocket.ServerListener: notes subscriptions for the node's thread."""
+class _Listener(ServerListener):
+    """Notes subscriptions for the node's thread."""
 
     def __init__(self) -> None:
         self.lock = threading.Lock()
@@ -38,7 +40,7 @@ class _Listener:
 
 
 class ViewerServer:
-    """Raises OSError-like RuntimeError from the SDK when the address cannot be bound."""
+    """The server of a list of channels; the SDK raises its own error when the address cannot be bound."""
 
     def __init__(self, specs: list[ChannelSpec], *, host: str, port: int, backlog: int = 1024) -> None:
         import foxglove

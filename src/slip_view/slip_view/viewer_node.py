@@ -17,6 +17,7 @@ from __future__ import annotations
 import importlib
 import sys
 import time
+from typing import Callable
 
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -66,8 +67,7 @@ class ViewerNode(Node):
             if spec.source is None:
                 continue
             sub = self.create_subscription(message_class(spec.source.msg_type), spec.topic,
-                                           lambda data, name=spec.topic: self._on_message(name, data),
-                                           viewer_qos(spec.source), raw=True)
+                                           self._callback(spec.topic), viewer_qos(spec.source), raw=True)
             self._subs[spec.topic] = sub
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._broadcast_ns = -1
@@ -76,6 +76,9 @@ class ViewerNode(Node):
         self._wall0 = time.monotonic()
         self.get_logger().info(f"serving {len(specs)} channels of {p['robots']} robots on {self.server.url} "
                                f"(Foxglove app: open connection, Foxglove WebSocket)")
+
+    def _callback(self, topic: str) -> Callable[[bytes], None]:
+        return lambda data: self._on_message(topic, data)
 
     def _on_message(self, topic: str, data: bytes) -> None:
         """One message, then what else is queued on that subscription (one wake-up, many messages)."""
