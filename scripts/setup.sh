@@ -117,4 +117,20 @@ exec \"$VENV/bin/python\" \"$ROOT/tools/ros2/ros2\" \"\$@\""
 elif [ -e "$ROS2_WRAPPER" ] && grep -qF "$ROS2_MARK" "$ROS2_WRAPPER"; then
   rm -f "$ROS2_WRAPPER"
 fi
+
+# --- 4. the Foxglove WebSocket client of the viewer tests ------------------------------------------
+# test/foxglove_client: the protocol library of the Foxglove app and its CDR decoder, pinned by the
+# package-lock.json, installed into its node_modules/ (npm ci). Without node and npm this step is
+# left out and the viewer tests skip, saying so; the fleet and the viewer itself need neither.
+CLIENT="$ROOT/test/foxglove_client"
+if command -v node >/dev/null 2>&1 && command -v npm >/dev/null 2>&1; then
+  NPM_KEY="$(hash_of "$CLIENT/package.json" "$CLIENT/package-lock.json"; node --version)"
+  NPM_KEY="$(echo "$NPM_KEY" | sha256sum | cut -c1-32)"
+  if [ ! -f "$CLIENT/node_modules/.slip-npm-stamp" ] || [ "$(cat "$CLIENT/node_modules/.slip-npm-stamp")" != "$NPM_KEY" ]; then
+    : >"$SETUP_LOG"
+    (cd "$CLIENT" && npm ci --no-audit --no-fund --loglevel=error) >>"$SETUP_LOG" 2>&1 \
+      || fail "npm ci in test/foxglove_client failed (see log/setup.log); without npm the viewer tests skip" log
+    echo "$NPM_KEY" >"$CLIENT/node_modules/.slip-npm-stamp"
+  fi
+fi
 exit 0
