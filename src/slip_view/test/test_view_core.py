@@ -256,3 +256,23 @@ def test_a_bag_names_its_robots_and_its_run_gives_the_terrain(tmp_path):
         "    terrain_patch_size: 2.0\n    terrain_origin: [0.0, 0.0]\n    terrain_field: ''\n    robots: 3\n")
     assert run_terrain(bag) == {"terrain_rows": 2, "terrain_cols": 1, "terrain_friction": [0.1, 0.2],
                                 "terrain_patch_size": 2.0, "terrain_origin": [0.0, 0.0], "terrain_field": ""}
+
+
+def test_a_position_aware_map_is_drawn_on_a_grid_over_the_terrain():
+    from slip_estimator.position_map import PositionFeatureMap, SpatialBasis
+
+    terrain = TerrainMap.seed_default()
+    features = PositionFeatureMap(FeatureMap.full(2), SpatialBasis((-4.5, -4.5, 4.5, 4.5), 4, 4))
+    theta = np.zeros((3, features.num_features))
+    # the first feature is the first global (not position-modulated) wheel term, zl^2 of the full
+    # quadratic with zl = (wl - 5.5) / 5.5: at the turn (4.4, 7.6) zl^2 = 0.04, the same everywhere
+    theta[:, 0] = [0.03, -0.02, 0.01]
+    model = PatchModel(0, theta, features, np.array([[0.0, 11.0], [0.0, 11.0]]), 500)
+    msg = patch_models_to_msg({0: model}, features, robot=0, round_id=3, update=1, irls_iteration=7,
+                              contributors=[0], skipped=[])
+    msg.instantaneous_coefficients = [0.0]
+    grid = slip_grid(msg, terrain, TURN, 0.5)
+    assert grid is not None and grid.size == (0.5, 0.5) and grid.centres.shape == (18 * 18, 2)
+    assert grid.centres[:, 0].min() == pytest.approx(-4.25) and grid.centres[:, 1].max() == pytest.approx(4.25)
+    for k, value in enumerate((0.03, -0.02, 0.01)):
+        assert grid.values[k] == pytest.approx(np.full(18 * 18, 0.04 * value), abs=1e-12)
