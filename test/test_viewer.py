@@ -164,20 +164,29 @@ def check_against_the_bag(summary: dict, messages: list[dict], bag: Path, *, to_
 
 @pytest.fixture(scope="module")
 def viewed_run(tmp_path_factory):
-    """A short recorded fleet with --view, watched by one good and one misbehaving client."""
+    """A short recorded fleet with --view, watched by a good client, one that breaks the protocol and
+    one that stops reading (the run must end as without them: the fleet never waits for a client)."""
     out = tmp_path_factory.mktemp("viewer") / "run"
     port = free_port()
     args = [str(ROOT / "scripts" / "fleet.py"), "--strategy", "irls", "--laps", str(LAPS), "--out", str(out),
             *SHORT, "--view", str(port)]
     args.remove("--no-record")
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    stalled = None
     try:
+        wait_until(lambda: listening(port) or proc.poll() is not None, 120, f"the viewer listening on {port}")
+        # a client that subscribes to everything and then reads nothing, for the whole run
+        stalled = subprocess.Popen(["node", str(CLIENT / "client.mjs"), f"ws://127.0.0.1:{port}", "--stall",
+                                    "--timeout", "600"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         summary = watch(port, out / "client.jsonl", proc, "--abuse", "--linger", "600")
         output, _ = proc.communicate(timeout=300)
     finally:
         if proc.poll() is None:
             proc.send_signal(signal.SIGINT)
             proc.wait(60)
+        if stalled is not None:
+            stalled.kill()
+            stalled.wait()
     print(output[-2500:])
     return out, proc.returncode, output, summary
 

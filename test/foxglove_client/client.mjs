@@ -12,6 +12,8 @@
 // --abuse: once every channel has delivered, a second connection sends garbage, subscribes to
 // channels that do not exist and is dropped without a close handshake; the summary then holds the
 // status messages the server sent it and how many messages this client received after the abuse.
+// --stall: once the first message arrives, stop reading from the socket (a client that hangs with
+// every channel subscribed); it then waits, reading nothing, until --timeout or until it is killed.
 import { writeFileSync } from "node:fs";
 
 import { parse } from "@foxglove/rosmsg";
@@ -33,6 +35,7 @@ const out = option("--out", null);
 const timeout = Number(option("--timeout", "60")) * 1000;
 const linger = Number(option("--linger", "0")) * 1000;
 const abuse = process.argv.includes("--abuse");
+const stall = process.argv.includes("--stall");
 
 function plain(value) {
   // BigInt and typed arrays as JSON: uint64 as a decimal string, arrays as lists
@@ -121,6 +124,10 @@ client.on("time", (event) => {
 client.on("message", (event) => {
   const entry = channels.get(bySubscription.get(event.subscriptionId));
   if (!entry) return;
+  if (firstMessageWall === null && stall) {
+    ws._socket.pause();                // TCP back-pressure: the server's queue for this client fills
+    client.off("close", onClose);
+  }
   firstMessageWall ??= Date.now();
   const bytes = new Uint8Array(event.data.buffer, event.data.byteOffset, event.data.byteLength);
   entry.count += 1;
@@ -139,7 +146,8 @@ client.on("message", (event) => {
     if (abuse) misbehave(); else setTimeout(() => finish("all channels"), linger);
   }
 });
-client.on("close", () => finish("server closed"));
+function onClose() { finish("server closed"); }
+client.on("close", onClose);
 client.on("error", (err) => lines.push(JSON.stringify({ topic: null, error: String(err) })));
 
 function misbehave() {

@@ -89,8 +89,9 @@ VIEWER_TIMEOUT = 30.0     # wall s for the viewer to subscribe to every played t
 
 
 def _wait_for_viewer(viewer: subprocess.Popen, pubs: dict, served: set[str]) -> None:
-    """Until the viewer has subscribed to every played topic it serves (so it sees the bag from its
-    first message); ValueError when it exits or takes longer than VIEWER_TIMEOUT."""
+    """Until the viewer has subscribed to every played topic it reads without a client (so it has
+    the bag's latched topics and the ring from the first message); ValueError when it exits or
+    takes longer than VIEWER_TIMEOUT."""
     deadline = time.monotonic() + VIEWER_TIMEOUT
     while any(pub.get_subscription_count() == 0 for name, pub in pubs.items() if name in served):
         if viewer.poll() is not None:
@@ -162,10 +163,10 @@ def play(bag: Path, *, rate: float, loop: bool, only: list[str] | None, delay: f
         if view is not None:
             from slip_view.address import how_to_connect
             from slip_view.bag_view import bag_viewer_parameters, start_viewer
-            from slip_view.channels import topic_channels
+            from slip_view.channels import topic_channels, topics_to_read
             params = bag_viewer_parameters(bag, info, [t.name for t in topics], *view)
             viewer = start_viewer(params, Path(scratch.name) / "viewer.yaml")
-            _wait_for_viewer(viewer, pubs, {c.topic for c in topic_channels(params["robots"])})
+            _wait_for_viewer(viewer, pubs, topics_to_read(topic_channels(params["robots"]), set()))
             print(f"play: {how_to_connect(*view)}" + ("" if params["slip_map"] else
                   "; no run parameters beside the bag, so no learned slip map"), flush=True)
         time.sleep(delay)                       # let subscribers discover the publishers

@@ -17,7 +17,16 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 
-from slip_common.topics import FLEET_TOPICS, ROBOT_TOPICS, Topic
+from slip_common.topics import (
+    CLOCK,
+    CONSENSUS_STATUS,
+    FLEET_TOPICS,
+    GROUND_TRUTH,
+    RING_INBOX,
+    ROBOT_TOPICS,
+    TRACKING_STATUS,
+    Topic,
+)
 
 ROS2MSG, CDR = "ros2msg", "cdr"
 JSONSCHEMA, JSON = "jsonschema", "json"
@@ -112,3 +121,25 @@ def view_channels(slip_map: bool = True) -> list[ChannelSpec]:
 
 def all_channels(robots: int, slip_map: bool = True) -> list[ChannelSpec]:
     return topic_channels(robots) + view_channels(slip_map)
+
+
+# what the viewer reads whether a client watches or not: the clock, every latched topic (a client
+# that comes later gets their last message) and the ring's low-rate topics (the ring's state)
+ALWAYS_READ = (CLOCK, RING_INBOX, CONSENSUS_STATUS)
+# what the viewer's own channels are drawn from, beyond that
+DRAWN_FROM = {ROBOTS_TOPIC: (GROUND_TRUTH, TRACKING_STATUS), RING_TOPIC: (TRACKING_STATUS,)}
+
+
+def topics_to_read(specs: list[ChannelSpec], watched: set[str]) -> set[str]:
+    """The fleet topics the viewer subscribes to while clients watch the channels ``watched``: the
+    ones it always reads (ALWAYS_READ, latched), the watched ones, and those a watched channel of
+    its own is drawn from. The busy per-step topics are read only while someone watches them, so a
+    viewer without clients costs the fleet almost nothing."""
+    out = set()
+    drawn = {t for channel in watched for t in DRAWN_FROM.get(channel, ())}
+    for s in specs:
+        if s.source is None:
+            continue
+        if s.latched or s.source in ALWAYS_READ or s.topic in watched or s.source in drawn:
+            out.add(s.topic)
+    return out

@@ -1,11 +1,12 @@
 """Viewer: the fleet's topics and what the fleet has learned, served to the Foxglove app.
 
-Node "viewer" (fleet-wide). It subscribes raw (CDR bytes, no deserialisation) to every topic of
-the table for `robots` robots and serves each on a Foxglove WebSocket channel as it is
-(slip_view.channels), stamped with the sim time at receipt, and the server's time follows the
-fleet's clock (or the bag's, under play.py). Beside them: the learned slip map, the robots and
-the ring's state (slip_view.fleet_view), every `scene_period` wall seconds while a client
-watches them.
+Node "viewer" (fleet-wide). It serves every topic of the table for `robots` robots on a Foxglove
+WebSocket channel as it is (slip_view.channels), taken raw (CDR bytes, no deserialisation) and
+stamped with the sim time at receipt, and the server's time follows the fleet's clock (or the
+bag's, under play.py). Beside them: the learned slip map, the robots and the ring's state
+(slip_view.fleet_view), every `scene_period` wall seconds while a client watches them. It
+subscribes to the busy per-step topics only while a client watches them or what is drawn from
+them (slip_view.channels.topics_to_read, checked every 0.1 s).
 
 It is an ordinary node that the fleet never waits for: it reports no READY, and it reads the
 per-step topics best effort, so a reliable publisher never waits for its acknowledgements; the
@@ -17,7 +18,7 @@ from __future__ import annotations
 import importlib
 import sys
 import time
-from typing import Callable
+from typing import Any, Callable
 
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -25,7 +26,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from slip_common.ros_util import ParameterValidationError, declare_parameters, qos_for, run_node
 from slip_common.shared_params import world_terrain_from
-from slip_view.channels import LATCHED_KINDS, RING_TOPIC, ROBOTS_TOPIC, SLIP_MAP_TOPIC, all_channels
+from slip_view.channels import LATCHED_KINDS, RING_TOPIC, ROBOTS_TOPIC, SLIP_MAP_TOPIC, all_channels, topics_to_read
 from slip_view.fleet_view import FleetView
 from slip_view.params import VIEWER_PARAMS
 from slip_view.server import ViewerServer
@@ -62,13 +63,10 @@ class ViewerNode(Node):
         except Exception as exc:      # the SDK raises its own error types for a port in use, a bad host
             raise ParameterValidationError(f"viewer: cannot serve on {p['host']}:{p['port']}: {exc}") from None
         self.received = 0
-        self._subs = {}
-        for spec in specs:
-            if spec.source is None:
-                continue
-            sub = self.create_subscription(message_class(spec.source.msg_type), spec.topic,
-                                           self._callback(spec.topic), viewer_qos(spec.source), raw=True)
-            self._subs[spec.topic] = sub
+        self.specs = specs
+        self._sources = {s.topic: s.source for s in specs if s.source is not None}
+        self._subs: dict[str, Any] = {}
+        self._read(topics_to_read(specs, set()))
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._broadcast_ns = -1
         self.create_timer(float(p["scene_period"]), self._on_scene, clock=steady)
@@ -77,13 +75,24 @@ class ViewerNode(Node):
         self.get_logger().info(f"serving {len(specs)} channels of {p['robots']} robots on {self.server.url} "
                                f"(Foxglove app: open connection, Foxglove WebSocket)")
 
+    def _read(self, topics: set[str]) -> None:
+        """Subscribe to ``topics`` and to no other fleet topic (slip_view.channels.topics_to_read)."""
+        for topic in sorted(set(self._subs) - topics):
+            self.destroy_subscription(self._subs.pop(topic))
+        for topic in sorted(topics - set(self._subs)):
+            source = self._sources[topic]
+            self._subs[topic] = self.create_subscription(message_class(source.msg_type), topic,
+                                                         self._callback(topic), viewer_qos(source), raw=True)
+
     def _callback(self, topic: str) -> Callable[[bytes], None]:
         return lambda data: self._on_message(topic, data)
 
     def _on_message(self, topic: str, data: bytes) -> None:
         """One message, then what else is queued on that subscription (one wake-up, many messages)."""
         self._forward(topic, data)
-        sub = self._subs[topic]
+        sub = self._subs.get(topic)
+        if sub is None:            # (no longer read)
+            return
         for _ in range(MAX_BATCH - 1):
             with sub.handle:
                 taken = sub.handle.take_message(sub.msg_type, True)
@@ -98,6 +107,7 @@ class ViewerNode(Node):
 
     def _on_tick(self) -> None:
         self.server.flush_subscriptions()
+        self._read(topics_to_read(self.specs, {t for t in self.server.channels if self.server.wanted(t)}))
         if self.view.sim_ns != self._broadcast_ns:
             self._broadcast_ns = self.view.sim_ns
             self.server.broadcast_time(self.view.sim_ns)

@@ -276,3 +276,18 @@ def test_a_position_aware_map_is_drawn_on_a_grid_over_the_terrain():
     assert grid.centres[:, 0].min() == pytest.approx(-4.25) and grid.centres[:, 1].max() == pytest.approx(4.25)
     for k, value in enumerate((0.03, -0.02, 0.01)):
         assert grid.values[k] == pytest.approx(np.full(18 * 18, 0.04 * value), abs=1e-12)
+
+
+def test_the_busy_topics_are_read_only_while_a_client_watches():
+    from slip_view.channels import topics_to_read
+    specs = all_channels(2)
+    idle = topics_to_read(specs, set())
+    assert {"/clock", "/world/terrain_markers", "/world/events", "/robot_1/slip_model", "/robot_0/actual_path",
+            "/robot_0/ring_inbox", "/robot_1/consensus_status"} <= idle
+    assert not idle & {"/robot_0/gps", "/robot_0/ground_truth", "/lockstep/tick", "/robot_1/slip_samples",
+                       "/robot_0/tracking_status"}
+    assert topics_to_read(specs, {"/robot_0/gps"}) == idle | {"/robot_0/gps"}
+    drawn = topics_to_read(specs, {"/view/robots"}) - idle
+    assert drawn == {f"/robot_{r}/{t}" for r in (0, 1) for t in ("ground_truth", "tracking_status")}
+    everything = topics_to_read(specs, {s.topic for s in specs})
+    assert everything == {s.topic for s in specs if s.source is not None}
