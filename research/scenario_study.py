@@ -34,8 +34,10 @@ itself; OUT/scenarios/<scenario>.yaml is the scenario as a fleet config
 prints and writes OUT/tables.md and OUT/scenario_study.png: per strategy, the distribution over
 the scenarios (median, 90th percentile, worst) of laps 4-6 xy and theta as a ratio to none and to
 exponential, and of the regression: how much worse the worst later lap is than the best earlier
-lap (lap k against the best of laps 2 to k - 1, for k = 3..6; laps 2 on have a learned model). It
-measures and prints; it asserts nothing.
+lap (lap k against the best of laps 2 to k - 1, for k = 3..6; laps 2 on have a learned model). A
+scenario whose uncompensated robots lose the loop (``followable``) is left out and the next index
+drawn in its place, so the tables hold ``--scenarios`` followable ones. It measures and prints; it
+asserts nothing.
 """
 from __future__ import annotations
 
@@ -60,6 +62,8 @@ import numpy as np  # noqa: E402
 
 DEFAULT_STRATEGIES = ("none", "exponential", "irls", "irls_position")
 LATER_LAPS = (4, 5, 6)
+LOST_LOOP = 1.0     # m: a lap's mean xy error above it, without compensation, means the loop is lost
+MAX_EXTRA = 30      # scenarios drawn beyond --scenarios to replace those left out
 FIELD_IDENTIFY_POINTS = 6
 NEAR_LOOP = 0.5     # m either side of the loop: the frictions the robots meet
 FLOAT_OPTIONS = {"smoothing", "ridge"}
@@ -234,6 +238,13 @@ def later(record: dict[str, Any], strategy: str, what: str) -> float:
     return float(np.mean(laps[[k - 1 for k in LATER_LAPS]]))
 
 
+def followable(record: dict[str, Any]) -> bool:
+    """Whether the uncompensated fleet follows the scenario's loop: no lap's mean xy error above
+    LOST_LOOP. A loop whose robots spin off it without compensation has no baseline to compare
+    with; the kinematic checks of the generator do not see the friction's jumps that cause it."""
+    return bool(np.nanmax(lap_means(record, "none", "xy")) <= LOST_LOOP)
+
+
 def regression(laps: np.ndarray) -> float:
     """How much worse (fraction) the worst lap k >= 3 is than the best of laps 2..k-1; 0 if none."""
     worst = 0.0
@@ -367,30 +378,49 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(str(exc))
     for sub in ("runs", "scenarios", "exponential"):
         (args.out / sub).mkdir(parents=True, exist_ok=True)
-    indices = sorted(set(args.only)) if args.only else list(range(args.scenarios))
-    jobs = [(args.out, i, args.study_seed, strategies) for i in indices]
     t0 = time.perf_counter()
     records: list[dict[str, Any]] = []
     if args.tables_only:
         from slip_offline.scenarios import generate
-        for i in indices:
+        for i in sorted(set(args.only)) if args.only else range(args.scenarios + MAX_EXTRA):
             path = args.out / "runs" / f"{generate(i, args.study_seed).name}.json"
             if path.exists():
                 records.append(json.loads(path.read_text()))
     else:
         import multiprocessing as mp
+
+        # scenarios 0, 1, ... until `--scenarios` of them are followable (or --only's)
+        wanted = len(set(args.only)) if args.only else args.scenarios
+        pending = sorted(set(args.only)) if args.only else list(range(args.scenarios))
+        following, nxt = 0, (max(pending) + 1 if pending else 0)
         with mp.get_context("spawn").Pool(max(1, args.jobs)) as pool:
-            for done, rec in enumerate(pool.imap_unordered(run_scenario, jobs), 1):
-                records.append(rec)
-                last = rec.get("timing", [{}])[-1]
-                print(f"[{done}/{len(jobs)}] {rec['describe']}: {last.get('wall_s', 0):.0f} s "
-                      f"({time.perf_counter() - t0:.0f} s since start)", flush=True)
+            while pending:
+                jobs = [(args.out, i, args.study_seed, strategies) for i in pending]
+                pending = []
+                for rec in pool.imap_unordered(run_scenario, jobs):
+                    records.append(rec)
+                    following += followable(rec)
+                    last = rec.get("timing", [{}])[-1]
+                    print(f"[{len(records)}] {rec['describe']}: {last.get('wall_s', 0):.0f} s "
+                          f"({time.perf_counter() - t0:.0f} s since start)"
+                          + ("" if followable(rec) else "; the uncompensated robots lose the loop: left out"),
+                          flush=True)
+                if not args.only and following < wanted and nxt < args.scenarios + MAX_EXTRA:
+                    pending = list(range(nxt, min(nxt + wanted - following, args.scenarios + MAX_EXTRA)))
+                    nxt = pending[-1] + 1
     records = [r for r in records if all(s in r["strategies"] for s in strategies)]
+    lost = sorted(r["scenario"] for r in records if not followable(r))
+    records = [r for r in records if followable(r)]
+    if args.tables_only and not args.only:
+        records = sorted(records, key=lambda r: r["scenario"])[:args.scenarios]
     if not records:
         print("no scenario has every strategy yet", file=sys.stderr)
         return 1
     records.sort(key=lambda r: r["scenario"])
     text = tables(records, strategies)
+    if lost:
+        text += (f"\nLeft out, the uncompensated robots losing the loop (a lap's mean xy error above "
+                 f"{LOST_LOOP:g} m): {', '.join(lost)}\n")
     print(text)
     if args.model_errors:
         print(model_error_tables(records, strategies))
