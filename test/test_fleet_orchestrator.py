@@ -95,9 +95,10 @@ def test_ctrl_c_stops_everything_cleanly(tmp_path, clock_watcher):
 
 @pytest.mark.slow
 def test_a_node_blocked_in_its_shutdown_is_ended_and_the_run_leaves_nothing(tmp_path):
-    """The consensus node blocks for good in its shutdown (fault injection): its watchdog ends it,
-    the orchestrator says so, the results and the bag are complete, every process of the run is
-    gone well within the documented bound, and no shared-memory file of the run is left."""
+    """The consensus node blocks for good in its shutdown, holding the interpreter lock (fault
+    injection): its watchdog ends it, the orchestrator says so, the results and the bag are
+    complete, every process of the run is gone well within the documented bound, and no
+    shared-memory file of the run is left."""
     from slip_bringup import dds_shm
     from slip_recording.recovery import bag_state
 
@@ -124,7 +125,9 @@ def test_a_node_blocked_in_its_shutdown_is_ended_and_the_run_leaves_nothing(tmp_
     print(f"\nteardown after the run's end: {teardown:.1f} s\n{stdout[-1500:]}")
     assert proc.returncode == 0, stdout[-3000:]
     assert "robot_0/consensus's ROS shutdown blocked; its watchdog ended it" in stdout, stdout[-3000:]
-    assert "the ROS shutdown did not finish within" in (out / "logs" / "robot_0_consensus.log").read_text()
+    # faulthandler's stacks show where it blocked: in the node's destroy_node
+    log = (out / "logs" / "robot_0_consensus.log").read_text()
+    assert "Timeout (" in log and "in destroy_node" in log, log[-3000:]
     assert teardown < 60.0, f"the fleet took {teardown:.1f} s to end after the run (documented: 20 s)"
     assert json.loads((out / "run.json").read_text())["completed"] is True
     assert (out / "tracking_errors.json").is_file()

@@ -207,8 +207,8 @@ consensus:
   fault_drop: 0.0
   # [testing] Fault injection: fraction of outgoing ring messages sent twice (-)
   fault_duplicate: 0.0
-  # [testing] Fault injection: block for good in the node's shutdown (the shutdown watchdog then
-  # ends the process)
+  # [testing] Fault injection: block for good in the node's shutdown, holding Python's interpreter
+  # lock as a C++ destructor that never returns would (the stop watchdog then ends the process)
   fault_hang_on_shutdown: false
 
 recorder:

@@ -237,13 +237,14 @@ class FleetRun:
     def stop(self) -> None:
         # The recorder first, while every publisher is still up, so it drains what is in flight
         # (e.g. the world's last "finished" event); it closes its bag within a few seconds.
-        from slip_common.ros_util import SHUTDOWN_BOUND, WATCHDOG_EXIT
+        from slip_common.ros_util import SHUTDOWN_BOUND, WATCHDOG_SIGNAL
 
         self._stop([p for p in self.processes if p.kind == "recorder"])
         self._stop(self.processes)
         for p in self.processes:
-            if p.popen.returncode == WATCHDOG_EXIT:
-                print(f"fleet: {p.name}'s ROS shutdown blocked; its watchdog ended it after {SHUTDOWN_BOUND:g} s",
+            if p.popen.returncode == -WATCHDOG_SIGNAL:
+                print(f"fleet: {p.name}'s ROS shutdown blocked; its watchdog ended it {SHUTDOWN_BOUND:g} s after "
+                      f"it was told to stop (where it blocked: the stacks at the end of {p.log_path})",
                       file=sys.stderr, flush=True)
 
     def remove_orphan_shm(self) -> None:

@@ -8,10 +8,13 @@
 """
 from __future__ import annotations
 
+import faulthandler
 import math
 import os
+import signal
 import sys
 import threading
+import time
 from typing import Any, Callable, Sequence
 
 import numpy as np
@@ -142,34 +145,58 @@ def spin(executor, context=None) -> None:
         executor.spin_once(timeout_sec=1.0)
 
 
-# Once a node's work is done, rclpy's shutdown (node, executor, context: Fast DDS destructors) may
+# Once a node is told to stop, rclpy's shutdown (node, executor, context: Fast DDS destructors) may
 # take this long before the process ends without it. Fast DDS 2.14 has been seen to block for good in
 # a DataWriter's destructor; everything the node owes (its messages, a closed bag) is done by then.
 SHUTDOWN_BOUND = 4.0     # s, below the orchestrator's grace before it escalates (slip_bringup.runtime)
-WATCHDOG_EXIT = 3        # exit status of a process its shutdown watchdog ended
+WATCHDOG_SIGNAL = signal.SIGALRM   # what ends a process its shutdown watchdog ended
 
 
-def arm_exit_watchdog(what: str, bound: float = SHUTDOWN_BOUND, status: int = WATCHDOG_EXIT) -> threading.Timer:
-    """End this process (os._exit(status)) ``bound`` wall seconds from now unless cancelled, with a
-    line on stderr naming ``what``: the bound on a ROS shutdown that does not return."""
-    def fire() -> None:
-        print(f"{what}: the ROS shutdown did not finish within {bound:g} s; exiting without it",
-              file=sys.stderr, flush=True)
-        os._exit(status)
-    timer = threading.Timer(bound, fire)
-    timer.daemon = True
-    timer.start()
-    return timer
+class StopWatchdog:
+    """Ends this process ``bound`` wall seconds after it was told to stop, whatever blocks.
+
+    Armed once, by whichever comes first: the context shutting down (Ctrl-C and SIGTERM through
+    rclpy's handlers, rclpy.shutdown), seen by a thread that polls it, or ``arm()`` (run_node's
+    finally, on any way out of the spin). Armed, it leaves the ending to the kernel and to
+    faulthandler's C thread, neither of which needs Python's interpreter lock: a destructor that
+    blocks in C++ while holding it (where a Python timer would never run again) is ended as well.
+    faulthandler writes every thread's stack to stderr (the node's log) just before, to show
+    where it blocked; then SIGALRM, left at its default action, ends the process.
+    """
+
+    POLL = 0.1   # s between looks at the context
+
+    def __init__(self, context, bound: float = SHUTDOWN_BOUND) -> None:
+        self.context, self.bound = context, bound
+        self._lock = threading.Lock()
+        self.armed = False
+        # the default action (terminate) is what ends the process; set from the main thread
+        signal.signal(WATCHDOG_SIGNAL, signal.SIG_DFL)
+        threading.Thread(target=self._watch, name="stop-watchdog", daemon=True).start()
+
+    def _watch(self) -> None:
+        while self.context.ok() and not self.armed:
+            time.sleep(self.POLL)
+        self.arm()
+
+    def arm(self) -> None:
+        with self._lock:
+            if self.armed:
+                return
+            self.armed = True
+        faulthandler.dump_traceback_later(max(self.bound - 0.1, 0.05), exit=False)
+        signal.setitimer(signal.ITIMER_REAL, self.bound)
 
 
 def run_node(factory: Callable[..., Node], args: list[str] | None = None) -> int:
     """Spin one node: the try/spin/except/finally idiom of ros2/examples.
 
-    A ParameterValidationError stops the node with its one-line reason and exit code 2. The
-    shutdown after the spin is bounded (arm_exit_watchdog): a node whose shutdown blocks exits
-    with WATCHDOG_EXIT after SHUTDOWN_BOUND seconds.
+    A ParameterValidationError stops the node with its one-line reason and exit code 2. The end of
+    the process is bounded (StopWatchdog): a node whose shutdown blocks is ended by SIGALRM
+    SHUTDOWN_BOUND seconds after it was told to stop.
     """
     rclpy.init(args=args)
+    watchdog = StopWatchdog(rclpy.get_default_context())
     node = None
     executor = None
     status = 0
@@ -184,7 +211,7 @@ def run_node(factory: Callable[..., Node], args: list[str] | None = None) -> int
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        watchdog = arm_exit_watchdog(node.get_fully_qualified_name() if node is not None else "node")
+        watchdog.arm()
         if executor is not None and node is not None:
             executor.remove_node(node)
         if node is not None:
@@ -192,7 +219,6 @@ def run_node(factory: Callable[..., Node], args: list[str] | None = None) -> int
         if executor is not None:
             executor.shutdown()
         rclpy.try_shutdown()
-        watchdog.cancel()
     return status
 
 

@@ -20,7 +20,8 @@ ring tokens carry an HMAC-SHA256, and so do the models it publishes; local infor
 estimator did not sign is refused (slip_common.message_auth). Without a key the node runs unsigned
 and says so.
 Fault injection for tests: `fault_drop` / `fault_duplicate` drop or repeat outgoing messages;
-`fault_hang_on_shutdown` blocks the node's shutdown for good (slip_common.ros_util.run_node bounds it).
+`fault_hang_on_shutdown` blocks the node's shutdown for good, holding the interpreter lock
+(slip_common.ros_util.StopWatchdog bounds it).
 Rejected input (ring tokens by kind, see token_codec.ERROR_KINDS, and local information) is
 logged once per kind and counted (`consensus_status` rejected_kinds / rejected_counts).
 
@@ -29,7 +30,7 @@ once from `tracking_status`), so the controller does not take its models for sta
 """
 from __future__ import annotations
 
-import threading
+import ctypes
 import time
 from collections import deque
 from typing import Optional
@@ -126,7 +127,11 @@ class ConsensusNode(Node):
     def destroy_node(self) -> None:
         if self.p["fault_hang_on_shutdown"]:
             self.get_logger().warning("fault injection: blocking in the shutdown for good")
-            threading.Event().wait()
+            # libc's pause() through PyDLL: a C call that keeps the interpreter lock, so no Python
+            # thread of this process runs again (a signal ends one pause, the loop starts the next)
+            block = ctypes.PyDLL(None).pause
+            while True:
+                block()
         super().destroy_node()
 
     # ---- transport ----------------------------------------------------------------------------

@@ -54,8 +54,9 @@ CONSENSUS_PARAMS: tuple[Param, ...] = (
           "consensus.fault_drop", group=TESTING),
     Param("fault_duplicate", 0.0, "Fault injection: fraction of outgoing ring messages sent twice (-)",
           probability, "consensus.fault_duplicate", group=TESTING),
-    Param("fault_hang_on_shutdown", False, "Fault injection: block for good in the node's shutdown (the shutdown "
-          "watchdog then ends the process)", None, "consensus.fault_hang_on_shutdown", group=TESTING),
+    Param("fault_hang_on_shutdown", False, "Fault injection: block for good in the node's shutdown, holding "
+          "Python's interpreter lock as a C++ destructor that never returns would (the stop watchdog then ends "
+          "the process)", None, "consensus.fault_hang_on_shutdown", group=TESTING),
     Param("fault_seed", 0, "Seed of the fault-injection generator (the fleet: seed x 1000 + robot)", None, DERIVED),
     WAIT_FOR_RECORDER_PARAM,
 )
