@@ -9,9 +9,11 @@
 // does not decode. It stops once every advertised channel has delivered a message and `--linger`
 // more seconds have passed (or after `--timeout` seconds, or when the server closes), then prints
 // a JSON summary on stdout: channels, counts, bytes received, the wall time it listened.
-// --abuse: once every channel has delivered, a second connection sends garbage, subscribes to
-// channels that do not exist and is dropped without a close handshake; the summary then holds the
-// status messages the server sent it and how many messages this client received after the abuse.
+// --abuse: once this client has received its first ABUSE_AFTER messages (early in the run, so the
+// rest of the run shows whether it is still served), a second connection sends garbage,
+// subscribes to channels that do not exist and is dropped without a close handshake; the summary
+// then holds the status messages the server sent it and how many messages this client received
+// after the abuse.
 // --stall: once the first message arrives, stop reading from the socket (a client that hangs with
 // every channel subscribed); it then waits, reading nothing, until --timeout or until it is killed.
 import { writeFileSync } from "node:fs";
@@ -66,6 +68,8 @@ let firstMessageWall = null;
 let allSeenWall = null;
 let afterAbuse = 0;
 let abuseReport = null;
+let received = 0;
+const ABUSE_AFTER = 100;
 let serverTimes = 0;
 let lastServerTime = null;
 const started = Date.now();
@@ -133,6 +137,8 @@ client.on("message", (event) => {
   entry.count += 1;
   entry.bytes += bytes.byteLength;
   if (abuseReport) afterAbuse += 1;
+  received += 1;
+  if (abuse && received === ABUSE_AFTER) misbehave();
   try {
     const message = entry.decode(bytes);
     lines.push(JSON.stringify({ topic: entry.channel.topic, schema: entry.channel.schemaName,
@@ -143,7 +149,7 @@ client.on("message", (event) => {
   }
   if (allSeenWall === null && channels.size > 0 && [...channels.values()].every((c) => c.count > 0)) {
     allSeenWall = Date.now();
-    if (abuse) misbehave(); else setTimeout(() => finish("all channels"), linger);
+    setTimeout(() => finish("all channels"), linger);
   }
 });
 function onClose() { finish("server closed"); }
@@ -169,7 +175,6 @@ function misbehave() {
     setTimeout(() => {
       abuseReport = { statuses, open_before_drop: bad.readyState === WebSocket.OPEN };
       bad.terminate();                 // no close frame: the TCP connection just ends
-      setTimeout(() => finish("after abuse"), Math.max(linger, 2000));
     }, 1500);
   });
   bad.on("error", () => { /* the server may close it first: that is what the protocol allows */ });
