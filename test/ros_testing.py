@@ -2,6 +2,7 @@
 conditions (never on time) that say what they waited for when they give up."""
 from __future__ import annotations
 
+import socket
 import subprocess
 import time
 from collections.abc import Callable, Iterator
@@ -68,6 +69,19 @@ def capture_update_snapshots(fleet) -> dict[int, dict[int, dict]]:
                                                        est.snapshot.items()}
         est._start_update = spy
     return snapshots
+
+
+def free_port() -> int:
+    """A TCP port of localhost that nothing listens on now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def listening(port: int) -> bool:
+    """Whether something accepts TCP connections on localhost:port."""
+    with socket.socket() as s:
+        return s.connect_ex(("127.0.0.1", port)) == 0
 
 
 def wait_until(condition: Callable[[], bool], timeout: float, what: str, poll: float = 0.1) -> None:

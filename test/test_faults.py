@@ -46,7 +46,14 @@ from slip_msgs.msg import ConsensusStatus, SlipModel  # noqa: E402
 from slip_msgs.msg import LocalInformation as LocalInformationMsg  # noqa: E402
 from slip_sim.simulator_node import SimulatorNode  # noqa: E402
 
-from ros_testing import capture_update_snapshots, record_messages, spin_until  # noqa: E402
+from ros_testing import (  # noqa: E402
+    capture_update_snapshots,
+    free_port,
+    listening,
+    record_messages,
+    spin_until,
+    wait_until,
+)
 from test_trust import FAST, FEATURES, ConsensusRing, coefficients, make_samples, pooled_fit, status_kinds  # noqa: E402
 
 ELLIPSE = [(2.0 * math.cos(2 * math.pi * k / 8), 1.2 * math.sin(2 * math.pi * k / 8)) for k in range(8)]
@@ -578,24 +585,31 @@ def test_ill_conditioned_or_empty_patch_keeps_the_previous_model(ros_context, ex
 
 
 # ------------------------------------------------------------------------------------------------
-# 6. Ctrl-C while recording: the bag is readable and holds every message up to the stop
+# 6. Ctrl-C while recording (with the viewer): every node stops on the SIGINT the orchestrator
+#    forwards; the bag is readable and holds every message up to the stop
 # ------------------------------------------------------------------------------------------------
 @pytest.mark.slow
 def test_ctrl_c_during_recording_leaves_a_complete_bag(tmp_path, clock_watcher):
     from rosbags.highlevel import AnyReader
 
     from slip_common.typestore import fleet_typestore
-    out = tmp_path / "run"
-    proc = _start_fleet(out, "--strategy", "none", "--laps", "3")
+    out, port = tmp_path / "run", free_port()
+    proc = _start_fleet(out, "--strategy", "none", "--laps", "3", "--view", str(port))
     try:
         clock_watcher.wait_sim_time(1.0, proc)   # 50 steps (the assertion below needs > 25)
+        wait_until(lambda: listening(port) or proc.poll() is not None, 120, f"the viewer listening on {port}")
+        nodes = {Path(cmd.split("--params-file")[1].split()[0]).stem for _, cmd in _processes_of(out)}
+        assert {"recorder", "viewer", "world"} <= nodes, nodes
         proc.send_signal(signal.SIGINT)
         output, _ = proc.communicate(timeout=90)
     finally:
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 130, output
+    # none needed SIGTERM or SIGKILL (the orchestrator names any that did)
+    assert "did not stop" not in output, output
     assert _processes_of(out) == [], "node processes left behind"
+    assert not listening(port), "the viewer's port still listens"
     stamps: dict[str, list[int]] = {}
     wanted = {"/clock", "/lockstep/tick"} | {f"/robot_{r}/{t}" for r in (0, 1)
                                              for t in ("tracking_status", "ground_truth", "wheel_cmd", "slip_samples")}

@@ -70,30 +70,6 @@ def test_short_irls_run_end_to_end(tmp_path, clock_watcher):
 
 
 @pytest.mark.slow
-def test_ctrl_c_stops_everything_cleanly(tmp_path, clock_watcher):
-    out = tmp_path / "run"
-    proc = subprocess.Popen([str(ROOT / "scripts" / "fleet.py"), "--strategy", "none", "--laps", "3",
-                             "--out", str(out), *SHORT[:-1]],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    try:
-        clock_watcher.wait_sim_time(1.0, proc)          # the clock runs
-        assert len(_children_of(out)) == 9
-        t0 = time.monotonic()
-        proc.send_signal(signal.SIGINT)
-        output, _ = proc.communicate(timeout=60)
-        stop_time = time.monotonic() - t0
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    print(f"Ctrl-C to exit: {stop_time:.2f} s")
-    assert proc.returncode == 130, output
-    # every node stopped on the SIGINT the orchestrator forwarded: none needed SIGTERM or SIGKILL
-    # (the orchestrator names any that did; how long it took is printed, not asserted)
-    assert "did not stop" not in output, output
-    assert _children_of(out) == [], "node processes left behind"
-
-
-@pytest.mark.slow
 def test_a_node_blocked_in_its_shutdown_is_ended_and_the_run_leaves_nothing(tmp_path):
     """The consensus node blocks for good in its shutdown, holding the interpreter lock (fault
     injection): its watchdog ends it, the orchestrator says so, the results and the bag are

@@ -1,6 +1,6 @@
 """Forged input is inert in the default fleet: a node that does not belong publishes, while an
-in-process fleet runs two model updates in its default configuration (signed with a key made for
-the run):
+in-process fleet runs two model updates in its default security configuration (signed with a key
+made for the run):
 
 - schema-valid, in-bounds but false ring tokens, unsigned, into a robot's ring inbox;
 - a forged global model with a higher round on a robot's slip_model (unsigned, and signed with
@@ -44,8 +44,9 @@ FORGED_ROUND = 10_000
 
 
 def _plan():
-    # two updates: at the end of lap 1 and half a lap later
-    cfg = load_config(None, {"robots": 2, "laps": 1.65, "seed": 5, "strategy": "irls",
+    # two updates: half a lap in (9 s of sim) and a quarter lap later (13.5 s)
+    cfg = load_config(None, {"robots": 2, "laps": 0.85, "seed": 5, "strategy": "irls",
+                             "estimator.first_update_laps": 0.5, "estimator.update_laps": 0.25,
                              "trajectory.via_points": [list(p) for p in CIRCLE],
                              "trajectory.lap_time": 18.0, "trajectory.ramp_time": 2.0, "estimator.degree": 2,
                              "trajectory.start_gap": [3.0, 4.0], "estimator.irls_rounds": ROUNDS})

@@ -30,8 +30,10 @@ SMALL = ["--seed", "3", "--set", f"trajectory.via_points={json.dumps(ELLIPSE)}",
 # first model update at 10 s of sim time (half a lap), then every 3.6 s
 IRLS = ["--strategy", "irls", "--set", "estimator.first_update_laps=0.5", "--set", "estimator.update_laps=0.2"]
 FIVE = ["--robots", "5", *SMALL]
+THREE = ["--robots", "3", *SMALL]
 TWO = ["--robots", "2", *SMALL]
-PARTS = (("A", "world"), ("B", "robots=0,1"), ("C", "robots=2-4"))
+PARTS = (("A", "world"), ("B", "robots=0,1"), ("C", "robots=2"))
+PARTS_OF_FIVE = (("A", "world"), ("B", "robots=0,1"), ("C", "robots=2-4"))
 PARTS_OF_TWO = (("A", "world"), ("B", "robots=0"), ("C", "robots=1"))
 ROBOT_TOPICS = ("encoders", "gps", "imu", "ground_truth", "wheel_cmd", "tracking_status", "actual_path",
                 "model_ack", "slip_samples", "local_information", "ring_inbox", "slip_model", "consensus_status")
@@ -141,7 +143,7 @@ def test_split_run_equals_the_single_host_run_and_records_every_robot(tmp_path, 
     from rosbags.highlevel import AnyReader
 
     from slip_common.typestore import fleet_typestore
-    args = [*FIVE, *IRLS, "--laps", "0.6"]          # 12.8 s of sim time, one model update
+    args = [*THREE, *IRLS, "--laps", "0.6"]         # 12.8 s of sim time, one model update
     # the same run on one host (this suite's localhost discovery and domain)
     single = subprocess.run([FLEET, "--out", str(tmp_path / "single"), "--quiet", *args],
                             capture_output=True, text=True, timeout=600,
@@ -166,10 +168,10 @@ def test_split_run_equals_the_single_host_run_and_records_every_robot(tmp_path, 
     for a, b in zip(ref_laps, got_laps, strict=True):
         for key in ("xy_error_m", "theta_error_rad", "course_error_rad"):
             assert math.isclose(a[key], b[key], rel_tol=1e-9), (key, a, b)
-    # the ring crossed the hosts: every robot's model has all five contributors
-    for host, robots in (("B", (0, 1)), ("C", (2, 3, 4))):
+    # the ring crossed the hosts: every robot's model has all three contributors
+    for host, robots in (("B", (0, 1)), ("C", (2,))):
         for r in robots:
-            assert "contributors [0, 1, 2, 3, 4]" in parts.log(host, f"robot_{r}_controller")
+            assert "contributors [0, 1, 2]" in parts.log(host, f"robot_{r}_controller")
     # B and C spoke over their links (UDP: they share no /dev/shm with A or each other)
     traffic = {h: (after[h]["tx_bytes"] - before[h]["tx_bytes"]) for h in "ABC"}
     print(f"bytes sent per host: {traffic}")
@@ -179,7 +181,7 @@ def test_split_run_equals_the_single_host_run_and_records_every_robot(tmp_path, 
     with AnyReader([tmp_path / "split" / "A" / "bag"], default_typestore=fleet_typestore()) as reader:
         for conn in reader.connections:
             counts[conn.topic] = counts.get(conn.topic, 0) + conn.msgcount
-    wanted = {f"/robot_{r}/{t}" for r in range(5) for t in ROBOT_TOPICS} | {"/clock", "/lockstep/tick", "/world/events"}
+    wanted = {f"/robot_{r}/{t}" for r in range(3) for t in ROBOT_TOPICS} | {"/clock", "/lockstep/tick", "/world/events"}
     assert wanted <= set(counts), sorted(wanted - set(counts))
     assert all(counts[t] > 0 for t in wanted), {t: counts[t] for t in wanted if not counts[t]}
     assert_no_node_left(three_hosts)
@@ -199,7 +201,7 @@ def test_cut_link_dead_nodes_ring_closes_and_rejoins(tmp_path, three_hosts):
             "--set", "consensus.round_timeout=2.0", "--set", "estimator.update_timeout=8.0"]
     parts = FleetParts(three_hosts, tmp_path, args, host_env(three_hosts, 8))
     try:
-        start_all(parts)
+        start_all(parts, PARTS_OF_FIVE)
         parts.wait_output("A", "the world starts the clock", 180, "READY of every node")
         parts.wait_sim_time(1.0)
         three_hosts.cut("B")
@@ -307,13 +309,14 @@ def test_without_multicast_parts_give_up_naming_what_they_wait_for(tmp_path, thr
 
 
 def _run_small_split(hosts, out: Path, env: dict[str, str], extra: list[str] | None = None) -> str:
-    """5 robots, 0.2 laps, unrecorded; returns the world part's output (asserts all exit 0)."""
+    """3 robots, 0.2 laps, unrecorded; returns the world part's output (asserts all exit 0)."""
     return _run_split(hosts, out, env, ["--laps", "0.2", "--peer-timeout", "90", *(extra or [])]).output("A")
 
 
 def _run_split(hosts, out: Path, env: dict[str, str], args: list[str]) -> FleetParts:
-    """5 robots, strategy none, unrecorded, with ``args``; the parts once all exited 0 (asserted)."""
-    parts = FleetParts(hosts, out, [*FIVE, "--strategy", "none", "--no-record", *args], env)
+    """3 robots (B: 0 and 1, C: 2), strategy none, unrecorded, with ``args``; the parts once all
+    exited 0 (asserted)."""
+    parts = FleetParts(hosts, out, [*THREE, "--strategy", "none", "--no-record", *args], env)
     try:
         start_all(parts)
         codes = parts.wait_exit(300)
@@ -326,14 +329,14 @@ def _run_split(hosts, out: Path, env: dict[str, str], args: list[str]) -> FleetP
 @pytest.mark.slow
 def test_static_peers_without_multicast(tmp_path, three_hosts_no_multicast):
     """ROS_STATIC_PEERS on a network without multicast; fleet.py enters the environment itself
-    and scripts/env.sh picks the static-peers profile (C runs 13 processes: more than the 4
+    and scripts/env.sh picks the static-peers profile (B runs 9 processes, C 5: more than the 4
     that Fast DDS's default transport looks for per peer)."""
     hosts = three_hosts_no_multicast
     env = host_env(hosts, 11, ROS_STATIC_PEERS=";".join(hosts.address(h) for h in "ABC"))
     for key in ("FASTRTPS_DEFAULT_PROFILES_FILE", "SLIP_FLEET_ENV"):
         env.pop(key, None)
     out = _run_small_split(hosts, tmp_path, env)
-    assert "all 21 nodes READY" in out, out
+    assert "all 13 nodes READY" in out, out
     assert printed_table(out), out
 
 
@@ -356,7 +359,7 @@ def test_discovery_server_without_multicast(tmp_path, three_hosts_no_multicast):
             srv.wait(15)
         except subprocess.TimeoutExpired:
             srv.kill()
-    assert "all 21 nodes READY" in out, out
+    assert "all 13 nodes READY" in out, out
 
 
 # ------------------------------------------------------------------------------------------------

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from ros_testing import wait_until
+from ros_testing import free_port, listening, wait_until
 from test_fleet_orchestrator import SHORT, _children_of
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -35,17 +35,6 @@ def _client_missing() -> str | None:
 
 
 pytestmark = [pytest.mark.slow, pytest.mark.skipif(_client_missing() is not None, reason=_client_missing() or "")]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def listening(port: int) -> bool:
-    with socket.socket() as s:
-        return s.connect_ex(("127.0.0.1", port)) == 0
 
 
 def watch(port: int, out: Path, proc: subprocess.Popen, *extra: str, timeout: float = 240) -> dict:
@@ -250,26 +239,6 @@ def test_play_with_the_viewer_serves_the_bag_with_its_time(viewed_run, tmp_path)
 
 def _viewer_of(out: Path) -> list[int]:
     return [int(line.split()[0]) for line in _children_of(out) if "viewer.yaml" in line]
-
-
-def test_ctrl_c_stops_the_viewer_with_the_fleet(tmp_path, clock_watcher):
-    out, port = tmp_path / "run", free_port()
-    proc = subprocess.Popen([str(ROOT / "scripts" / "fleet.py"), "--strategy", "none", "--laps", "3", "--out",
-                             str(out), *SHORT, "--robots", "1", "--view", str(port)],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    try:
-        wait_until(lambda: listening(port) or proc.poll() is not None, 120, f"the viewer listening on {port}")
-        clock_watcher.wait_sim_time(1.0, proc)
-        assert _viewer_of(out), _children_of(out)
-        proc.send_signal(signal.SIGINT)
-        output, _ = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    assert proc.returncode == 130, output[-3000:]
-    assert "did not stop" not in output, output[-3000:]
-    assert _children_of(out) == [] and not listening(port)
 
 
 def test_a_viewer_that_ends_leaves_the_run_going(tmp_path, clock_watcher):
