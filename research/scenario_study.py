@@ -102,12 +102,11 @@ def layout_of(terrain: Any) -> Any:
     return terrain if isinstance(terrain, TerrainMap) else patch_layout(terrain, 3, 3)
 
 
-def identification_frictions(scenario: Any, terrain: Any) -> list[float]:
-    """The frictions the exponential model is identified at (module docstring)."""
-    from slip_controller.trajectory import Trajectory
+def identification_frictions(plan: Any) -> list[float]:
+    """The frictions the exponential model is identified at (module docstring), for a scenario's plan."""
     from slip_domain.terrain import TerrainMap
 
-    tr = Trajectory(scenario.via_points, lap_time=scenario.lap_time)
+    tr, terrain = plan.trajectory, plan.terrain
     ref = tr.sample(tr.ramp_time + np.arange(0.0, tr.lap_time, 0.02))
     # where the robots drive: the loop and a band of NEAR_LOOP either side of it
     off = np.linspace(-NEAR_LOOP, NEAR_LOOP, 5)
@@ -125,7 +124,7 @@ def exponential_table(scenario: Any, plan: Any, cache: Path) -> dict[float, Any]
 
     if not cache.exists():
         speed, radii = loop_operating_point(plan.trajectory)
-        table, _ = identify(identification_frictions(scenario, plan.terrain), exact=True, speed=speed, radii=radii)
+        table, _ = identify(identification_frictions(plan), exact=True, speed=speed, radii=radii)
         save_constants(cache, table, {"identification": {"protocol": "loop", "speed": speed, "radii": list(radii)}},
                        header=f"loop protocol (identify_exponential) for {scenario.name}")
     return load_constants(cache)
@@ -217,11 +216,12 @@ def model_errors(run: Any) -> list[list[float]]:
 
     x, y = cat("meas_x"), cat("meas_y")
     truth = np.stack([cat("true_beta_l"), cat("true_beta_r"), cat("true_alpha")])
+    measured, feedforward = (cat("meas_wheel_l"), cat("meas_wheel_r")), (cat("ff_wheel_l"), cat("ff_wheel_r"))
     out = []
     for u in run.updates:
         f = u.learner_state
-        at_measured = f(cat("meas_wheel_l"), cat("meas_wheel_r"), x, y) - truth
-        at_ff = f(cat("ff_wheel_l"), cat("ff_wheel_r"), x, y) - truth
+        at_measured = f(*measured, x, y) - truth
+        at_ff = f(*feedforward, x, y) - truth
         out.append([int(u.step), *(float(v) for v in np.sqrt(np.mean(at_measured ** 2, axis=1))),
                     *(float(v) for v in np.sqrt(np.mean(at_ff ** 2, axis=1)))])
     return out
