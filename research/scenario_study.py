@@ -66,7 +66,7 @@ LOST_LOOP = 1.0     # m: a lap's mean xy error above it, without compensation, m
 MAX_EXTRA = 30      # scenarios drawn beyond --scenarios to replace those left out
 FIELD_IDENTIFY_POINTS = 6
 NEAR_LOOP = 0.5     # m either side of the loop: the frictions the robots meet
-FLOAT_OPTIONS = {"smoothing", "ridge"}
+FLOAT_OPTIONS = {"smoothing", "ridge", "smoothing_per_sample"}
 INT_OPTIONS = {"nx", "ny", "degree", "wheel_degree", "capacity", "rounds"}
 TEXT_OPTIONS = {"modulated"}
 

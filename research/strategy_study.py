@@ -163,7 +163,7 @@ def _r2(pred: np.ndarray, truth: np.ndarray) -> list[float]:
 
 
 # options of a learner strategy, NAME:KEY=VALUE,... (module docstring), and their types
-FLOAT_OPTIONS = ("smoothing", "ridge", "alpha_smoothing", "max_wheel_accel")
+FLOAT_OPTIONS = ("smoothing", "ridge", "alpha_smoothing", "max_wheel_accel", "smoothing_per_sample")
 TEXT_OPTIONS = ("modulated", "taus")
 
 

@@ -214,7 +214,7 @@ def test_position_aware_update_equals_centralised_penalised_fit(ros_context):
     Y = np.vstack([updates[1][r][0][1] for r in plan.robots])
     assert X.shape[1] == nested.num_features
     ref = centralised_nested_irls(X, Y, rounds, nested)[-1]
-    alone = centralised_position_irls(X[:, :P], Y, rounds, features.penalty())[-1].theta
+    alone = centralised_position_irls(X[:, :P], Y, rounds, features.penalty)[-1].theta
     inst = msg_to_instantaneous_model(m0)
     assert inst.features == nested
     # (the instantaneous model by its predictions: its history terms are nearly collinear)

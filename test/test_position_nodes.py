@@ -116,6 +116,37 @@ def test_the_round_solve_adds_the_penalty_once_and_equals_the_pooled_fit():
     assert np.max(np.abs(unpenalised - ref)) / np.max(np.abs(ref)) > 1e-4   # the prior matters
 
 
+def test_a_prior_that_grows_with_the_samples_is_exact_in_the_ring():
+    """smoothing_per_sample: the solver adds lambda = smoothing + c n for the n samples of the sum
+    (the pooled count), so the ring's model is still the centralised fit with that prior, and a
+    sum of fewer samples gets less of it."""
+    from dataclasses import replace
+
+    f = replace(_features(), smoothing_per_sample=0.01)
+    rng = np.random.default_rng(8)
+    parts = []
+    for n in (500, 300):
+        wl, wr = rng.uniform(1, 10, n), rng.uniform(1, 10, n)
+        x, y = rng.uniform(-4.5, 4.5, n), rng.uniform(-4.5, 4.5, n)
+        Y = np.stack([0.02 * np.sin(x), 0.015 * np.cos(y), 0.05 * (wr - wl) / 10], axis=1)
+        parts.append((f.transform(wl, wr, x, y), Y + rng.normal(0, 0.002, Y.shape)))
+    X, Yall = np.vstack([p[0] for p in parts]), np.vstack([p[1] for p in parts])
+    ref = centralised_position_irls(X, Yall, 1, f.penalty)[0].theta
+    fixed = replace(f, smoothing=f.smoothing + 0.01 * 800, smoothing_per_sample=0.0)
+    assert np.array_equal(ref, centralised_position_irls(X, Yall, 1, fixed.penalty())[0].theta)
+    est = {r: LocalInformation(r, 1, {0: robot_contribution(Xr, Yr, input_range=np.array([[1, 10], [1, 10.0]]))})
+           for r, (Xr, Yr) in enumerate(parts)}
+    got = solve_sums(_ring_sum(est), penalty=f.penalty).patches[0].theta
+    assert np.max(np.abs(got - ref)) / np.max(np.abs(ref)) < 1e-9
+    one = solve_sums(_ring_sum({0: est[0]}), penalty=f.penalty).patches[0].theta
+    alone = centralised_position_irls(parts[0][0], parts[0][1], 1, replace(f, smoothing=f.smoothing + 5.0,
+                                                                          smoothing_per_sample=0.0).penalty())
+    assert np.max(np.abs(one - alone[0].theta)) / np.max(np.abs(one)) < 1e-9
+    # carried in the features' dict (the consensus node solves with what the estimator sent)
+    assert PositionFeatureMap.from_dict(f.to_dict()) == f
+    assert "smoothing_per_sample" not in _features().to_dict()
+
+
 def _nested(nx: int = 3):
     from slip_estimator.params import estimator_features
     values = {p.name: p.default for p in ESTIMATOR_PARAMS}

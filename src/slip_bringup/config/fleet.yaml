@@ -166,6 +166,9 @@ estimator:
   modulated_terms: linear
   # position: lambda of the second-difference penalty, added once at the solve (-)
   smoothing: 1.0
+  # position: growth of that lambda per sample in the summed information, so the prior keeps its
+  # share of the fit as samples accumulate (-)
+  smoothing_per_sample: 0.0
   # position: ridge on the spatial coefficients (-)
   ridge: 1.0e-06
   # position: also learn a model of the instantaneous slip, the map's features plus the wheel-speed

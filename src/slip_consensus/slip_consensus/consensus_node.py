@@ -234,7 +234,8 @@ class ConsensusNode(Node):
         if nested is not None and p == nested.num_features:
             return None, nested
         features = nested.map if nested is not None else self.features
-        return (features.penalty() if isinstance(features, PositionFeatureMap) else None), None
+        # the prior as a function of the sum's sample count (position_map.PositionFeatureMap.penalty)
+        return (features.penalty if isinstance(features, PositionFeatureMap) else None), None
 
     def _decide(self, sums: RoundSums, ring: tuple[int, ...], skipped: tuple[int, ...]) -> Optional[RoundSolution]:
         """The leader's call on a returned sum (the module docstring): its model, or None."""

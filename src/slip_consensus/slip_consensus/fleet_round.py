@@ -14,13 +14,11 @@ from __future__ import annotations
 
 from typing import Optional
 
-import numpy as np
-
 from slip_consensus.token_codec import PatchSolution, RoundSolution, RoundSums
 from slip_estimator.fleet_irls import combine_contributions
 from slip_estimator.instantaneous import InstantaneousFeatureMap, solve_nested
 from slip_estimator.irls import DEFAULT_MAX_CONDITION
-from slip_estimator.position_map import combine_penalised
+from slip_estimator.position_map import Penalty, combine_penalised
 
 
 def round_key(update: int, iteration: int) -> int:
@@ -33,13 +31,14 @@ def split_key(key: int) -> tuple[int, int]:
 
 
 def solve_sums(sums: RoundSums, max_condition: float = DEFAULT_MAX_CONDITION,
-               penalty: Optional[np.ndarray] = None,
+               penalty: Optional[Penalty] = None,
                nested: Optional[InstantaneousFeatureMap] = None) -> RoundSolution:
     """The global model of a round's sum, per patch.
 
     penalty: the position-aware map's smoothness prior (position_map.PositionFeatureMap.
-    penalty), added ONCE to the summed information at the solve (position_map.combine_penalised),
-    so the global model is the centralised penalised fit whoever contributed.
+    penalty, or that method itself: the prior for the sum's sample count), added ONCE to the
+    summed information at the solve (position_map.combine_penalised), so the global model is
+    the centralised penalised fit whoever contributed.
     nested: the information holds the map and the wheel-history terms
     (slip_estimator.instantaneous): the map is solved from its leading block and the model of
     the instantaneous slip from the whole (``instantaneous.solve_nested``; no penalty)."""

@@ -132,11 +132,12 @@ class InstantaneousFeatureMap:
             raise ValueError(f"history has {H.shape[0]} rows, the samples {X.shape[0]}")
         return np.hstack([X, H])
 
-    def penalty(self) -> np.ndarray:
-        """The map's smoothness prior on its block, ``ridge`` I on the history terms."""
+    def penalty(self, num_samples: int = 0) -> np.ndarray:
+        """The map's smoothness prior (for a sum of ``num_samples``) on its block, ``ridge`` I on
+        the history terms."""
         P, Q = self.num_map_features, self.num_features
         pen = np.zeros((Q, Q))
-        pen[:P, :P] = self.map.penalty()
+        pen[:P, :P] = self.map.penalty(num_samples)
         pen[P:, P:] = self.ridge * np.eye(Q - P)
         return pen
 
@@ -209,9 +210,10 @@ def solve_nested(total: PatchInformation, features: InstantaneousFeatureMap,
                                 total.input_range)
     theta = inst = None
     if total.num_samples > 0:
-        theta = solve_information(PatchInformation(map_info.F + features.map.penalty()[None], map_info.a,
+        n = int(total.num_samples)
+        theta = solve_information(PatchInformation(map_info.F + features.map.penalty(n)[None], map_info.a,
                                                    total.num_samples), max_condition)
-        inst = solve_information(PatchInformation(total.F + features.penalty()[None], total.a,
+        inst = solve_information(PatchInformation(total.F + features.penalty(n)[None], total.a,
                                                   total.num_samples), max_condition)
     hist = total.histogram
     scale = histogram_scale(hist) if hist is not None and hist.sum() > 0 else None

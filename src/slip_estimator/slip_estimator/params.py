@@ -114,6 +114,9 @@ ESTIMATOR_PARAMS: tuple[Param, ...] = (
           "(1, zl, zr), quadratic or all", _modulated, "estimator.modulated_terms"),
     Param("smoothing", 1.0, "position: lambda of the second-difference penalty, added once at the solve (-)",
           non_negative, "estimator.smoothing"),
+    Param("smoothing_per_sample", 0.0, "position: growth of that lambda per sample in the summed information, so "
+          "the prior keeps its share of the fit as samples accumulate (-)", non_negative,
+          "estimator.smoothing_per_sample"),
     Param("ridge", 1e-6, "position: ridge on the spatial coefficients (-)", non_negative, "estimator.ridge"),
     Param("instantaneous_model", False, "position: also learn a model of the instantaneous slip, the map's "
           "features plus the wheel-speed history terms, from the same sums and robust weights (the map and the "
@@ -140,7 +143,8 @@ def position_features(values: dict[str, Any], extent: tuple[float, float, float,
     mod = tuple(j for j in MODULATION_SETS[values["modulated_terms"]] if j < wheel.num_features)
     return PositionFeatureMap(wheel, SpatialBasis(tuple(float(v) for v in extent), int(values["spatial_nx"]),
                                                   int(values["spatial_ny"]), int(values["spatial_degree"])),
-                              mod, float(values["smoothing"]), float(values["ridge"]))
+                              mod, float(values["smoothing"]), float(values["ridge"]),
+                              float(values["smoothing_per_sample"]))
 
 
 def estimator_features(values: dict[str, Any], extent: tuple[float, float, float, float]) -> Any:

@@ -18,7 +18,10 @@ only with one "patch" of P = |G| + |M| m features instead of 9 patches of p.
 Smoothness: a second-difference penalty on each modulated term's coefficient grid (P-splines,
 Eilers and Marx 1996), ``lambda (D_x' D_x + D_y' D_y)``, plus a small ridge ``rho I`` on the same
 coefficients. It is added ONCE, to the summed information, when the global model is solved:
-theta = (sum_i F_i + Pen)^-1 sum_i a_i. The robots' messages carry data only, so the fleet's global
+theta = (sum_i F_i + Pen)^-1 sum_i a_i. lambda = smoothing + smoothing_per_sample n, with n the
+samples in the sum (the solver knows it: the counts are summed exactly): the data's weight in F
+grows with n, so a fixed lambda weighs less with every update; the per-sample part keeps the
+prior's share of the fit instead. The robots' messages carry data only, so the fleet's global
 fit is the centralised penalised fit on the pooled samples (to rounding; tested to 1e-9). The
 equivalent "each robot adds Pen / n" is also exact when all n robots contribute, but a robot that
 drops out of a round would take 1/n of the prior with it; adding it once at the solve has no
@@ -30,7 +33,7 @@ scale), with ``combine_penalised`` in place of ``combine_contributions``.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Optional, Sequence
+from typing import Any, Callable, Optional, Sequence, Union
 
 import numpy as np
 from scipy.interpolate import BSpline
@@ -148,15 +151,15 @@ class PositionFeatureMap:
     modulated: tuple[int, ...] = MODULATION_SETS["linear"]
     smoothing: float = 1.0     # lambda of the second-difference penalty
     ridge: float = 1e-6        # rho on the modulated coefficients
+    smoothing_per_sample: float = 0.0   # lambda grows by this per sample in the sum
 
     def __post_init__(self) -> None:
         mod = tuple(sorted({int(j) for j in self.modulated}))
         p = self.wheel.num_features
         if any(not 0 <= j < p for j in mod):
             raise ValueError(f"modulated terms must be in 0..{p - 1}, got {self.modulated}")
-        if not (np.isfinite(self.smoothing) and self.smoothing >= 0 and np.isfinite(self.ridge)
-                and self.ridge >= 0):
-            raise ValueError("smoothing and ridge must be finite and >= 0")
+        if not all(np.isfinite(v) and v >= 0 for v in (self.smoothing, self.ridge, self.smoothing_per_sample)):
+            raise ValueError("smoothing, ridge and smoothing_per_sample must be finite and >= 0")
         object.__setattr__(self, "modulated", mod)
 
     @property
@@ -199,28 +202,34 @@ class PositionFeatureMap:
             return np.hstack([G[:, g], (G[:, m, None] * S[:, None, :]).reshape(G.shape[0], -1)])
         return build(gl), build(gr)
 
-    def penalty(self) -> np.ndarray:
-        """(P, P): zero on the global terms, smoothing * roughness + ridge * I on each modulated
-        term's coefficients (the same for the three outputs)."""
+    def penalty(self, num_samples: int = 0) -> np.ndarray:
+        """(P, P) for a sum of ``num_samples`` samples: zero on the global terms, lambda *
+        roughness + ridge * I on each modulated term's coefficients (the same for the three
+        outputs), lambda = smoothing + smoothing_per_sample * num_samples."""
         P = self.num_features
         pen = np.zeros((P, P))
         ng, m = len(self.global_terms), self.spatial.num_functions
-        block = self.smoothing * self.spatial.roughness(2) + self.ridge * np.eye(m)
+        lam = self.smoothing + self.smoothing_per_sample * int(num_samples)
+        block = lam * self.spatial.roughness(2) + self.ridge * np.eye(m)
         for j in range(len(self.modulated)):
             s = ng + j * m
             pen[s:s + m, s:s + m] = block
         return pen
 
     def to_dict(self) -> dict[str, Any]:
-        return {"wheel": self.wheel.to_dict(), "spatial": self.spatial.to_dict(),
-                "modulated": list(self.modulated), "smoothing": float(self.smoothing),
-                "ridge": float(self.ridge), "num_features": self.num_features}
+        d = {"wheel": self.wheel.to_dict(), "spatial": self.spatial.to_dict(),
+             "modulated": list(self.modulated), "smoothing": float(self.smoothing),
+             "ridge": float(self.ridge), "num_features": self.num_features}
+        if self.smoothing_per_sample:   # absent: 0 (messages of a fixed prior stay as they were)
+            d["smoothing_per_sample"] = float(self.smoothing_per_sample)
+        return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "PositionFeatureMap":
         try:
             fm = cls(FeatureMap.from_dict(d["wheel"]), SpatialBasis.from_dict(d["spatial"]),
-                     tuple(d["modulated"]), float(d["smoothing"]), float(d["ridge"]))
+                     tuple(d["modulated"]), float(d["smoothing"]), float(d["ridge"]),
+                     float(d.get("smoothing_per_sample", 0.0)))
         except (KeyError, TypeError) as exc:
             raise ValueError(f"bad position feature map dict: {exc}") from None
         if "num_features" in d and int(d["num_features"]) != fm.num_features:
@@ -228,18 +237,21 @@ class PositionFeatureMap:
         return fm
 
 
-def combine_penalised(contributions: Sequence[PatchInformation], penalty: np.ndarray,
+Penalty = Union[np.ndarray, Callable[[int], np.ndarray]]
+
+
+def combine_penalised(contributions: Sequence[PatchInformation], penalty: Penalty,
                       max_condition: float = DEFAULT_MAX_CONDITION) -> GlobalRound:
     """``fleet_irls.combine_contributions`` with the smoothness prior added once to the sum:
     theta = (sum_i F_i + Pen)^-1 sum_i a_i (summed in the given order: the caller orders by robot).
     ``penalty``: (P, P), the same for the three outputs, or (3, P, P), one per output (beta_l,
-    beta_r, alpha)."""
+    beta_r, alpha), or a function of the sum's sample count giving one (PositionFeatureMap.penalty)."""
     if not contributions:
         raise ValueError("no contributions to combine")
     total = contributions[0]
     for c in contributions[1:]:
         total = total + c
-    pen = np.asarray(penalty, dtype=float)
+    pen = np.asarray(penalty(int(total.num_samples)) if callable(penalty) else penalty, dtype=float)
     if pen.shape not in (total.F.shape[1:], total.F.shape):
         raise ValueError(f"penalty is {pen.shape}, information blocks are {total.F.shape[1:]} "
                          f"(or one per output, {total.F.shape})")
@@ -252,7 +264,7 @@ def combine_penalised(contributions: Sequence[PatchInformation], penalty: np.nda
     return GlobalRound(total, theta, scale)
 
 
-def centralised_position_irls(X: np.ndarray, Y: np.ndarray, rounds: int, penalty: np.ndarray,
+def centralised_position_irls(X: np.ndarray, Y: np.ndarray, rounds: int, penalty: Penalty,
                               kind: str = "huber",
                               max_condition: float = DEFAULT_MAX_CONDITION) -> list[GlobalRound]:
     """The fleet's rounds (fleet_irls module docstring) on pooled samples, with the penalty."""

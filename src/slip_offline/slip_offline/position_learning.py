@@ -30,7 +30,7 @@ __all__ = ["PositionAwarePredictor", "PositionFleetLearner", "model_from_blob",
 
 # the chosen spatial basis (research/spatial_basis_study.py: held-out r^2, bytes)
 DEFAULT_SPATIAL = {"nx": 6, "ny": 6, "degree": 1, "modulated": "linear", "smoothing": 1.0, "ridge": 1e-6,
-                   "wheel_degree": 3}
+                   "smoothing_per_sample": 0.0, "wheel_degree": 3}
 
 
 def default_features(extent: tuple[float, float, float, float], **overrides: Any) -> Any:
@@ -45,7 +45,7 @@ def default_features(extent: tuple[float, float, float, float], **overrides: Any
     mod = MODULATION_SETS[mod] if isinstance(mod, str) else tuple(mod)
     return PositionFeatureMap(FeatureMap.full(int(o["wheel_degree"])),
                               SpatialBasis(tuple(extent), o["nx"], o["ny"], o["degree"]),
-                              mod, float(o["smoothing"]), float(o["ridge"]))
+                              mod, float(o["smoothing"]), float(o["ridge"]), float(o["smoothing_per_sample"]))
 
 
 def model_from_blob(blob: dict[str, np.ndarray]) -> Any:
@@ -130,6 +130,11 @@ class PositionFleetLearner:
         return (self.nested.transform(wl, wr, x, y, H) if self.nested
                 else self.features.transform(wl, wr, x, y))
 
+    def _penalty(self) -> Any:
+        """The prior of the solve: ``self.penalty`` (fixed; a study may replace it), or with a
+        per-sample part the features' penalty as a function of the sum's sample count."""
+        return self.features.penalty if self.features.smoothing_per_sample else self.penalty
+
     def update(self) -> tuple[Any, dict[str, Any]]:
         from slip_estimator.fleet_irls import robot_contribution
         from slip_estimator.instantaneous import InstantaneousSlipModel, centralised_nested_irls
@@ -143,7 +148,7 @@ class PositionFleetLearner:
         X = self._design(wl, wr, x, y, H)
         rounds = (centralised_nested_irls(X, Y, self.rounds, self.nested, max_condition=self.max_condition)
                   if self.nested else
-                  centralised_position_irls(X, Y, self.rounds, self.penalty, max_condition=self.max_condition))
+                  centralised_position_irls(X, Y, self.rounds, self._penalty(), max_condition=self.max_condition))
         g = rounds[-1]
         details: dict[str, Any] = {"samples": int(Y.shape[0]), "parameters": int(X.shape[1]),
                                    "kept": [] if g.theta is not None else ["all"]}

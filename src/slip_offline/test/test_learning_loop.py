@@ -116,6 +116,30 @@ def test_position_learner_is_the_pooled_penalised_fit():
         PositionFleetLearner((-4.5, -4.5, 4.5, 4.5), 1, storage_cells=(2, 3))
 
 
+def test_position_learner_with_a_prior_per_sample_solves_with_the_pooled_count():
+    from dataclasses import replace
+
+    from slip_offline.position_learning import default_features
+
+    rng = np.random.default_rng(2)
+    extent = (-4.5, -4.5, 4.5, 4.5)
+    fm = default_features(extent, smoothing_per_sample=0.01)
+    assert fm == replace(default_features(extent), smoothing_per_sample=0.01)
+    learner = PositionFleetLearner(extent, 2, storage_cells=(3, 3), capacity=400, features=fm)
+    for i in range(2):
+        t, x, y, wl, wr, Y = _samples(1500, rng, t0=6.0 + 50 * i)
+        learner.add_samples(i, t, x, y, wl, wr, *Y.T)
+    learner.update()
+    parts = [learner.robot_samples(i) for i in range(2)]
+    wl, wr, x, y, Y, _ = (np.concatenate([p[j] for p in parts]) for j in range(6))
+    X = fm.transform(wl, wr, x, y)
+    grown = replace(fm, smoothing=fm.smoothing + 0.01 * Y.shape[0], smoothing_per_sample=0.0)
+    ref = centralised_position_irls(X, Y, 8, grown.penalty())[-1]
+    np.testing.assert_allclose(learner.model.theta, ref.theta, rtol=0, atol=1e-9 * np.abs(ref.theta).max())
+    fixed = centralised_position_irls(X, Y, 8, fm.penalty())[-1]     # the fixed part alone differs
+    assert np.abs(learner.model.theta - fixed.theta).max() > 1e-6 * np.abs(ref.theta).max()
+
+
 def test_information_bytes_by_hand():
     import base64
     import struct
