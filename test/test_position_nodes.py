@@ -144,7 +144,7 @@ def test_a_prior_that_grows_with_the_samples_is_exact_in_the_ring():
     assert np.max(np.abs(one - alone[0].theta)) / np.max(np.abs(one)) < 1e-9
     # carried in the features' dict (the consensus node solves with what the estimator sent)
     assert PositionFeatureMap.from_dict(f.to_dict()) == f
-    assert "smoothing_per_sample" not in _features().to_dict()
+    assert "smoothing_per_sample" not in replace(f, smoothing_per_sample=0.0).to_dict()
 
 
 def _nested(nx: int = 3):

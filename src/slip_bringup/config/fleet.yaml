@@ -168,7 +168,7 @@ estimator:
   smoothing: 1.0
   # position: growth of that lambda per sample in the summed information, so the prior keeps its
   # share of the fit as samples accumulate (-)
-  smoothing_per_sample: 0.0
+  smoothing_per_sample: 0.0003
   # position: ridge on the spatial coefficients (-)
   ridge: 1.0e-06
   # position: also learn a model of the instantaneous slip, the map's features plus the wheel-speed

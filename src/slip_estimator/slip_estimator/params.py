@@ -114,7 +114,7 @@ ESTIMATOR_PARAMS: tuple[Param, ...] = (
           "(1, zl, zr), quadratic or all", _modulated, "estimator.modulated_terms"),
     Param("smoothing", 1.0, "position: lambda of the second-difference penalty, added once at the solve (-)",
           non_negative, "estimator.smoothing"),
-    Param("smoothing_per_sample", 0.0, "position: growth of that lambda per sample in the summed information, so "
+    Param("smoothing_per_sample", 3e-4, "position: growth of that lambda per sample in the summed information, so "
           "the prior keeps its share of the fit as samples accumulate (-)", non_negative,
           "estimator.smoothing_per_sample"),
     Param("ridge", 1e-6, "position: ridge on the spatial coefficients (-)", non_negative, "estimator.ridge"),

@@ -22,15 +22,20 @@ from typing import Any, Optional
 import numpy as np
 
 from slip_controller.predictors import PositionAwarePredictor
+from slip_estimator.params import ESTIMATOR_PARAMS
 from slip_estimator.slip_map import DEFAULT_MAX_WHEEL_ACCEL
 from slip_offline.learning_loop import information_bytes
 
 __all__ = ["PositionAwarePredictor", "PositionFleetLearner", "model_from_blob",
            "DEFAULT_SPATIAL", "default_features"]
 
-# the chosen spatial basis (research/spatial_basis_study.py: held-out r^2, bytes)
-DEFAULT_SPATIAL = {"nx": 6, "ny": 6, "degree": 1, "modulated": "linear", "smoothing": 1.0, "ridge": 1e-6,
-                   "smoothing_per_sample": 0.0, "wheel_degree": 3}
+# the estimator's defaults (slip_estimator.params: the chosen spatial basis, research/
+# spatial_basis_study.py; the prior, docs/research/random_scenarios.md), so the pure loop is the fleet
+_ESTIMATOR = {p.name: p.default for p in ESTIMATOR_PARAMS}
+DEFAULT_SPATIAL = {"nx": _ESTIMATOR["spatial_nx"], "ny": _ESTIMATOR["spatial_ny"],
+                   "degree": _ESTIMATOR["spatial_degree"], "modulated": _ESTIMATOR["modulated_terms"],
+                   "smoothing": _ESTIMATOR["smoothing"], "ridge": _ESTIMATOR["ridge"],
+                   "smoothing_per_sample": _ESTIMATOR["smoothing_per_sample"], "wheel_degree": _ESTIMATOR["degree"]}
 
 
 def default_features(extent: tuple[float, float, float, float], **overrides: Any) -> Any:

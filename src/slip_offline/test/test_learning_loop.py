@@ -104,7 +104,7 @@ def test_position_learner_is_the_pooled_penalised_fit():
     parts = [learner.robot_samples(i) for i in range(2)]
     wl, wr, x, y, Y, _ = (np.concatenate([p[j] for p in parts]) for j in range(6))
     fm = learner.features
-    ref = centralised_position_irls(fm.transform(wl, wr, x, y), Y, 8, fm.penalty())[-1]
+    ref = centralised_position_irls(fm.transform(wl, wr, x, y), Y, 8, fm.penalty)[-1]
     np.testing.assert_allclose(learner.model.theta, ref.theta, rtol=0, atol=1e-9 * np.abs(ref.theta).max())
     assert details["samples"] == Y.shape[0] and details["parameters"] == fm.num_features
     # the predictor evaluates the model at the feedforward and the measured position
