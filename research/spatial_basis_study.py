@@ -120,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
             for lam in SMOOTHING:
                 t0 = time.perf_counter()
                 f = default_features((ctx.layout.x_min, ctx.layout.y_min, ctx.layout.x_max,
-                                      ctx.layout.y_max), **o, smoothing=lam)
+                                      ctx.layout.y_max), **o, smoothing=lam, smoothing_per_sample=0.0)
                 X = f.transform(tr["wl"], tr["wr"], tr["x"], tr["y"])
                 rounds = centralised_position_irls(X, tr["Y"], 8, f.penalty())
                 th = rounds[-1].theta

@@ -197,8 +197,9 @@ def learner_for(ctx: Context, strategy: str) -> Any:
         learner = PositionFleetLearner.for_extent(ctx.layout, n, features=default_features(extent, **over),
                                                   **learner_kw)
         if alpha_smoothing is not None:   # beta_l, beta_r keep the map's penalty, alpha gets its own
-            alpha_pen = default_features(extent, **{**over, "smoothing": alpha_smoothing}).penalty()
-            learner.penalty = np.stack([learner.penalty, learner.penalty, alpha_pen])
+            alpha_prior = default_features(extent, **{**over, "smoothing": alpha_smoothing}).penalty
+            map_prior = learner.penalty
+            learner.penalty = lambda n: np.stack([map_prior(n), map_prior(n), alpha_prior(n)])
         return learner
     if strategy == "irls_position_transient":
         return transient_terms_learner(ctx.layout, n, float(ctx.plan.config["control_period"]))
@@ -241,7 +242,7 @@ def fit_map_with_terms(learner: Any, terms: Any) -> dict[str, Any]:
     wl, wr, x, y, raw, Y = (np.concatenate([p[j] for p in parts]) for j in range(6))
     X = np.hstack([learner.features.transform(wl, wr, x, y), terms(wl, wr, raw)])
     P = learner.features.num_features
-    pen = penalty_with_terms(learner.penalty, X.shape[1], 1e-6)
+    pen = penalty_with_terms(learner.penalty(X.shape[0]), X.shape[1], 1e-6)
     g = centralised_position_irls(X, Y, learner.rounds, pen, max_condition=learner.max_condition)[-1]
     details = {"samples": int(Y.shape[0]), "parameters": int(X.shape[1]),
                "kept": [] if g.theta is not None else ["all"]}
@@ -375,7 +376,7 @@ def history_offline(ctx: Context, runs: list[dict[str, np.ndarray]], control_dt:
             test_x.append(X[test])
             test_t.append(np.stack([r["true_beta_l"], r["true_beta_r"], r["true_alpha"]], axis=1)[test])
         X, Y, Xt, T = (np.concatenate(a) for a in (fit_x, fit_y, test_x, test_t))
-        theta = np.linalg.solve(X.T @ X + penalty_with_terms(lr.penalty, X.shape[1], 1e-9), X.T @ Y)
+        theta = np.linalg.solve(X.T @ X + penalty_with_terms(lr.penalty(X.shape[0]), X.shape[1], 1e-9), X.T @ Y)
         out[kind] = _r2((Xt @ theta).T, T.T)
     return out
 

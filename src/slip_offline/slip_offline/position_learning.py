@@ -92,7 +92,8 @@ class PositionFleetLearner:
             raise ValueError(f"rounds must be >= 1, got {rounds}")
         self.extent = (x0, y0, x1, y1)
         self.features = features if features is not None else default_features(self.extent)
-        self.penalty = self.features.penalty()
+        # the prior of the solve, as a function of the sum's sample count (a study may replace it)
+        self.penalty = self.features.penalty
         # the map's information with the wheel-history terms (one filter per robot)
         self.nested = None if history_taus is None else InstantaneousFeatureMap(self.features, tuple(history_taus))
         self.histories = [WheelHistory(history_taus) for _ in range(int(n_robots))] if self.nested else []
@@ -135,11 +136,6 @@ class PositionFleetLearner:
         return (self.nested.transform(wl, wr, x, y, H) if self.nested
                 else self.features.transform(wl, wr, x, y))
 
-    def _penalty(self) -> Any:
-        """The prior of the solve: ``self.penalty`` (fixed; a study may replace it), or with a
-        per-sample part the features' penalty as a function of the sum's sample count."""
-        return self.features.penalty if self.features.smoothing_per_sample else self.penalty
-
     def update(self) -> tuple[Any, dict[str, Any]]:
         from slip_estimator.fleet_irls import robot_contribution
         from slip_estimator.instantaneous import InstantaneousSlipModel, centralised_nested_irls
@@ -153,7 +149,7 @@ class PositionFleetLearner:
         X = self._design(wl, wr, x, y, H)
         rounds = (centralised_nested_irls(X, Y, self.rounds, self.nested, max_condition=self.max_condition)
                   if self.nested else
-                  centralised_position_irls(X, Y, self.rounds, self._penalty(), max_condition=self.max_condition))
+                  centralised_position_irls(X, Y, self.rounds, self.penalty, max_condition=self.max_condition))
         g = rounds[-1]
         details: dict[str, Any] = {"samples": int(Y.shape[0]), "parameters": int(X.shape[1]),
                                    "kept": [] if g.theta is not None else ["all"]}
