@@ -153,9 +153,12 @@ class ConsensusNode(Node):
 
     def _on_inbox(self, msg: String) -> None:
         self.bytes_received += len(msg.data)
-        self._send(self.ring.on_message(None, msg.data, self._now()))
-        self._log_rejections()
+        outgoing = self.ring.on_message(None, msg.data, self._now())
+        # the model first: this robot's estimator starts its next round at once (the leader's is
+        # what the next round waits for), while the model's hop to the next robot is not awaited
         self._collect_results()
+        self._send(outgoing)
+        self._log_rejections()
 
     def _on_tick(self) -> None:
         if self._status_seen and self._status_sub is not None:

@@ -53,6 +53,7 @@ from slip_estimator.features import FeatureMap
 from slip_estimator.fleet_irls import robot_contribution
 from slip_estimator.information import LocalInformation
 from slip_estimator.instantaneous import InstantaneousFeatureMap, WheelHistory
+from slip_estimator.irls import RowBlocks, row_blocks
 from slip_estimator.msg_conversions import local_information_to_msg, msg_to_patch_models, msg_to_scales
 from slip_estimator.params import ESTIMATOR_PARAMS, estimator_features
 from slip_estimator.schedule import UpdateSchedule
@@ -123,6 +124,7 @@ class EstimatorNode(Node):
         self.final_round_id: Optional[int] = None
         self.controller_round = 0        # latest model round the controller reported holding
         self.snapshot: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self.snapshot_blocks: dict[tuple[int, bool], Optional[RowBlocks]] = {}
         self.update_started_wall = 0.0
         self.update_timeouts = 0
         self.rejected_inputs = RejectCounts()
@@ -231,6 +233,7 @@ class EstimatorNode(Node):
         self.update_started_wall = time.monotonic()
         self.update_stamp = from_ns(t_ns)
         self.snapshot = {}
+        self.snapshot_blocks = {}
         for patch in range(self.slip_map.num_patches):
             _, wl, wr, Y = self.slip_map.patch_data(patch)
             if Y.shape[0]:
@@ -252,7 +255,7 @@ class EstimatorNode(Node):
                 pi.input_range = self.snapshot[patch][2] if patch in self.snapshot else None
             self._publish_round(info.patches)
         else:
-            self._publish_round({k: self._contribution(X, Y, None, None, rng)
+            self._publish_round({k: self._contribution(k, X, Y, None, None, rng)
                                  for k, (X, Y, rng) in self.snapshot.items()})
 
     @property
@@ -262,11 +265,16 @@ class EstimatorNode(Node):
         columns, and a token with the dense history columns is 40 % larger)."""
         return self.history is not None and self.round_in_update + 1 >= self.rounds
 
-    def _contribution(self, X: np.ndarray, Y: np.ndarray, theta: Optional[np.ndarray],
+    def _contribution(self, patch: int, X: np.ndarray, Y: np.ndarray, theta: Optional[np.ndarray],
                       scale: Optional[np.ndarray], rng: np.ndarray):
-        if self.history is not None and not self._nested_round:
+        nested = self.history is None or self._nested_round
+        if not nested:
             X = X[:, :self.features.num_map_features]
-        return robot_contribution(X, Y, theta, scale, input_range=rng)
+        # the sparse rows' blocks, found once per update (the snapshot does not change)
+        key = (patch, nested)
+        if key not in self.snapshot_blocks:
+            self.snapshot_blocks[key] = row_blocks(X)
+        return robot_contribution(X, Y, theta, scale, input_range=rng, blocks=self.snapshot_blocks[key])
 
     def _publish_round(self, patches) -> None:
         info = LocalInformation(self.robot, self.update, dict(patches))
@@ -301,7 +309,7 @@ class EstimatorNode(Node):
         patches = {}
         for k, (X, Y, rng) in self.snapshot.items():
             theta = models[k].theta if k in models else None
-            patches[k] = self._contribution(X, Y, theta, scales.get(k) if theta is not None else None, rng)
+            patches[k] = self._contribution(k, X, Y, theta, scales.get(k) if theta is not None else None, rng)
         self._publish_round(patches)
 
     def _on_ack(self, msg: StepAck) -> None:
@@ -317,7 +325,7 @@ class EstimatorNode(Node):
         self.get_logger().info(f"update {self.update} {how} after {elapsed:.2f} s wall "
                                f"({self.round_in_update + 1} of {self.rounds} rounds)")
         self.updating = False
-        self.snapshot = {}
+        self.snapshot, self.snapshot_blocks = {}, {}
         if self.held_sample is not None:
             self.sample_pub.publish(self.held_sample)
             self.held_sample = None

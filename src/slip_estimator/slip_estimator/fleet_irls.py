@@ -33,6 +33,7 @@ from slip_estimator.irls import (
     DEFAULT_MAX_CONDITION,
     MAD_NORMAL,
     SCALE_FLOOR,
+    RowBlocks,
     information,
     residuals_of,
     solve_information,
@@ -99,23 +100,25 @@ class GlobalRound:
 
 def robot_contribution(X: np.ndarray, Y: np.ndarray, theta: Optional[np.ndarray] = None,
                        scale: Optional[np.ndarray] = None, kind: str = "huber",
-                       input_range: Optional[np.ndarray] = None) -> PatchInformation:
+                       input_range: Optional[np.ndarray] = None,
+                       blocks: Optional[RowBlocks] = None) -> PatchInformation:
     """A robot's contribution: information weighted against (theta, scale) and |r| histogram.
 
     theta None: OLS information, no histogram (round 0). theta without scale: OLS information and
     the histogram of r(theta) (round 1). Both: robust weights of r(theta)/scale (round j >= 2).
     A theta of fewer columns than X is a model of X's leading columns (the map inside
     the model of the instantaneous slip, slip_estimator.instantaneous): its residuals weigh all.
+    blocks: X's ``irls.row_blocks``, when the caller keeps them over an update's rounds.
     """
     if theta is None:
-        info = information(X, Y)
+        info = information(X, Y, blocks=blocks)
     else:
         theta = np.asarray(theta, dtype=float)
         if theta.ndim != 2 or theta.shape[1] > np.shape(X)[1]:
             raise ValueError(f"theta {theta.shape} has more columns than X {np.shape(X)}")
         r = residuals_of(np.asarray(X)[:, :theta.shape[1]], Y, theta)
         w = None if scale is None else weights_for(r, np.asarray(scale, float), kind)
-        info = information(X, Y, w)
+        info = information(X, Y, w, blocks)
         info.histogram = residual_histogram(r)
     info.input_range = input_range
     return info

@@ -61,11 +61,49 @@ def _check_xy(X: np.ndarray, Y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return X, Y
 
 
-def information(X: np.ndarray, Y: np.ndarray, weights: Optional[np.ndarray] = None
-                ) -> PatchInformation:
+# Row blocks (``row_blocks``): only for this many features or more (a small dense block is one
+# BLAS call; grouping its rows costs more than it saves), and only when the blocks' products
+# cost at most this share of the dense product.
+ROW_BLOCK_MIN_FEATURES = 32
+ROW_BLOCK_MAX_COST = 0.25
+
+RowBlocks = list[tuple[np.ndarray, np.ndarray]]
+
+
+def row_blocks(X: np.ndarray) -> Optional[RowBlocks]:
+    """The rows of a sparse feature matrix X (N, p) grouped by the columns they are non-zero in:
+    [(rows, columns)], or None when that does not pay (few features, or dense rows).
+
+    The position-aware map's rows are non-zero only in the global wheel terms and the few
+    spatial functions of the sample's cell (19 of 154 with hats), and the rows of one cell share
+    those columns, so X'WX is a sum of small dense products, one per cell: O(N c^2) for c
+    non-zero columns instead of O(N p^2). The grouping is a function of X alone, so every caller
+    (a robot, the fleet's pure loop) gets the same blocks and the same floats."""
+    X = np.asarray(X, dtype=float)
+    if X.ndim != 2 or X.shape[1] < ROW_BLOCK_MIN_FEATURES or X.shape[0] == 0:
+        return None
+    n, p = X.shape
+    nonzero = X != 0.0
+    packed = np.ascontiguousarray(np.packbits(nonzero, axis=1))
+    patterns = packed.view(np.dtype((np.void, packed.shape[1]))).ravel()
+    _, inverse = np.unique(patterns, return_inverse=True)
+    inverse = inverse.ravel()
+    order = np.argsort(inverse, kind="stable")
+    starts = np.flatnonzero(np.diff(inverse[order])) + 1
+    blocks = [(rows, np.flatnonzero(nonzero[rows[0]])) for rows in np.split(order, starts)]
+    cost = sum(len(rows) * len(cols) ** 2 for rows, cols in blocks)
+    if cost > ROW_BLOCK_MAX_COST * n * p * p:
+        return None
+    return blocks
+
+
+def information(X: np.ndarray, Y: np.ndarray, weights: Optional[np.ndarray] = None,
+                blocks: Optional[RowBlocks] = None) -> PatchInformation:
     """Weighted normal equations, one block per output (seed Algorithm 1 lines 25-26).
 
-    ``weights`` is (3, N) (one vector per output), (N,) (shared) or None (OLS).
+    ``weights`` is (3, N) (one vector per output), (N,) (shared) or None (OLS). ``blocks``: X's
+    ``row_blocks``, when the caller already has them (found here otherwise); with blocks the
+    products skip X's zeros (equal to the dense product to rounding).
     """
     X, Y = _check_xy(X, Y)
     n, p = X.shape
@@ -75,12 +113,27 @@ def information(X: np.ndarray, Y: np.ndarray, weights: Optional[np.ndarray] = No
         w = np.broadcast_to(np.asarray(weights, dtype=float), (NUM_OUTPUTS, n))
         if not np.all(np.isfinite(w)) or np.any(w < 0):
             raise ValueError("weights must be finite and non-negative")
-    F = np.empty((NUM_OUTPUTS, p, p))
-    a = np.empty((NUM_OUTPUTS, p))
-    for k in range(NUM_OUTPUTS):
-        Xw = X * w[k][:, None]           # (N, p): never diag(w) or kron(I3, X)
-        F[k] = Xw.T @ X
-        a[k] = Xw.T @ Y[:, k]
+    if blocks is None:
+        blocks = row_blocks(X)
+    if blocks is not None:
+        F = np.zeros((NUM_OUTPUTS, p, p))
+        a = np.zeros((NUM_OUTPUTS, p))
+        for rows, cols in blocks:
+            Xg = X[rows][:, cols]                  # (rows, c): the block's non-zero columns
+            XgT = np.ascontiguousarray(Xg.T)
+            wg, Yg = w[:, rows], Y[rows]
+            at = np.ix_(cols, cols)
+            for k in range(NUM_OUTPUTS):
+                Xw = XgT * wg[k]
+                F[k][at] += Xw @ Xg
+                a[k, cols] += Xw @ Yg[:, k]
+    else:
+        F = np.empty((NUM_OUTPUTS, p, p))
+        a = np.empty((NUM_OUTPUTS, p))
+        for k in range(NUM_OUTPUTS):
+            Xw = X * w[k][:, None]           # (N, p): never diag(w) or kron(I3, X)
+            F[k] = Xw.T @ X
+            a[k] = Xw.T @ Y[:, k]
     F = 0.5 * (F + F.transpose(0, 2, 1))  # exact symmetry, so eigvalsh/consensus see one matrix
     return PatchInformation(F, a, int(n))
 

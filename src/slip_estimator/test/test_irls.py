@@ -5,7 +5,15 @@ import pytest
 
 from slip_estimator.features import FeatureMap
 from slip_estimator.information import PatchInformation
-from slip_estimator.irls import condition_numbers, fit_irls, information, mad_scale, solve_information, weights_for
+from slip_estimator.irls import (
+    condition_numbers,
+    fit_irls,
+    information,
+    mad_scale,
+    row_blocks,
+    solve_information,
+    weights_for,
+)
 
 FM = FeatureMap.full(3)
 
@@ -71,6 +79,45 @@ def test_information_blocks_equal_dense_weighted_products():
         np.testing.assert_allclose(info.F[k], X.T @ np.diag(w[k]) @ X, rtol=1e-12)
         np.testing.assert_allclose(info.a[k], X.T @ np.diag(w[k]) @ Y[:, k], rtol=1e-12)
     assert info.num_samples == 60
+
+
+def _position_rows(n, seed=0):
+    """The position-aware map's feature rows (19 non-zeros of 154) along a loop, and targets."""
+    from slip_estimator.position_map import PositionFeatureMap, SpatialBasis
+    rng = np.random.default_rng(seed)
+    fm = PositionFeatureMap(FM, SpatialBasis((-4.5, -4.5, 4.5, 4.5), 6, 6, 1))
+    t = rng.uniform(0.0, 2 * np.pi, n)
+    X = fm.transform(6 + 3 * np.sin(t), 6 + 3 * np.cos(t), 3.5 * np.cos(t) + rng.normal(0, 0.3, n),
+                     3.5 * np.sin(t))
+    return X, rng.normal(0.05, 0.01, (n, 3))
+
+
+def test_information_of_sparse_rows_skips_the_zeros_and_equals_the_dense_products():
+    X, Y = _position_rows(3000)
+    blocks = row_blocks(X)
+    assert blocks is not None
+    rows = np.sort(np.concatenate([r for r, _ in blocks]))
+    np.testing.assert_array_equal(rows, np.arange(3000))          # every row once
+    for r, cols in blocks:                                        # a block's rows are zero elsewhere
+        assert not np.any(np.delete(X[r], cols, axis=1))
+        assert np.all(np.any(X[r][:, cols] != 0, axis=0))
+    assert max(len(c) for _, c in blocks) <= 19
+    w = np.random.default_rng(3).uniform(0.1, 1.0, (3, 3000))
+    info = information(X, Y, w)
+    for k in range(3):
+        np.testing.assert_allclose(info.F[k], (X * w[k][:, None]).T @ X, rtol=0, atol=1e-12 * np.abs(info.F[k]).max())
+        np.testing.assert_allclose(info.a[k], (X * w[k][:, None]).T @ Y[:, k], rtol=1e-12)
+    np.testing.assert_array_equal(info.F, info.F.transpose(0, 2, 1))
+    # given blocks are the ones found: the same floats
+    np.testing.assert_array_equal(information(X, Y, w, blocks).F, info.F)
+
+
+def test_row_blocks_only_where_they_pay():
+    X, _, _ = _problem(500)
+    assert row_blocks(X) is None                                  # 10 dense features
+    dense = np.random.default_rng(0).normal(size=(400, 40))
+    assert row_blocks(dense) is None                              # many features, no zeros
+    assert row_blocks(np.zeros((0, 154))) is None
 
 
 def test_weight_functions_by_hand():
