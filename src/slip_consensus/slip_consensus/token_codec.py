@@ -328,18 +328,6 @@ def _check_rows(v: Any, rows: int, cols: Optional[int], name: str) -> int:
     return len(v[0])
 
 
-def _to_array(lists: list, names: list[str], what: str) -> np.ndarray:
-    try:
-        arr = np.array(lists, dtype=float)
-    except OverflowError:
-        raise TokenError("out_of_bounds", f"{names[0]}..: {what} has an integer too large for a "
-                                          "double") from None
-    finite = np.isfinite(arr).reshape(len(lists), -1).all(axis=1)
-    if not finite.all():
-        raise TokenError("non_finite", f"{names[int(np.argmin(finite))]}: non-finite {what}")
-    return arr
-
-
 def _check_patches(F: np.ndarray, a: np.ndarray, n: np.ndarray, bounds: PhysicalBounds,
                    names: list[str]) -> None:
     """Physical bounds (module docstring), vectorised over k patches of one p:
@@ -381,7 +369,8 @@ def _b64(text: str, where: str) -> bytes:
     if not _B64_RE.fullmatch(text) or len(text) % 4:
         raise TokenError("schema", f"{where}: not standard base64")
     try:
-        return base64.b64decode(text, validate=True)
+        # the alphabet and the padding are checked above (what b64decode(validate=True) checks)
+        return binascii.a2b_base64(text)
     except (binascii.Error, ValueError):
         raise TokenError("schema", f"{where}: not standard base64") from None
 
@@ -392,25 +381,27 @@ def unpack_array(text: Any, size: int, where: str, integers: bool = False) -> np
     if not isinstance(text, str) or text.count(".") != 1:
         raise TokenError("schema", f"{where}: a packed array is a string '<mask>.<values>'")
     mask_text, values_text = text.split(".")
-    mask = np.frombuffer(_b64(mask_text, where), dtype=np.uint8)
-    if mask.size != (size + 7) // 8:
-        raise TokenError("schema", f"{where}: mask of {mask.size} bytes for {size} entries")
-    bits = np.unpackbits(mask)
-    if bits[size:].any():
+    mask = _b64(mask_text, where)
+    if len(mask) != (size + 7) // 8:
+        raise TokenError("schema", f"{where}: mask of {len(mask)} bytes for {size} entries")
+    bits = int.from_bytes(mask, "big")
+    if size % 8 and bits & ((1 << (8 - size % 8)) - 1):    # numpy.packbits: first entry = top bit
         raise TokenError("schema", f"{where}: mask pad bits set")
-    nonzero = bits[:size].astype(bool)
+    count = bits.bit_count()
     raw = _b64(values_text, where)
-    if len(raw) != 8 * int(nonzero.sum()):
-        raise TokenError("schema", f"{where}: {len(raw)} value bytes for {int(nonzero.sum())} non-zeros")
+    if len(raw) != 8 * count:
+        raise TokenError("schema", f"{where}: {len(raw)} value bytes for {count} non-zeros")
     values = np.frombuffer(raw, dtype="<f8")
-    if not np.all(np.isfinite(values)):
+    if not np.isfinite(values).all():
         raise TokenError("non_finite", f"{where}: non-finite value")
-    if np.any(values == 0.0):
+    if not values.all():
         raise TokenError("schema", f"{where}: a zero among the non-zero values")
-    if integers and np.any(values != np.rint(values)):
+    if integers and (values != np.rint(values)).any():
         raise TokenError("schema", f"{where}: counts must be whole numbers")
+    if count == size:                                        # no zeros: the values are the array
+        return values.astype(float)
     out = np.zeros(size)
-    out[nonzero] = values
+    out[np.unpackbits(np.frombuffer(mask, dtype=np.uint8), count=size).view(bool)] = values
     return out
 
 
@@ -428,15 +419,22 @@ def _range_from_wire(r: Any, bounds: PhysicalBounds, where: str) -> np.ndarray:
     seed's features contain the raw wheel speeds)."""
     if _check_rows(r, 2, 2, f"{where} input_range") != 2:
         raise TokenError("schema", f"{where}: input_range must be 2 x 2")
-    rng = _to_array([r], [where], "input_range")[0]
-    if np.any(rng[:, 0] > rng[:, 1]) or np.any(np.abs(rng) > bounds.max_feature_abs):
+    try:
+        (lo_l, hi_l), (lo_r, hi_r) = values = [[float(v) for v in row] for row in r]
+    except OverflowError:
+        raise TokenError("out_of_bounds", f"{where}..: input_range has an integer too large for a "
+                                          "double") from None
+    if not all(math.isfinite(v) for v in (lo_l, hi_l, lo_r, hi_r)):
+        raise TokenError("non_finite", f"{where}: non-finite input_range")
+    limit = bounds.max_feature_abs
+    if lo_l > hi_l or lo_r > hi_r or max(abs(lo_l), abs(hi_l), abs(lo_r), abs(hi_r)) > limit:
         raise TokenError("out_of_bounds", f"{where}: input_range needs min <= max, "
                                           f"|w| <= {bounds.max_feature_abs:g}")
-    return rng
+    return np.array(values)
 
 
 def _check_histogram(hist: np.ndarray, n: int, where: str) -> None:
-    if np.any(hist < 0) or np.any(hist > n) or np.any(hist.sum(axis=1) > n):
+    if hist.min() < 0 or hist.max() > n or hist.sum(axis=1).max() > n:
         raise TokenError("out_of_bounds", f"{where}: histogram counts outside [0, n = {n}]")
 
 
@@ -559,6 +557,75 @@ def wire_to_sums(wire: Any, bounds: PhysicalBounds = DEFAULT_BOUNDS,
         _check_patches(F, a, np.array([g[2] for g in group]), scaled, names)
         for i, (pid, _, n, _, _, hist, rng) in enumerate(group):
             patches[pid] = PatchInformation(F[i], a[i], n, hist, rng)
+    return RoundSums(key, contributors, {pid: patches[pid] for pid in sorted(patches)})
+
+
+def checked_sums(sums: RoundSums, bounds: PhysicalBounds = DEFAULT_BOUNDS) -> RoundSums:
+    """``sums`` checked as a receiver checks its wire form (``sums_to_wire`` then
+    ``wire_to_sums``, the same checks and error kinds) without packing it, and in the floats a
+    receiver decodes: each F block mirrored from its upper triangle, zeros without a sign.
+    A robot checks its own estimate so before it adds it to any sum. Raises TokenError."""
+    if not isinstance(sums, RoundSums):
+        raise TokenError("schema", "expected a RoundSums")
+    key = _int_field(sums.key, "key")
+    contributors = tuple(_int_field(r, "contributor") for r in sums.contributors)
+    if len(set(contributors)) != len(contributors) or not contributors:
+        raise TokenError("duplicate", "contributors must be distinct and not empty")
+    if len(contributors) > bounds.max_robots:
+        raise TokenError("out_of_bounds", f"sum contributors has {len(contributors)} > {bounds.max_robots} entries")
+    if len(sums.patches) > bounds.max_patches:
+        raise TokenError("out_of_bounds", f"sum: {len(sums.patches)} patches > {bounds.max_patches}")
+    scaled = replace(bounds, max_samples=bounds.max_samples * len(contributors))
+    groups: dict[int, list[tuple]] = {}   # p -> [(pid, name, patch)]
+    for pid, patch in sums.patches.items():
+        pid = _int_field(int(pid) if isinstance(pid, np.integer) else pid, "patch id")
+        pw = f"sum patch {pid}"
+        if pid >= bounds.max_patches:
+            raise TokenError("out_of_bounds", f"{pw}: id >= {bounds.max_patches}")
+        F, a = np.shape(patch.F), np.shape(patch.a)
+        if len(F) != 3 or F[0] != NUM_OUTPUTS or F[1] != F[2] or a != F[:2] or F[1] < 1:
+            raise TokenError("schema", f"patch {pid}: F must be (3, p, p) and a (3, p)")
+        if F[1] > bounds.max_features:
+            raise TokenError("out_of_bounds", f"{pw} p = {F[1]} outside [1, {bounds.max_features}]")
+        n = _int_field(int(patch.num_samples), "num_samples")
+        if n > scaled.max_samples:
+            raise TokenError("out_of_bounds", f"{pw} n = {n} outside [0, {scaled.max_samples}]")
+        if patch.histogram is not None:
+            h = np.shape(patch.histogram)
+            if len(h) != 2 or h[0] != NUM_OUTPUTS or h[1] < 1:
+                raise TokenError("schema", f"patch {pid}: histogram must be (3, bins)")
+            _int_field(int(h[1]), f"{pw} bins", 1, bounds.max_bins)
+        groups.setdefault(F[1], []).append((pid, pw, patch))
+    patches: dict[int, PatchInformation] = {}
+    for p, group in groups.items():   # vectorised over the patches of one feature count
+        names = [g[1] for g in group]
+        F = np.stack([np.asarray(g[2].F, dtype=float) for g in group])        # (k, 3, p, p)
+        a = np.stack([np.asarray(g[2].a, dtype=float) for g in group])        # (k, 3, p)
+        n = np.array([int(g[2].num_samples) for g in group])
+        finite = np.isfinite(F).all(axis=(1, 2, 3)) & np.isfinite(a).all(axis=(1, 2))
+        if not finite.all():
+            raise TokenError("non_finite", f"{names[int(np.argmin(finite))]}: non-finite entry in F or a")
+        scale = np.max(np.abs(F), axis=(2, 3), keepdims=True)
+        skew = (np.abs(F - np.swapaxes(F, 2, 3)) > 1e-9 * scale).any(axis=(1, 2, 3))
+        if skew.any():
+            raise TokenError("schema", f"{names[int(np.argmax(skew))]}: F blocks are not symmetric")
+        upper = np.triu(F)
+        F = upper + np.swapaxes(np.triu(F, 1), 2, 3) + 0.0     # as decoded: mirrored, unsigned zeros
+        a = a + 0.0
+        _check_patches(F, a, n, scaled, names)
+        for i, (pid, pw, patch) in enumerate(group):
+            hist = rng = None
+            if patch.histogram is not None:
+                hf = np.asarray(patch.histogram).astype(float)
+                if not np.all(np.isfinite(hf)):
+                    raise TokenError("non_finite", f"{pw} histogram: non-finite value")
+                if np.any(hf != np.rint(hf)):
+                    raise TokenError("schema", f"{pw} histogram: counts must be whole numbers")
+                _check_histogram(hf, int(n[i]), pw)
+                hist = hf.astype(np.int64)
+            if patch.input_range is not None:
+                rng = _range_from_wire(_range_to_wire(patch.input_range, f"patch {pid}"), bounds, pw)
+            patches[pid] = PatchInformation(F[i], a[i], int(n[i]), hist, rng)
     return RoundSums(key, contributors, {pid: patches[pid] for pid in sorted(patches)})
 
 

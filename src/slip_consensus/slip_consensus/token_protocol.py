@@ -108,12 +108,11 @@ from slip_consensus.token_codec import (
     RoundSums,
     Token,
     TokenError,
+    checked_sums,
     decode_token,
     encode_token,
     solution_to_wire,
-    sums_to_wire,
     wire_to_solution,
-    wire_to_sums,
 )
 from slip_estimator.information import LocalInformation
 
@@ -341,7 +340,7 @@ class RingNode:
             raise ValueError(f"every patch must have p = {p} features (config.meta)")
         # Checked as peers will check it, and kept in the form they decode, so every sum is
         # formed from the same floats.
-        decoded = wire_to_sums(sums_to_wire(RoundSums.of(info)), self.config.bounds)
+        decoded = checked_sums(RoundSums.of(info), self.config.bounds)
         self._local = LocalInformation(self.id, decoded.key, decoded.patches)
         self._local_dirty = True
         if now is not None:

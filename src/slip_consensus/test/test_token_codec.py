@@ -17,6 +17,7 @@ from slip_consensus.token_codec import (
     RoundSums,
     Token,
     TokenError,
+    checked_sums,
     decode_token,
     encode_token,
     pack_array,
@@ -375,6 +376,51 @@ def test_physical_bounds_hold_for_sums():
     wire_to_sums(_sum_wire(good.F, good.a, bounds.max_samples + 1, contributors=(0, 1)))
     zero = PatchInformation.zeros(7)
     wire_to_sums(_sum_wire(zero.F, zero.a, 0))
+
+
+def test_a_robot_checks_its_own_sum_as_a_receiver_decodes_it():
+    """checked_sums: the floats of the wire round trip, bit for bit, and the same refusals."""
+    sums = RoundSums.of(_with_histogram(make_info(2)))
+    p0 = sums.patches[0]
+    p0.F[0, 0, 1] = p0.F[0, 0, 1] * (1 + 1e-12)                # asymmetric in the last bits
+    p0.a[1, 2] = -0.0
+    want = wire_to_sums(sums_to_wire(sums), PhysicalBounds())
+    got = checked_sums(sums, PhysicalBounds())
+    assert got.key == want.key and got.contributors == want.contributors
+    assert list(got.patches) == list(want.patches)
+    for pid, w in want.patches.items():
+        g = got.patches[pid]
+        assert g.F.tobytes() == w.F.tobytes() and g.a.tobytes() == w.a.tobytes()   # signs of zeros too
+        assert g.num_samples == w.num_samples and g.histogram.dtype == w.histogram.dtype
+        assert np.array_equal(g.histogram, w.histogram)
+        assert g.input_range.tobytes() == w.input_range.tobytes()
+    rng = np.random.default_rng(5)
+    good = make_patch(rng, FeatureMap.seed())
+
+    def kinds(F, a, n, **extra):
+        out = []
+        for check in (lambda s: wire_to_sums(sums_to_wire(s), PhysicalBounds()),
+                      lambda s: checked_sums(s, PhysicalBounds())):
+            with pytest.raises(TokenError) as exc:
+                check(RoundSums(3, (0,), {0: PatchInformation(F, a, n, **extra)}))
+            out.append(exc.value.kind)
+        return out
+
+    F = good.F.copy()
+    F[0, 2, 2] = -1.0
+    assert kinds(F, good.a, 200) == ["out_of_bounds"] * 2                 # negative diagonal
+    F = good.F.copy()
+    F[1, 0, 3] = F[1, 3, 0] = 1.01 * np.sqrt(F[1, 0, 0] * F[1, 3, 3])
+    assert kinds(F, good.a, 200) == ["out_of_bounds"] * 2                 # Cauchy-Schwarz
+    assert kinds(good.F, good.a, 0) == ["out_of_bounds"] * 2              # n = 0 must be all zeros
+    assert kinds(good.F, good.a, PhysicalBounds().max_samples + 1) == ["out_of_bounds"] * 2
+    a = good.a.copy()
+    a[0, 0] = np.inf
+    assert kinds(good.F, a, 200) == ["non_finite"] * 2
+    hist = np.zeros((3, 97), dtype=np.int64)
+    hist[:, 0] = 201
+    assert kinds(good.F, good.a, 200, histogram=hist) == ["out_of_bounds"] * 2   # counts over n
+    assert kinds(good.F, good.a, 200, input_range=np.array([[5.0, 1.0], [0.0, 1.0]])) == ["out_of_bounds"] * 2
 
 
 def test_encoder_refuses_what_it_cannot_send_faithfully():
