@@ -6,6 +6,7 @@ block travel), {patch: PatchModel} <-> slip_msgs/SlipModel.
 from __future__ import annotations
 
 import json
+from functools import lru_cache
 from typing import Any, Optional
 
 import numpy as np
@@ -24,11 +25,18 @@ from slip_msgs.msg import SlipModel as SlipModelMsg
 SPATIAL_FEATURES = (PositionFeatureMap, InstantaneousFeatureMap)   # what spatial_map describes
 
 
+@lru_cache(maxsize=32)
+def _upper_indices(p: int) -> np.ndarray:
+    """Flat indices of a p x p block's upper triangle, row-major (numpy.triu_indices order)."""
+    iu, ju = np.triu_indices(p)
+    return iu * p + ju
+
+
 def pack_upper(F: np.ndarray) -> np.ndarray:
     """(3, p, p) symmetric blocks -> 3 * p(p+1)/2 upper-triangle entries, row-major per block."""
+    F = np.asarray(F)
     p = F.shape[1]
-    iu = np.triu_indices(p)
-    return np.concatenate([F[k][iu] for k in range(F.shape[0])])
+    return F.reshape(F.shape[0], p * p)[:, _upper_indices(p)].ravel()
 
 
 def unpack_upper(flat: np.ndarray, p: int) -> np.ndarray:
@@ -36,11 +44,11 @@ def unpack_upper(flat: np.ndarray, p: int) -> np.ndarray:
     m = p * (p + 1) // 2
     if flat.size != NUM_OUTPUTS * m:
         raise ValueError(f"information_upper has {flat.size} entries, expected {NUM_OUTPUTS * m} for p = {p}")
-    iu = np.triu_indices(p)
+    iu, ju = np.triu_indices(p)
     F = np.zeros((NUM_OUTPUTS, p, p))
     for k in range(NUM_OUTPUTS):
-        F[k][iu] = flat[k * m:(k + 1) * m]
-        F[k] = F[k] + F[k].T - np.diag(np.diag(F[k]))
+        F[k][iu, ju] = flat[k * m:(k + 1) * m]
+        F[k][ju, iu] = flat[k * m:(k + 1) * m]      # the mirror, diagonal unchanged
     return F
 
 
