@@ -32,30 +32,45 @@ REASONS = {
 }
 
 
+_DOUBLE = struct.Struct("<d")
+_LENGTH = struct.Struct("<I")
+_FIELD_NAMES: dict[type, tuple[str, ...]] = {}   # message class -> the fields signed, in order
+
+
+def _field_names(value: Any) -> tuple[str, ...]:
+    names = _FIELD_NAMES.get(type(value))
+    if names is None:
+        names = _FIELD_NAMES[type(value)] = tuple(
+            name for name in value.get_fields_and_field_types() if name != "mac")
+    return names
+
+
 def _encode(value: Any, out: list[bytes]) -> None:
     """Append a canonical, self-delimiting encoding of a message field to ``out``."""
-    if hasattr(value, "get_fields_and_field_types"):
-        for name in value.get_fields_and_field_types():
-            if name != "mac":
-                _encode(getattr(value, name), out)
+    kind = type(value)
+    if kind is float:                      # the common kinds first; the same bytes as below
+        out.append(b"d" + _DOUBLE.pack(value))
+    elif kind in _FIELD_NAMES or hasattr(value, "get_fields_and_field_types"):
+        for name in _field_names(value):
+            _encode(getattr(value, name), out)
     elif isinstance(value, bool):
         out.append(b"?1" if value else b"?0")
     elif isinstance(value, int):
         text = str(value).encode()
-        out.append(b"i" + struct.pack("<I", len(text)) + text)
+        out.append(b"i" + _LENGTH.pack(len(text)) + text)
     elif isinstance(value, float):
-        out.append(b"d" + struct.pack("<d", value))
+        out.append(b"d" + _DOUBLE.pack(value))
     elif isinstance(value, str):
         data = value.encode("utf-8")
-        out.append(b"s" + struct.pack("<I", len(data)) + data)
+        out.append(b"s" + _LENGTH.pack(len(data)) + data)
     elif isinstance(value, (bytes, bytearray)):
-        out.append(b"b" + struct.pack("<I", len(value)) + bytes(value))
+        out.append(b"b" + _LENGTH.pack(len(value)) + bytes(value))
     elif isinstance(value, (array.array, np.ndarray)):
         arr = np.ascontiguousarray(value)
         data = arr.astype(arr.dtype.newbyteorder("<"), copy=False).tobytes()
-        out.append(b"a" + arr.dtype.str.encode() + struct.pack("<I", len(data)) + data)
+        out.append(b"a" + arr.dtype.str.encode() + _LENGTH.pack(len(data)) + data)
     elif isinstance(value, (list, tuple)):
-        out.append(b"l" + struct.pack("<I", len(value)))
+        out.append(b"l" + _LENGTH.pack(len(value)))
         for item in value:
             _encode(item, out)
     else:

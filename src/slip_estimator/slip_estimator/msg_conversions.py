@@ -26,17 +26,18 @@ SPATIAL_FEATURES = (PositionFeatureMap, InstantaneousFeatureMap)   # what spatia
 
 
 @lru_cache(maxsize=32)
-def _upper_indices(p: int) -> np.ndarray:
-    """Flat indices of a p x p block's upper triangle, row-major (numpy.triu_indices order)."""
+def _triangle_indices(p: int) -> tuple[np.ndarray, np.ndarray]:
+    """Flat indices in a p x p block of its upper triangle, row-major (numpy.triu_indices
+    order), and of the mirror of each of those entries."""
     iu, ju = np.triu_indices(p)
-    return iu * p + ju
+    return iu * p + ju, ju * p + iu
 
 
 def pack_upper(F: np.ndarray) -> np.ndarray:
     """(3, p, p) symmetric blocks -> 3 * p(p+1)/2 upper-triangle entries, row-major per block."""
     F = np.asarray(F)
     p = F.shape[1]
-    return F.reshape(F.shape[0], p * p)[:, _upper_indices(p)].ravel()
+    return F.reshape(F.shape[0], p * p)[:, _triangle_indices(p)[0]].ravel()
 
 
 def unpack_upper(flat: np.ndarray, p: int) -> np.ndarray:
@@ -44,12 +45,12 @@ def unpack_upper(flat: np.ndarray, p: int) -> np.ndarray:
     m = p * (p + 1) // 2
     if flat.size != NUM_OUTPUTS * m:
         raise ValueError(f"information_upper has {flat.size} entries, expected {NUM_OUTPUTS * m} for p = {p}")
-    iu, ju = np.triu_indices(p)
-    F = np.zeros((NUM_OUTPUTS, p, p))
-    for k in range(NUM_OUTPUTS):
-        F[k][iu, ju] = flat[k * m:(k + 1) * m]
-        F[k][ju, iu] = flat[k * m:(k + 1) * m]      # the mirror, diagonal unchanged
-    return F
+    upper, mirror = _triangle_indices(p)
+    F = np.zeros((NUM_OUTPUTS, p * p))
+    values = flat.reshape(NUM_OUTPUTS, m)
+    F[:, upper] = values
+    F[:, mirror] = values                 # the lower triangle (the diagonal again, unchanged)
+    return F.reshape(NUM_OUTPUTS, p, p)
 
 
 def _put_features(msg: Any, features: Any) -> None:
