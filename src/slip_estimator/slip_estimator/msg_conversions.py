@@ -5,6 +5,7 @@ block travel), {patch: PatchModel} <-> slip_msgs/SlipModel.
 """
 from __future__ import annotations
 
+import array
 import json
 from functools import lru_cache
 from typing import Any, Optional
@@ -25,19 +26,40 @@ from slip_msgs.msg import SlipModel as SlipModelMsg
 SPATIAL_FEATURES = (PositionFeatureMap, InstantaneousFeatureMap)   # what spatial_map describes
 
 
+def _doubles(values: Any) -> array.array:
+    """A float64[] field's value from an array: the generated setter takes an array.array as it
+    is, where a list is checked element by element in Python (35,805 entries for the
+    position-aware map's information)."""
+    out = array.array("d")
+    out.frombytes(np.ascontiguousarray(values, dtype=np.float64).tobytes())
+    return out
+
+
+def _counts(values: Any) -> array.array:
+    """A uint32[] field's value from non-negative integer counts (as ``_doubles``)."""
+    counts = np.asarray(values)
+    if counts.size and (counts.min() < 0 or counts.max() > np.iinfo(np.uint32).max):
+        raise ValueError("counts must be in [0, 2^32 - 1]")
+    out = array.array("I")
+    out.frombytes(np.ascontiguousarray(counts, dtype=np.uint32).tobytes())
+    return out
+
+
 @lru_cache(maxsize=32)
 def _triangle_indices(p: int) -> tuple[np.ndarray, np.ndarray]:
-    """Flat indices in a p x p block of its upper triangle, row-major (numpy.triu_indices
-    order), and of the mirror of each of those entries."""
+    """Flat indices in three p x p blocks (3, p, p) of each block's upper triangle, row-major
+    (numpy.triu_indices order) block after block, and of the mirror of each of those entries."""
     iu, ju = np.triu_indices(p)
-    return iu * p + ju, ju * p + iu
+    offsets = (np.arange(NUM_OUTPUTS) * p * p)[:, None]
+    return (offsets + iu * p + ju).ravel(), (offsets + ju * p + iu).ravel()
 
 
 def pack_upper(F: np.ndarray) -> np.ndarray:
     """(3, p, p) symmetric blocks -> 3 * p(p+1)/2 upper-triangle entries, row-major per block."""
-    F = np.asarray(F)
-    p = F.shape[1]
-    return F.reshape(F.shape[0], p * p)[:, _triangle_indices(p)[0]].ravel()
+    F = np.asarray(F, dtype=float)
+    if F.ndim != 3 or F.shape != (NUM_OUTPUTS, F.shape[1], F.shape[1]):
+        raise ValueError(f"F must be (3, p, p), got {F.shape}")
+    return F.reshape(-1)[_triangle_indices(F.shape[1])[0]]
 
 
 def unpack_upper(flat: np.ndarray, p: int) -> np.ndarray:
@@ -46,10 +68,9 @@ def unpack_upper(flat: np.ndarray, p: int) -> np.ndarray:
     if flat.size != NUM_OUTPUTS * m:
         raise ValueError(f"information_upper has {flat.size} entries, expected {NUM_OUTPUTS * m} for p = {p}")
     upper, mirror = _triangle_indices(p)
-    F = np.zeros((NUM_OUTPUTS, p * p))
-    values = flat.reshape(NUM_OUTPUTS, m)
-    F[:, upper] = values
-    F[:, mirror] = values                 # the lower triangle (the diagonal again, unchanged)
+    F = np.zeros(NUM_OUTPUTS * p * p)
+    F[upper] = flat
+    F[mirror] = flat                      # the lower triangle (the diagonal again, unchanged)
     return F.reshape(NUM_OUTPUTS, p, p)
 
 
@@ -74,12 +95,12 @@ def local_information_to_msg(info: LocalInformation, features: Any,
         pi = info.patches[patch]
         m = PatchInformationMsg()
         m.patch, m.num_samples, m.num_features = int(patch), int(pi.num_samples), int(pi.num_features)
-        m.information_upper = pack_upper(pi.F).tolist()
-        m.information_vector = pi.a.ravel().tolist()
+        m.information_upper = _doubles(pack_upper(pi.F))
+        m.information_vector = _doubles(pi.a.ravel())
         if pi.input_range is not None:
             m.input_range = [float(v) for v in pi.input_range.ravel()]
         if pi.histogram is not None:
-            m.residual_histogram = [int(v) for v in pi.histogram.ravel()]
+            m.residual_histogram = _counts(pi.histogram.ravel())
         msg.patches.append(m)
     return msg
 
@@ -157,7 +178,7 @@ def patch_models_to_msg(models: dict[int, PatchModel], features: Any, *, robot: 
         m = PatchModelMsg()
         m.patch, m.valid, m.num_samples = int(patch), True, int(model.num_samples)
         m.num_features = int(features.num_features)
-        m.coefficients = model.theta.ravel().tolist()
+        m.coefficients = _doubles(model.theta.ravel())
         m.input_min = [float(model.input_range[0, 0]), float(model.input_range[1, 0])]
         m.input_max = [float(model.input_range[0, 1]), float(model.input_range[1, 1])]
         m.condition_number = float((condition or {}).get(patch, 0.0))
@@ -168,7 +189,7 @@ def patch_models_to_msg(models: dict[int, PatchModel], features: Any, *, robot: 
     if instantaneous is not None:
         fi, theta = instantaneous
         msg.instantaneous_map = json.dumps(fi.to_dict(), sort_keys=True)
-        msg.instantaneous_coefficients = np.asarray(theta, dtype=float).ravel().tolist()
+        msg.instantaneous_coefficients = _doubles(np.ravel(theta))
     return msg
 
 
