@@ -154,8 +154,8 @@ class ConsensusNode(Node):
     def _on_inbox(self, msg: String) -> None:
         self.bytes_received += len(msg.data)
         outgoing = self.ring.on_message(None, msg.data, self._now())
-        # the model first: this robot's estimator starts its next round at once (the leader's is
-        # what the next round waits for), while the model's hop to the next robot is not awaited
+        # the model first, then the token: the next round waits for the leader's estimator, and
+        # the model's pass round the ring runs ahead of the next round's sum anyway
         self._collect_results()
         self._send(outgoing)
         self._log_rejections()

@@ -267,11 +267,11 @@ class EstimatorNode(Node):
 
     def _contribution(self, patch: int, X: np.ndarray, Y: np.ndarray, theta: Optional[np.ndarray],
                       scale: Optional[np.ndarray], rng: np.ndarray):
-        nested = self.history is None or self._nested_round
-        if not nested:
+        all_columns = self.history is None or self._nested_round
+        if not all_columns:
             X = X[:, :self.features.num_map_features]
         # the sparse rows' blocks, found once per update (the snapshot does not change)
-        key = (patch, nested)
+        key = (patch, all_columns)
         if key not in self.snapshot_blocks:
             self.snapshot_blocks[key] = row_blocks(X)
         return robot_contribution(X, Y, theta, scale, input_range=rng, blocks=self.snapshot_blocks[key])
