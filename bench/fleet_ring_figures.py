@@ -2,7 +2,7 @@
 """Ring traffic and model-update latency of the multi-process fleet (scripts/fleet.py, lockstep, recorded).
 
     ./bench/fleet_ring_figures.py [--robots 5 10] [--strategies irls irls_position] [--laps 1.6]
-                                  [--seed 13] [--keep DIR] [--run-timeout 1500]
+                                  [--seed 13] [--keep DIR] [--run-timeout 1500] [--discovery-server]
 
 Runs the fleet once per (robots, strategy) and prints per run:
 - ring bytes sent per robot per model update: a robot's total bytes sent over the run (its last
@@ -14,12 +14,22 @@ Runs the fleet once per (robots, strategy) and prints per run:
   final model, i.e. per update the max over robots of the estimator's update wall time (its log
   line `update N done after S s wall`); the median and the max over updates;
 - the fleet's real-time factor (run.json `running_real_time_factor`: from the first clock tick on);
+- CPU per update: the CPU seconds the fleet's processes spent from an update instant until its
+  last robot finished (their /proc times, sampled every CPU_SAMPLE_S and interpolated at the
+  update's wall-clock ends, from the estimator logs' stamps), the median over updates, in total
+  and by node (consensus, estimator, controller, recorder, simulator, world, the rest); with the
+  sim clock held, an update on a machine of c cores cannot take less than that total / c;
 - the number of updates, and every update a robot's estimator timed out in or never finished,
   with what else went wrong (the world starting without a node's READY or declaring one dead, a
   robot without consensus_status: it is left out of the byte and round figures).
 
 The ring counters are cumulative over the whole run, so they include the rounds the ring completes
 between updates, not only an update's own rounds.
+
+With --discovery-server the fleet finds itself through a Fast DDS discovery server started on
+127.0.0.1 for the runs (`fastdds discovery`, ROS_DISCOVERY_SERVER) instead of multicast discovery:
+on a 2-core host the simple discovery of ten robots' 42 processes does not finish before the
+world stops waiting for READY, and a run without it measures a broken ring.
 
 The updates come at the end of lap 1 and then every half lap (estimator.first_update_laps,
 estimator.update_laps), so the default 1.6 laps holds two. The sim clock is held during an update,
@@ -30,16 +40,20 @@ It measures and prints; it asserts nothing. Run it on an otherwise idle machine.
 from __future__ import annotations
 
 import argparse
+import bisect
+import contextlib
 import json
 import math
 import os
 import re
 import shutil
 import signal
+import socket
 import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -60,6 +74,13 @@ CONSENSUS_STATUS_TOPIC = re.compile(r"^/robot_(\d+)/consensus_status$")
 WORLD_NO_READY = re.compile(r"starting without READY from \[(.*)\]")
 WORLD_DEAD = re.compile(r"\]: (robot \d+ \w+) did not finish t = [0-9.]+ s within [0-9.]+ s; declaring it dead")
 STOP_WAIT_S = 60.0     # wall s fleet.py gets to stop its nodes after SIGTERM
+CPU_SAMPLE_S = 0.04    # wall s between two reads of the fleet's /proc CPU times
+# a log line's stamp (wall clock, s since the epoch): "[INFO] [1798112691.683384251] [robot_0...]"
+LOG_STAMP = re.compile(r"^\[\w+\] \[([0-9.]+)\]")
+# the node kinds CPU per update is split into: the executable's name under install/<pkg>/lib/<pkg>/
+NODE_KINDS = ("consensus", "estimator", "controller", "recorder", "simulator", "world")
+NODE_EXECUTABLE = re.compile(r"/lib/slip_\w+/(\w+)")
+SERVER_START_S = 30.0  # wall s a discovery server gets to say it is running
 
 
 @dataclass
@@ -70,6 +91,8 @@ class UpdateRecord:
     how: str = ""              # "done", "timed out", or "" (never finished)
     wall_s: float = NAN
     rounds: str = ""           # "8 of 8"
+    started_at: float = NAN    # wall clock (s since the epoch) of the log lines
+    finished_at: float = NAN
 
 
 @dataclass
@@ -83,6 +106,7 @@ class RunFigures:
     bytes_sent: dict[int, int] = field(default_factory=dict)                    # robot -> final cumulative
     rounds_completed: dict[int, int] = field(default_factory=dict)              # robot -> final cumulative
     problems: list[str] = field(default_factory=list)
+    cpu: "CpuSampler | None" = None
 
     @property
     def num_updates(self) -> int:
@@ -101,6 +125,24 @@ class RunFigures:
             walls = [by_robot[r].wall_s if r in by_robot else NAN for r in range(self.robots)]
             out.append(NAN if any(math.isnan(w) for w in walls) else max(walls))
         return out
+
+    def cpu_per_update(self) -> dict[str, float]:
+        """Node kind -> CPU seconds per update (the median over the updates every robot finished
+        of the fleet's total, and each kind's share of that update); {} without samples."""
+        if self.cpu is None:
+            return {}
+        per_update = []
+        for _, by_robot in sorted(self.updates.items()):
+            recs = [by_robot.get(r) for r in range(self.robots)]
+            if any(rec is None or math.isnan(rec.started_at) or math.isnan(rec.finished_at) for rec in recs):
+                continue
+            spent = self.cpu.between(min(rec.started_at for rec in recs), max(rec.finished_at for rec in recs))
+            if spent:
+                per_update.append(spent)
+        if not per_update:
+            return {}
+        mid = sorted(per_update, key=lambda d: sum(d.values()))[(len(per_update) - 1) // 2]
+        return {"total": sum(mid.values()), **mid}
 
     def irregular_updates(self) -> list[str]:
         """Updates some robot timed out in, never finished, or never started."""
@@ -129,11 +171,14 @@ def read_estimator_logs(logs: Path) -> dict[int, dict[int, UpdateRecord]]:
             continue
         robot = int(m.group(1))
         for line in path.read_text(errors="replace").splitlines():
+            stamp = LOG_STAMP.match(line)
+            at = float(stamp.group(1)) if stamp is not None else NAN
             if (start := UPDATE_START.search(line)) is not None:
-                updates.setdefault(int(start.group(1)), {}).setdefault(robot, UpdateRecord()).started = True
+                rec = updates.setdefault(int(start.group(1)), {}).setdefault(robot, UpdateRecord())
+                rec.started, rec.started_at = True, at
             elif (finish := UPDATE_FINISH.search(line)) is not None:
                 rec = updates.setdefault(int(finish.group(1)), {}).setdefault(robot, UpdateRecord())
-                rec.how, rec.wall_s = finish.group(2), float(finish.group(3))
+                rec.how, rec.wall_s, rec.finished_at = finish.group(2), float(finish.group(3)), at
                 rec.rounds = f"{finish.group(4)} of {finish.group(5)}"
     return updates
 
@@ -176,6 +221,77 @@ def child_pids(pid: int) -> list[int]:
     return out
 
 
+class CpuSampler(threading.Thread):
+    """Reads the CPU times (utime + stime) of fleet.py's child processes from /proc every
+    CPU_SAMPLE_S until stopped; ``between`` gives each node kind's CPU seconds in a wall interval."""
+
+    def __init__(self, parent: int) -> None:
+        super().__init__(daemon=True)
+        self.parent = parent
+        self.kinds: dict[int, str] = {}
+        self.samples: list[tuple[float, dict[int, int]]] = []
+        self.ticks = os.sysconf("SC_CLK_TCK")
+        self.done = threading.Event()
+
+    def _kind(self, pid: int) -> str:
+        if pid not in self.kinds:
+            try:
+                cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            except OSError:
+                return "other"
+            m = NODE_EXECUTABLE.search(cmd)
+            if m is None and "fleet.py" in cmd:
+                return "other"       # a child not yet past its exec: ask again next time
+            self.kinds[pid] = m.group(1) if m is not None and m.group(1) in NODE_KINDS else "other"
+        return self.kinds[pid]
+
+    def _children(self) -> list[int]:
+        # the kernel's lists of the children of the parent's threads (cheaper than scanning /proc)
+        try:
+            tasks = list(Path(f"/proc/{self.parent}/task").iterdir())
+            return [int(c) for t in tasks for c in (t / "children").read_text().split()]
+        except OSError:
+            return child_pids(self.parent)
+
+    def run(self) -> None:
+        while not self.done.wait(CPU_SAMPLE_S):
+            now, times = time.time(), {}
+            for pid in self._children():
+                try:
+                    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+                except (OSError, IndexError):
+                    continue
+                self._kind(pid)
+                times[pid] = int(fields[11]) + int(fields[12])
+            self.samples.append((now, times))
+
+    def stop(self) -> None:
+        self.done.set()
+        self.join()
+
+    def _at(self, t: float) -> dict[int, float] | None:
+        """Each process's CPU ticks at wall time t, interpolated between the samples around it
+        (a process not there yet has spent none); None outside the samples."""
+        stamps = [s[0] for s in self.samples]
+        i = bisect.bisect_left(stamps, t)
+        if i == 0 or i == len(stamps):
+            return None
+        (t0, a), (t1, b) = self.samples[i - 1], self.samples[i]
+        f = (t - t0) / (t1 - t0) if t1 > t0 else 1.0
+        return {pid: a.get(pid, 0) + f * (b[pid] - a.get(pid, 0)) for pid in b}
+
+    def between(self, start: float, end: float) -> dict[str, float]:
+        """Node kind -> CPU seconds its processes spent between two wall times; {} outside the
+        samples (a process that ended inside the interval is not counted)."""
+        a, b = self._at(start), self._at(end)
+        if a is None or b is None:
+            return {}
+        out = dict.fromkeys(NODE_KINDS + ("other",), 0.0)
+        for pid, ticks in b.items():
+            out[self.kinds.get(pid, "other")] += (ticks - a.get(pid, 0)) / self.ticks
+        return out
+
+
 def stop_fleet(proc: subprocess.Popen) -> None:
     """SIGTERM to fleet.py, which stops every node cleanly; if it hangs itself (a blocked DDS call
     does not return to its signal check), SIGINT, SIGTERM, SIGKILL to each of its nodes, then to it."""
@@ -197,6 +313,42 @@ def stop_fleet(proc: subprocess.Popen) -> None:
     proc.wait()
 
 
+class DiscoveryServer:
+    """A Fast DDS discovery server on 127.0.0.1 (the `fastdds` tool the Python wheels ship) for
+    the runs inside the `with`; `env` is what a fleet needs to use it."""
+
+    def __init__(self, log: Path) -> None:
+        self.log = log
+        self.proc: subprocess.Popen | None = None
+        self.env: dict[str, str] = {}
+
+    def __enter__(self) -> "DiscoveryServer":
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:   # a free UDP port
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        with open(self.log, "w") as log:
+            self.proc = subprocess.Popen(["fastdds", "discovery", "--server-id", "0", "--udp-address",
+                                          "127.0.0.1", "--udp-port", str(port)], stdout=log,
+                                         stderr=subprocess.STDOUT, start_new_session=True)
+        deadline = time.monotonic() + SERVER_START_S
+        while "Server is running" not in self.log.read_text(errors="replace"):
+            if self.proc.poll() is not None or time.monotonic() > deadline:
+                self.__exit__()
+                raise RuntimeError(f"the discovery server did not start: {self.log.read_text(errors='replace')}")
+            time.sleep(0.1)
+        self.env = {"ROS_DISCOVERY_SERVER": f"127.0.0.1:{port}"}
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+
+
 def world_events(log: Path) -> list[str]:
     """What the world's log says went wrong at the start or with a node (a run that started without
     a node's READY, or declared a node dead, does not measure the healthy ring)."""
@@ -211,21 +363,28 @@ def world_events(log: Path) -> list[str]:
     return out
 
 
-def run_fleet(robots: int, strategy: str, laps: float, seed: int, out: Path, timeout_s: float) -> RunFigures:
-    """One fleet run into `out`, then its figures from run.json, the estimator logs and the bag."""
+def run_fleet(robots: int, strategy: str, laps: float, seed: int, out: Path, timeout_s: float,
+              env: dict[str, str] | None = None) -> RunFigures:
+    """One fleet run into `out` (env: variables added to the fleet's), then its figures from
+    run.json, the estimator logs and the bag."""
     cmd = [str(ROOT / "scripts" / "fleet.py"), "--robots", str(robots), "--laps", str(laps),
            "--strategy", strategy, "--seed", str(seed), "--quiet", "--out", str(out)]
     t0 = time.monotonic()
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL)
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, env={**os.environ, **(env or {})})
+    cpu = CpuSampler(proc.pid)
+    cpu.start()
     try:
         exit_status: int | None = proc.wait(timeout=timeout_s)
     except subprocess.TimeoutExpired:
         stop_fleet(proc)
         exit_status = None
+    finally:
+        cpu.stop()
     wall = time.monotonic() - t0
     summary_path = out / "run.json"
     summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
-    fig = RunFigures(robots, strategy, wall, exit_status, float(summary.get("running_real_time_factor", NAN)))
+    fig = RunFigures(robots, strategy, wall, exit_status, float(summary.get("running_real_time_factor", NAN)),
+                     cpu=cpu)
     if exit_status is None:
         fig.problems.append(f"stopped after {timeout_s:.0f} s wall")
     elif exit_status != 0:
@@ -269,6 +428,28 @@ def table_row(fig: RunFigures) -> str:
             f"{fig.run_wall_s:.0f} | {irregular} |")
 
 
+def run_all(args: argparse.Namespace, env: dict[str, str]) -> list[RunFigures]:
+    """Every (robots, strategy) run of the command line, with its progress line."""
+    keep = Path(args.keep).resolve() if args.keep else None
+    figures = []
+    for n in args.robots:
+        scheduled = scheduled_updates(n, args.laps, args.seed)
+        for strategy in args.strategies:
+            print(f"{n} robots, {strategy}: fleet ({args.laps} laps, seed {args.seed}, {scheduled} updates "
+                  f"scheduled) ...", end="", flush=True)
+            with tempfile.TemporaryDirectory() as tmp:
+                out = keep / f"robots_{n}_{strategy}" if keep else Path(tmp) / "run"
+                if out.exists():
+                    shutil.rmtree(out)   # a stale run.json or log would pass for this run's
+                fig = run_fleet(n, strategy, args.laps, args.seed, out, args.run_timeout, env)
+            latencies = finite(fig.latencies())
+            print(f" {fig.run_wall_s:.0f} s wall, {fig.num_updates} updates, real-time factor "
+                  f"{fmt(fig.real_time_factor, '.2f')}, slowest update {fmt(max(latencies, default=NAN), '.2f')} s"
+                  + "".join(f"; {p}" for p in fig.irregular_updates() + fig.problems), flush=True)
+            figures.append(fig)
+    return figures
+
+
 def main() -> int:
     enter_environment(__file__)
     from slip_controller.params import LEARNED_STRATEGIES
@@ -284,25 +465,17 @@ def main() -> int:
                     help="keep the run directories as DIR/robots_<n>_<strategy> (replaced if present)")
     ap.add_argument("--run-timeout", type=float, default=1500.0, metavar="S",
                     help="stop a run after this many wall seconds and report what it left (default 1500)")
+    ap.add_argument("--discovery-server", action="store_true",
+                    help="discover through a Fast DDS discovery server on 127.0.0.1 started for the runs "
+                         "(needed for ten robots on a 2-core host: the module docstring)")
     args = ap.parse_args()
 
-    keep = Path(args.keep).resolve() if args.keep else None
-    figures = []
-    for n in args.robots:
-        scheduled = scheduled_updates(n, args.laps, args.seed)
-        for strategy in args.strategies:
-            print(f"{n} robots, {strategy}: fleet ({args.laps} laps, seed {args.seed}, {scheduled} updates "
-                  f"scheduled) ...", end="", flush=True)
-            with tempfile.TemporaryDirectory() as tmp:
-                out = keep / f"robots_{n}_{strategy}" if keep else Path(tmp) / "run"
-                if out.exists():
-                    shutil.rmtree(out)   # a stale run.json or log would pass for this run's
-                fig = run_fleet(n, strategy, args.laps, args.seed, out, args.run_timeout)
-            latencies = finite(fig.latencies())
-            print(f" {fig.run_wall_s:.0f} s wall, {fig.num_updates} updates, real-time factor "
-                  f"{fmt(fig.real_time_factor, '.2f')}, slowest update {fmt(max(latencies, default=NAN), '.2f')} s"
-                  + "".join(f"; {p}" for p in fig.irregular_updates() + fig.problems), flush=True)
-            figures.append(fig)
+    with contextlib.ExitStack() as stack:
+        env = {}
+        if args.discovery_server:
+            log = Path(stack.enter_context(tempfile.TemporaryDirectory())) / "discovery_server.log"
+            env = stack.enter_context(DiscoveryServer(log)).env
+        figures = run_all(args, env)
 
     print("\nbytes: ring bytes sent per robot per update (mean, min, max over robots); rounds: ring rounds "
           "completed per robot per update (mean over robots); latency: per update the slowest robot's "
@@ -312,6 +485,23 @@ def main() -> int:
     print("|---" * 12 + "|")
     for fig in figures:
         print(table_row(fig))
+
+    print(f"\nCPU per update: CPU seconds of the fleet's processes from an update instant until its last "
+          f"robot finished (median update), by node; the latency cannot go below total / cores "
+          f"({os.cpu_count()} here)")
+    print("| robots | strategy | CPU s / update | " + " | ".join(NODE_KINDS) + " | other | total / cores, s | "
+          "latency median s |")
+    print("|---" * (len(NODE_KINDS) + 6) + "|")
+    for fig in figures:
+        cpu = fig.cpu_per_update()
+        latencies = finite(fig.latencies())
+        if not cpu:
+            print(f"| {fig.robots} | {fig.strategy} | - |" + " - |" * (len(NODE_KINDS) + 3))
+            continue
+        shares = " | ".join(f"{cpu[k]:.2f} ({100 * cpu[k] / cpu['total']:.0f} %)" for k in NODE_KINDS + ("other",))
+        print(f"| {fig.robots} | {fig.strategy} | {cpu['total']:.2f} | {shares} | "
+              f"{cpu['total'] / (os.cpu_count() or 1):.2f} | "
+              f"{fmt(statistics.median(latencies) if latencies else NAN, '.2f')} |")
     return 0
 
 
