@@ -137,3 +137,15 @@ def format_missing(missing: Iterable[Node], world_seen: bool = True) -> str:
         parts.append(f"robot_{robot} (all 4 nodes)" if len(kinds) == len(NODE_KINDS)
                      else ", ".join(f"robot_{robot}/{k}" for k in kinds))
     return ", ".join(parts) if parts else "nothing"
+
+
+def start_warning(event: dict) -> str | None:
+    """What to tell the user about the world's "started" event of /world/events when it started
+    without some node's READY (world.start_timeout), or None when every node was ready."""
+    missing = {(int(r), str(k)) for r, k in event.get("missing") or []}
+    if not missing:
+        return None
+    return (f"fleet: the world started without READY from {format_missing(missing)}: they did not find the "
+            "rest of the fleet within world.start_timeout, and the run goes on without them. On one host with "
+            "many robots (ten robots are 42 processes) that is DDS discovery not done in time: run a Fast DDS "
+            "discovery server on the host (docs/multihost.md, 'Many robots on one host').")

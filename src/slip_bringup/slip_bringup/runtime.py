@@ -29,7 +29,7 @@ from slip_bringup.fleet_config import (
     world_parameters,
 )
 from slip_bringup.part_run import WorldPartGuard, run_robots_part
-from slip_bringup.parts import Part, parse_part
+from slip_bringup.parts import Part, parse_part, start_warning
 from slip_bringup.ros_session import init_ros_catching_signals, release_ros
 from slip_bringup.tracking_table import format_course_table, format_table
 from slip_common.fleet_key import HOW_TO_MAKE, KEY_ENV, load_key, make_key
@@ -318,6 +318,7 @@ class FleetRun:
         clock_at_start = 0.0
         last_print = 0.0
         laps_reported = 0
+        start_reported = self.part.split       # (a split run's world part says it itself)
         domain = os.environ.get("ROS_DOMAIN_ID", "0")
         print(f"fleet: ROS_DOMAIN_ID={domain} (inspect with e.g. ROS_DOMAIN_ID={domain} ros2 topic list)", flush=True)
         # Two fleets on one DDS domain would drive each other's robots: refuse to start then.
@@ -357,6 +358,12 @@ class FleetRun:
                           f"{p.tail()}", file=sys.stderr, flush=True)
                     if not self.keep_going or p.robot < 0:
                         status = 1
+                if not start_reported:
+                    start = next((e for e in monitor.events if e.get("event") == "started"), None)
+                    if start is not None:
+                        start_reported = True
+                        if (warning := start_warning(start)) is not None:
+                            print(warning, file=sys.stderr, flush=True)
                 if not status and guard is not None:
                     status = guard.check()
                 if status:

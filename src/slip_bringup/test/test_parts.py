@@ -3,7 +3,14 @@ from __future__ import annotations
 
 import pytest
 
-from slip_bringup.parts import expected_ready, format_missing, format_robot_list, parse_part, parse_robot_list
+from slip_bringup.parts import (
+    expected_ready,
+    format_missing,
+    format_robot_list,
+    parse_part,
+    parse_robot_list,
+    start_warning,
+)
 
 KINDS = ("simulator", "controller", "estimator", "consensus")
 
@@ -68,3 +75,11 @@ def test_expected_ready_and_missing_line():
     assert format_missing(missing) == "recorder, robot_1/estimator, robot_2 (all 4 nodes)"
     assert format_missing(set(), world_seen=False) == "world"
     assert format_missing(set()) == "nothing"
+
+
+def test_a_world_started_without_some_nodes_is_told_with_what_to_do():
+    assert start_warning({"event": "started", "missing": []}) is None
+    assert start_warning({"event": "started"}) is None
+    text = start_warning({"event": "started", "missing": [[6, "consensus"], [7, "simulator"], [7, "controller"],
+                                                          [7, "estimator"], [7, "consensus"]]})
+    assert "robot_6/consensus, robot_7 (all 4 nodes)" in text and "discovery server" in text
