@@ -80,3 +80,29 @@ def test_under_determined_patch_gives_no_theta():
     g = combine_contributions([robot_contribution(X, Y)])
     assert g.theta is None
     assert next_round_inputs(g) == (None, None)
+
+
+def test_a_patch_crossed_along_one_path_keeps_a_sane_model_off_the_path():
+    """Samples along a narrow band of (wl, wr), as one robot's path through a patch files them:
+    the cubic is fixed by the data only along the band. The ridge of the fleet's solve keeps the
+    model near the truth off the band (and gives one where the plain solve is refused), and
+    leaves it unchanged on the band."""
+    fm = FeatureMap.full(3, (0.0, 11.0))
+    rng = np.random.default_rng(1)
+    truth = lambda wl, wr: np.stack([0.01 * wl - 0.02, 0.015 * wr, 0.02 * (wr - wl)], axis=1)   # noqa: E731
+    off_l, off_r = np.array([3.0, 8.0]), np.array([8.0, 5.0])            # inside the inputs' box
+    for band in (0.3, 0.05):
+        wl = rng.uniform(3, 8, 600)
+        wr = wl + 2 + rng.normal(0, band, 600)
+        info = robot_contribution(fm.transform(wl, wr), truth(wl, wr) + rng.normal(0, 0.003, (600, 3)))
+        ridged = combine_contributions([info]).theta
+        plain = combine_contributions([info], ridge=0.0).theta
+        assert ridged is not None
+        off_error = lambda th: np.max(np.abs(fm.transform(off_l, off_r) @ th.T - truth(off_l, off_r)))  # noqa: E731
+        if band == 0.05:
+            assert plain is None                       # condition above 1e10: no model at all
+            assert off_error(ridged) < 0.15            # 3 rad/s off a 0.05-wide band: the slip's size
+        else:
+            assert off_error(ridged) < 0.06 < off_error(plain)
+            on = fm.transform(np.array([5.0]), np.array([7.0]))
+            assert np.max(np.abs(on @ ridged.T - on @ plain.T)) < 1e-3
