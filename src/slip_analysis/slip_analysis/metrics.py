@@ -388,6 +388,8 @@ def centralised_reference(run: RunData, msg: ModelMessage, cache: dict) -> dict[
     rounds = int(run.estimator_param("irls_rounds", 8))
     mode = str(run.estimator_param("consensus_mode", "distributed_irls"))
     max_cond = float(run.estimator_param("max_condition", DEFAULT_MAX_CONDITION))
+    # the decider's per-patch ridge (0 in runs recorded before it had one)
+    ridge = float(run.node_param("consensus", "patch_ridge", 0.0))
     pooled: dict[int, list] = {}
     per_robot: dict[int, list] = {}
     for robot in contributors:
@@ -409,10 +411,10 @@ def centralised_reference(run: RunData, msg: ModelMessage, cache: dict) -> dict[
                 info = fit_irls(features.transform(rwl, rwr), rY, local_mode, iterations=its,
                                 max_condition=max_cond).info
                 total = info if total is None else total + info
-            out[patch] = [(solve_information(total, max_cond), int(Y.shape[0]))]
+            out[patch] = [(solve_information(total, max_cond, ridge), int(Y.shape[0]))]
         else:
             out[patch] = [(g.theta, int(Y.shape[0]))
-                          for g in centralised_fleet_irls(X, Y, rounds, max_condition=max_cond)]
+                          for g in centralised_fleet_irls(X, Y, rounds, max_condition=max_cond, ridge=ridge)]
     cache[key] = out
     return out
 

@@ -305,10 +305,15 @@ class RunData:
         return self.params.get(f"robot_{robot}_{kind}", {})
 
     def estimator_param(self, name: str, default: Any, robot: int = 0) -> Any:
-        est = self.robot_params(robot, "estimator")
-        if name in est:
-            return est[name]
-        return self.config.get("estimator", {}).get(name, default)
+        return self.node_param("estimator", name, default, robot)
+
+    def node_param(self, kind: str, name: str, default: Any, robot: int = 0) -> Any:
+        """A robot node's parameter as the run used it (params/, else fleet.yaml's section of that
+        name, else ``default``: a run recorded before the parameter existed)."""
+        values = self.robot_params(robot, kind)
+        if name in values:
+            return values[name]
+        return self.config.get(kind, {}).get(name, default)
 
 
 def load_run(run_dir: str | Path, progress: Progress = None, read: bool = True) -> RunData:

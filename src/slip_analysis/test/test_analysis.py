@@ -113,7 +113,9 @@ def build_run(run_dir: Path) -> dict:
     cfg = load_config(None, {"robots": 2, "laps": 2, "seed": 3, "strategy": "irls", "control_period": DT,
                              "trajectory.lap_time": 9.0, "trajectory.ramp_time": 1.0,
                              "trajectory.start_gap": [2.0, 3.0],
-                             "terrain.friction": [[0.1] * 3] * 3, "estimator.irls_rounds": ROUNDS})
+                             "terrain.friction": [[0.1] * 3] * 3, "estimator.irls_rounds": ROUNDS,
+                             # the models written below are the exact fits (no ridge at the solve)
+                             "consensus.patch_ridge": 0.0})
     plan = make_plan(cfg)
     run_dir.mkdir(parents=True)
     (run_dir / "fleet.yaml").write_text(yaml.safe_dump(plan.config, sort_keys=False))

@@ -206,6 +206,10 @@ consensus:
   tick_period: 0.05
   # Largest token accepted (bytes)
   max_token_bytes: 4194304
+  # [seed reproduction] Ridge of the per-patch solve, relative to the diagonal of the summed
+  # information: a patch crossed along one path gets no model that swings wide off it; 0 solves F
+  # theta = a as the seed (-)
+  patch_ridge: 1.0e-06
   # [testing] Fault injection: fraction of outgoing ring messages dropped (-)
   fault_drop: 0.0
   # [testing] Fault injection: fraction of outgoing ring messages sent twice (-)

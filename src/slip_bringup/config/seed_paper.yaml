@@ -7,5 +7,7 @@ estimator:
   consensus_mode: one_shot   # one average of the robots' local fits per update
   local_mode: seed           # Algorithm 1: weights 1 / |r + 1e-10|
   seed_iterations: 1
+consensus:
+  patch_ridge: 0.0           # the pooled information solved as it is (Algorithm 1 line 27)
 trajectory:
   exact_omega_dot: false     # the seed's eq. 26 feeds d(omega_d)/dt = 0 forward

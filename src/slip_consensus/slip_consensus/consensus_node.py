@@ -254,7 +254,7 @@ class ConsensusNode(Node):
             self.resync_at = self._now() + delay
             return None
         penalty, nested = self._solve_features(sums)
-        return solve_sums(sums, penalty=penalty, nested=nested)
+        return solve_sums(sums, penalty=penalty, nested=nested, ridge=self.p["patch_ridge"])
 
     def _collect_results(self) -> None:
         for result in self.ring.pop_results():

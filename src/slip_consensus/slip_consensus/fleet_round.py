@@ -15,7 +15,7 @@ from __future__ import annotations
 from typing import Optional
 
 from slip_consensus.token_codec import PatchSolution, RoundSolution, RoundSums
-from slip_estimator.fleet_irls import combine_contributions
+from slip_estimator.fleet_irls import PATCH_RIDGE, combine_contributions
 from slip_estimator.instantaneous import InstantaneousFeatureMap, solve_nested
 from slip_estimator.irls import DEFAULT_MAX_CONDITION
 from slip_estimator.position_map import Penalty, combine_penalised
@@ -32,8 +32,12 @@ def split_key(key: int) -> tuple[int, int]:
 
 def solve_sums(sums: RoundSums, max_condition: float = DEFAULT_MAX_CONDITION,
                penalty: Optional[Penalty] = None,
-               nested: Optional[InstantaneousFeatureMap] = None) -> RoundSolution:
+               nested: Optional[InstantaneousFeatureMap] = None,
+               ridge: float = PATCH_RIDGE) -> RoundSolution:
     """The global model of a round's sum, per patch.
+
+    ridge: of the per-patch solve (``fleet_irls.combine_contributions``); the position-aware
+    map and the nested model have their own priors.
 
     penalty: the position-aware map's smoothness prior (position_map.PositionFeatureMap.
     penalty, or that method itself: the prior for the sum's sample count), added ONCE to the
@@ -49,7 +53,7 @@ def solve_sums(sums: RoundSums, max_condition: float = DEFAULT_MAX_CONDITION,
         if nested is not None:
             g = solve_nested(info, nested, max_condition)
         elif penalty is None:
-            g = combine_contributions([info], max_condition)
+            g = combine_contributions([info], max_condition, ridge)
         else:
             g = combine_penalised([info], penalty, max_condition)
         patches[pid] = PatchSolution(int(g.info.num_samples), g.theta, g.scale, g.info.input_range,

@@ -11,6 +11,7 @@ from typing import Any
 from slip_common.params import (
     DERIVED,
     ROBOT_PARAM,
+    SEED,
     TESTING,
     WAIT_FOR_RECORDER_PARAM,
     Param,
@@ -21,6 +22,7 @@ from slip_common.params import (
 )
 from slip_common.shared_params import SECURITY_PARAMS
 from slip_consensus.token_protocol import ProtocolConfig
+from slip_estimator.fleet_irls import PATCH_RIDGE
 
 
 def _ring(v: Any) -> str | None:
@@ -49,6 +51,9 @@ CONSENSUS_PARAMS: tuple[Param, ...] = (
     Param("tick_period", 0.05, "Wall seconds between protocol timer ticks (s)", positive, "consensus.tick_period"),
     Param("max_token_bytes", ProtocolConfig.max_token_bytes, "Largest token accepted (bytes)", at_least(256),
           "consensus.max_token_bytes"),
+    Param("patch_ridge", PATCH_RIDGE, "Ridge of the per-patch solve, relative to the diagonal of the summed "
+          "information: a patch crossed along one path gets no model that swings wide off it; 0 solves F theta "
+          "= a as the seed (-)", non_negative, "consensus.patch_ridge", group=SEED),
     *SECURITY_PARAMS,
     Param("fault_drop", 0.0, "Fault injection: fraction of outgoing ring messages dropped (-)", probability,
           "consensus.fault_drop", group=TESTING),

@@ -14,6 +14,7 @@ import pytest
 from slip_consensus.token_codec import ERROR_KINDS, RoundSums, Token, encode_token
 from slip_consensus.token_protocol import Outgoing, ProtocolConfig, RingNode, RoundResult
 from slip_estimator.features import FeatureMap
+from slip_estimator.fleet_irls import PATCH_RIDGE
 from slip_estimator.information import LocalInformation, PatchInformation
 
 
@@ -187,10 +188,11 @@ def assert_round_agreement(net):
 
 
 def pooled_theta(infos, pid):
-    """The centralised fit of the pooled information, solved independently of the fleet code."""
+    """The centralised fit of the pooled information, solved independently of the fleet code:
+    (F + ridge diag F) theta = a with the per-patch solve's ridge (fleet_irls.PATCH_RIDGE)."""
     F = sum(info.patches[pid].F for info in infos)
     a = sum(info.patches[pid].a for info in infos)
-    return np.stack([np.linalg.solve(F[k], a[k]) for k in range(3)])
+    return np.stack([np.linalg.solve(F[k] + PATCH_RIDGE * np.diag(np.diag(F[k])), a[k]) for k in range(3)])
 
 
 def assert_model_of(result, net, robots):

@@ -50,7 +50,7 @@ NUM_BINS = SCALE_EDGES.size + 1
 # a bivariate cubic is fixed by the data only along the band; off it, the unridged fit swings
 # wide (or is refused as ill-conditioned), and a robot that leaves its path a little gets that
 # swing as feedforward (docs/model.md). 1e-6 acts only on directions the Jacobi-scaled
-# information holds a millionth as firmly as its best one.
+# information holds a millionth as firmly as its best one. The default of consensus.patch_ridge.
 PATCH_RIDGE = 1e-6
 
 
@@ -156,12 +156,13 @@ def next_round_inputs(previous: Optional[GlobalRound]) -> tuple[Optional[np.ndar
 
 
 def centralised_fleet_irls(X: np.ndarray, Y: np.ndarray, rounds: int, kind: str = "huber",
-                           max_condition: float = DEFAULT_MAX_CONDITION) -> list[GlobalRound]:
+                           max_condition: float = DEFAULT_MAX_CONDITION,
+                           ridge: float = PATCH_RIDGE) -> list[GlobalRound]:
     """The same rounds on the pooled samples, as one robot holding everything would run them."""
     out: list[GlobalRound] = []
     prev: Optional[GlobalRound] = None
     for _ in range(int(rounds)):
         theta, scale = next_round_inputs(prev)
-        prev = combine_contributions([robot_contribution(X, Y, theta, scale, kind)], max_condition)
+        prev = combine_contributions([robot_contribution(X, Y, theta, scale, kind)], max_condition, ridge)
         out.append(prev)
     return out

@@ -137,8 +137,9 @@ class PatchFleetLearner:
     def __init__(self, layout: Any, n_robots: int, *, feature_map: Any = None, rounds: int = 8,
                  max_samples_per_patch: int = 5000, warmup_time: float = 5.0,
                  max_wheel_accel: float = DEFAULT_MAX_WHEEL_ACCEL, wheel_range: tuple[float, float] = (0.0, 11.0),
-                 max_condition: Optional[float] = None) -> None:
+                 max_condition: Optional[float] = None, ridge: Optional[float] = None) -> None:
         from slip_estimator.features import FeatureMap
+        from slip_estimator.fleet_irls import PATCH_RIDGE
         from slip_estimator.irls import DEFAULT_MAX_CONDITION
         from slip_estimator.slip_map import SlipMap
 
@@ -148,6 +149,7 @@ class PatchFleetLearner:
         self.features = feature_map if feature_map is not None else FeatureMap.full(3, wheel_range)
         self.rounds = int(rounds)
         self.max_condition = DEFAULT_MAX_CONDITION if max_condition is None else float(max_condition)
+        self.ridge = PATCH_RIDGE if ridge is None else float(ridge)     # consensus.patch_ridge
         # as the estimator node builds its SlipMap (start_time 0: warm-up counts from sim time 0)
         self.maps = [SlipMap(layout, self.features, "robust", robot=i,
                              max_samples_per_patch=max_samples_per_patch, buffer_policy="recent",
@@ -184,7 +186,7 @@ class PatchFleetLearner:
             if Y.shape[0] == 0:
                 continue
             counts[patch] = int(Y.shape[0])
-            rounds = centralised_fleet_irls(X, Y, self.rounds, max_condition=self.max_condition)
+            rounds = centralised_fleet_irls(X, Y, self.rounds, max_condition=self.max_condition, ridge=self.ridge)
             g = rounds[-1]
             _, wl0, wr0, Y0 = self.maps[0].patch_data(patch)
             if Y0.shape[0] and len(rounds) > 1:   # robot 0's share of the last round, as sent
