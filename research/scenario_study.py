@@ -19,8 +19,9 @@ Strategies (``name[:key=value,...]``):
                   within 0.5 m of the loop (patch maps), or at 6 frictions spanning the field's
                   range there (fields; interpolated by the friction under the robot)
   irls            the per-patch estimator, told the patches (a 3 x 3 layout of the extent on a field);
-                  options capacity (samples a robot keeps per patch), rounds (reweightings) and
-                  wheel_degree (of the wheel-speed polynomial)
+                  options capacity (samples a robot keeps per patch), rounds (reweightings),
+                  wheel_degree (of the wheel-speed polynomial) and ridge (of the per-patch solve,
+                  consensus.patch_ridge; 0: the plain solve)
   irls_position   the position-aware map, told only the extent; options override
                   position_learning.DEFAULT_SPATIAL (nx, ny, degree, smoothing, ridge, ...) and
                   capacity (samples a robot keeps) and rounds
@@ -72,7 +73,7 @@ TEXT_OPTIONS = {"modulated"}
 
 
 # ------------------------------------------------------------------------------ strategies
-OPTIONS = {"none": set(), "exponential": set(), "irls": {"capacity", "rounds", "wheel_degree"},
+OPTIONS = {"none": set(), "exponential": set(), "irls": {"capacity", "rounds", "wheel_degree", "ridge"},
            "irls_position": FLOAT_OPTIONS | INT_OPTIONS | TEXT_OPTIONS}
 
 

@@ -180,9 +180,10 @@ def learner_for(ctx: Context, strategy: str) -> Any:
     n = int(ctx.plan.config["robots"])
     name, over = strategy.partition(":")[0], strategy_options(strategy)
     if name == "irls_patch":
-        # irls_patch:max_wheel_accel=A: the transient rule's threshold (rad/s^2)
-        if set(over) - {"max_wheel_accel"}:
-            raise ValueError(f"{strategy}: irls_patch takes only max_wheel_accel")
+        # irls_patch:max_wheel_accel=A: the transient rule's threshold (rad/s^2); ridge=R: the
+        # per-patch solve's ridge (consensus.patch_ridge; 0: the plain solve)
+        if set(over) - {"max_wheel_accel", "ridge"}:
+            raise ValueError(f"{strategy}: irls_patch takes only max_wheel_accel and ridge")
         return PatchFleetLearner(ctx.layout, n, **over)
     if strategy == "irls_global":
         x0, y0, x1 = ctx.layout.x_min, ctx.layout.y_min, ctx.layout.x_max
