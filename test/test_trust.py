@@ -31,7 +31,7 @@ from slip_common.ros_util import ESTIMATE_QOS, RELIABLE_QOS, parameter_overrides
 from slip_consensus.consensus_node import ConsensusNode  # noqa: E402
 from slip_consensus.token_codec import RoundSums, Token, encode_token  # noqa: E402
 from slip_estimator.features import FeatureMap  # noqa: E402
-from slip_estimator.fleet_irls import robot_contribution  # noqa: E402
+from slip_estimator.fleet_irls import PATCH_RIDGE, robot_contribution  # noqa: E402
 from slip_estimator.information import NUM_OUTPUTS, LocalInformation, PatchInformation  # noqa: E402
 from slip_estimator.msg_conversions import local_information_to_msg  # noqa: E402
 from slip_msgs.msg import ConsensusStatus, SlipModel  # noqa: E402
@@ -68,10 +68,12 @@ def make_samples(robot: int, update: int, patches, n: int = 300, wheels=None):
 
 
 def pooled_fit(samples_by_robot: dict, patch: int) -> np.ndarray:
-    """Least squares of the pooled samples (numpy lstsq, not the project's solver): (3, p)."""
+    """Least squares of the pooled samples with the per-patch solve's ridge, (X'X + r diag X'X)
+    theta = X'Y (numpy, not the project's solver): (3, p)."""
     X = np.vstack([s[patch][0] for s in samples_by_robot.values() if patch in s])
     Y = np.vstack([s[patch][1] for s in samples_by_robot.values() if patch in s])
-    return np.linalg.lstsq(X, Y, rcond=None)[0].T
+    F = X.T @ X
+    return np.linalg.solve(F + PATCH_RIDGE * np.diag(np.diag(F)), X.T @ Y).T
 
 
 def coefficients(msg: SlipModel) -> dict[int, np.ndarray]:

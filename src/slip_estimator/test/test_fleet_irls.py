@@ -85,8 +85,8 @@ def test_under_determined_patch_gives_no_theta():
 def test_a_patch_crossed_along_one_path_keeps_a_sane_model_off_the_path():
     """Samples along a narrow band of (wl, wr), as one robot's path through a patch files them:
     the cubic is fixed by the data only along the band. The ridge of the fleet's solve keeps the
-    model near the truth off the band (and gives one where the plain solve is refused), and
-    leaves it unchanged on the band."""
+    model near the truth off the band and leaves it unchanged on the band; a band so narrow that
+    the plain solve is refused (condition above 1e10) is still refused: no model."""
     fm = FeatureMap.full(3, (0.0, 11.0))
     rng = np.random.default_rng(1)
     truth = lambda wl, wr: np.stack([0.01 * wl - 0.02, 0.015 * wr, 0.02 * (wr - wl)], axis=1)   # noqa: E731
@@ -97,11 +97,9 @@ def test_a_patch_crossed_along_one_path_keeps_a_sane_model_off_the_path():
         info = robot_contribution(fm.transform(wl, wr), truth(wl, wr) + rng.normal(0, 0.003, (600, 3)))
         ridged = combine_contributions([info]).theta
         plain = combine_contributions([info], ridge=0.0).theta
-        assert ridged is not None
         off_error = lambda th: np.max(np.abs(fm.transform(off_l, off_r) @ th.T - truth(off_l, off_r)))  # noqa: E731
         if band == 0.05:
-            assert plain is None                       # condition above 1e10: no model at all
-            assert off_error(ridged) < 0.15            # 3 rad/s off a 0.05-wide band: the slip's size
+            assert plain is None and ridged is None    # condition above 1e10: no model, as before
         else:
             assert off_error(ridged) < 0.06 < off_error(plain)
             on = fm.transform(np.array([5.0]), np.array([7.0]))
