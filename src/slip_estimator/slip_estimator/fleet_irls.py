@@ -48,8 +48,8 @@ NUM_BINS = SCALE_EDGES.size + 1
 # Ridge of the per-patch solve, relative to the diagonal (irls.solve_information): a robot that
 # crosses a patch along one path files samples along a narrow band of (wheel_l, wheel_r), where
 # a bivariate cubic is fixed by the data only along the band; off it, the unridged fit swings
-# wide (up to the condition bound beyond which it is refused), and a robot that leaves its path a little gets that
-# swing as feedforward (docs/model.md). 1e-6 acts only on directions the Jacobi-scaled
+# wide (up to the condition bound beyond which it is refused), and a robot that leaves its path
+# a little gets that swing as feedforward (docs/model.md). 1e-6 acts only on directions the Jacobi-scaled
 # information holds a millionth as firmly as its best one. The default of consensus.patch_ridge.
 PATCH_RIDGE = 1e-6
 
@@ -143,11 +143,9 @@ def combine_contributions(contributions: Sequence[PatchInformation],
     total = contributions[0]
     for c in contributions[1:]:
         total = total + c
-    theta = solve_information(total, max_condition) if total.num_samples > 0 else None
-    if theta is not None and ridge > 0:
-        # refused as the plain solve refuses (an under-determined or ill-conditioned patch keeps
-        # its previous model), solved with the ridge
-        theta = solve_information(total, np.inf, ridge)
+    # refused as the plain solve refuses (an under-determined or ill-conditioned patch keeps its
+    # previous model), solved with the ridge
+    theta = solve_information(total, max_condition, ridge, refuse_as_plain=True) if total.num_samples > 0 else None
     hist = total.histogram
     scale = histogram_scale(hist) if hist is not None and hist.sum() > 0 else None
     return GlobalRound(total, theta, scale)

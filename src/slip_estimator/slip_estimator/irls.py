@@ -223,7 +223,7 @@ def condition_numbers(info: PatchInformation, ridge: float = 0.0) -> np.ndarray:
 
 
 def solve_information(info: PatchInformation, max_condition: float = DEFAULT_MAX_CONDITION,
-                      ridge: float = 0.0) -> Optional[np.ndarray]:
+                      ridge: float = 0.0, refuse_as_plain: bool = False) -> Optional[np.ndarray]:
     """theta (3, p) = F^-1 a block by block (seed Algorithm 1 line 27), or None.
 
     None when the problem is under-determined (``num_samples < p``, or a block rank-deficient)
@@ -231,7 +231,9 @@ def solve_information(info: PatchInformation, max_condition: float = DEFAULT_MAX
     ``D^-1/2 F D^-1/2`` (D = diag F) exceeds ``max_condition`` (default 1e10: beyond it the
     solve loses more than 10 of 16 digits and the coefficients are dominated by noise).
     ``ridge`` >= 0 solves ``(F + ridge D) theta = a`` instead (ridge relative to the diagonal,
-    so it is scale-free); the condition test applies to the ridged matrix.
+    so it is scale-free); the condition test applies to the ridged matrix, or with
+    ``refuse_as_plain`` to the plain one (what the plain solve refuses stays refused; the ridged
+    block's eigenvalues less the ridge are the plain one's).
     """
     if ridge < 0 or not np.isfinite(ridge):
         raise ValueError(f"ridge must be finite and >= 0, got {ridge}")
@@ -242,6 +244,8 @@ def solve_information(info: PatchInformation, max_condition: float = DEFAULT_MAX
     if not ok:
         return None
     eig = np.linalg.eigvalsh(S)
+    if refuse_as_plain:
+        eig = eig - ridge
     if np.any(eig[:, 0] <= 0) or np.any(eig[:, -1] > max_condition * eig[:, 0]):
         return None
     y = np.linalg.solve(S, (info.a / s)[..., None])[..., 0]
