@@ -163,7 +163,7 @@ def _r2(pred: np.ndarray, truth: np.ndarray) -> list[float]:
 
 
 # options of a learner strategy, NAME:KEY=VALUE,... (module docstring), and their types
-FLOAT_OPTIONS = ("smoothing", "ridge", "alpha_smoothing", "max_wheel_accel", "smoothing_per_sample")
+FLOAT_OPTIONS = ("smoothing", "ridge", "tolerance", "alpha_smoothing", "max_wheel_accel", "smoothing_per_sample")
 TEXT_OPTIONS = ("modulated", "taus")
 
 
@@ -181,9 +181,11 @@ def learner_for(ctx: Context, strategy: str) -> Any:
     name, over = strategy.partition(":")[0], strategy_options(strategy)
     if name == "irls_patch":
         # irls_patch:max_wheel_accel=A: the transient rule's threshold (rad/s^2); ridge=R: the
-        # per-patch solve's ridge (consensus.patch_ridge; 0: the plain solve)
-        if set(over) - {"max_wheel_accel", "ridge"}:
-            raise ValueError(f"{strategy}: irls_patch takes only max_wheel_accel and ridge")
+        # per-patch solve's ridge (consensus.patch_ridge; 0: the plain solve); rounds=N: the most
+        # ring rounds per update (estimator.irls_rounds); tolerance=T: where an update's rounds end
+        # (consensus.convergence_tolerance; 0: every round)
+        if set(over) - {"max_wheel_accel", "ridge", "rounds", "tolerance"}:
+            raise ValueError(f"{strategy}: irls_patch takes only max_wheel_accel, ridge, rounds and tolerance")
         return PatchFleetLearner(ctx.layout, n, **over)
     if strategy == "irls_global":
         x0, y0, x1 = ctx.layout.x_min, ctx.layout.y_min, ctx.layout.x_max

@@ -336,7 +336,7 @@ def _bad_tokens() -> list[tuple[str, str]]:
     return [
         (good[: len(good) // 2], "bad_json"),
         ("definitely { not json", "bad_json"),
-        (good.replace('"version":2', '"version":3'), "version"),
+        (good.replace('"version":3', '"version":2'), "version"),
         ("[" + "1," * (DEFAULT_MAX_BYTES // 2 + 50_000) + "1]", "too_large"),   # over the limit
         (good.replace('"hop":1', '"hop":NaN'), "non_finite"),
         (good.replace('"hop":1', '"hop":Infinity'), "non_finite"),

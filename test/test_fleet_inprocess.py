@@ -1,6 +1,6 @@
 """The whole fleet in one process (slip_bringup.inprocess): graph, lockstep, a model update
-that equals the centralised fit on the pooled samples, and determinism for a seed (byte-identical
-serialised tracking status streams)."""
+that equals the centralised fit on the pooled samples and ends where its rule says, and
+determinism for a seed (byte-identical serialised tracking status streams)."""
 from __future__ import annotations
 
 import math
@@ -13,7 +13,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 from slip_bringup.fleet_config import load_config, make_plan  # noqa: E402
 from slip_bringup.inprocess import InProcessFleet  # noqa: E402
-from slip_estimator.fleet_irls import centralised_fleet_irls  # noqa: E402
+from slip_estimator.fleet_irls import centralised_fleet_irls, rounds_run  # noqa: E402
 from slip_msgs.msg import SlipModel, TrackingStatus  # noqa: E402
 
 from ros_testing import capture_update_snapshots, record_messages  # noqa: E402
@@ -78,7 +78,7 @@ def test_graph_has_the_documented_topics_and_types(ros_context):
 
 @pytest.mark.slow
 def test_short_run_model_update_equals_centralised_fit(ros_context):
-    plan = short_plan(laps=1.15)
+    plan = short_plan(laps=1.15, rounds=8)
     with InProcessFleet(plan, ros_context) as fleet:
         models = record_messages(fleet, SlipModel, "slip_model")
         status = record_messages(fleet, TrackingStatus, "tracking_status")
@@ -93,19 +93,26 @@ def test_short_run_model_update_equals_centralised_fit(ros_context):
     assert list(updates) == [1], list(updates)          # one update in this run
     snapshots = updates[1]
     assert set(snapshots) == {0, 1}
-    finals = {r: [m for m in models[r] if m.irls_iteration == rounds - 1] for r in plan.robots}
-    assert all(len(f) == 1 for f in finals.values()), {r: len(f) for r, f in finals.items()}
-    m0, m1 = finals[0][0], finals[1][0]
+    # the centralised rounds on the pooled samples, and where the fleet's rule ends them
+    reference = {}
+    for patch in set(snapshots[0]) | set(snapshots[1]):
+        parts = [snapshots[r][patch] for r in plan.robots if patch in snapshots[r]]
+        reference[patch] = centralised_fleet_irls(np.vstack([a for a, _ in parts]),
+                                                  np.vstack([b for _, b in parts]), rounds)
+    ran = rounds_run(reference, plan.config["consensus"]["convergence_tolerance"])
+    assert ran < rounds                                  # this fit converges before the last round
+    for r in plan.robots:
+        # one model per round up to the converged one, which says so, and none after it
+        assert [m.irls_iteration for m in models[r]] == list(range(ran)), [m.irls_iteration for m in models[r]]
+        assert [m.converged for m in models[r]] == [False] * (ran - 1) + [True]
+    m0, m1 = models[0][-1], models[1][-1]
     assert list(m0.contributors) == [0, 1]
     # both robots hold bit-identical global models
     assert [list(p.coefficients) for p in m0.patches] == [list(p.coefficients) for p in m1.patches]
     # ... equal to the centralised fit of the same rounds on the pooled samples
     checked = 0
     for p in m0.patches:
-        parts = [snapshots[r][p.patch] for r in plan.robots if p.patch in snapshots[r]]
-        X = np.vstack([a for a, _ in parts])
-        Y = np.vstack([b for _, b in parts])
-        ref = centralised_fleet_irls(X, Y, rounds)[-1].theta
+        ref = reference[p.patch][ran - 1].theta
         got = np.asarray(p.coefficients).reshape(ref.shape)
         rel = np.max(np.abs(got - ref)) / np.max(np.abs(ref))
         assert rel < 1e-9, f"patch {p.patch}: relative difference {rel}"

@@ -337,7 +337,7 @@ def _consensus_of_run(a: Analysis, run: RunData, label: str) -> tuple[list[str],
              f"as the estimator buffers them), "
              + ("`fleet_irls.centralised_fleet_irls` with the same rounds"
                 if mode != "one_shot" else "the sum of each robot's local IRLS information (one-shot mode)")
-             + f" ({run.estimator_param('irls_rounds', 8)} rounds per update). Distance = max over patches "
+             + f" (at most {run.estimator_param('irls_rounds', 8)} rounds per update). Distance = max over patches "
              "of ||theta_i - theta_c|| / ||theta_c||.", "",
              "A model whose contributors are not the whole fleet is compared with the fit of the robots it "
              "names, and listed in the last column: such a round is not the fleet's pooled fit, and the "

@@ -184,7 +184,7 @@ def build_run(run_dir: Path) -> dict:
                             input_offset=np.array(features.offset), input_scale=np.array(features.scale),
                             contributors=np.array([0, 1], dtype=np.uint32), skipped=np.array([], dtype=np.uint32),
                             patches=patches, spatial_map="", instantaneous_map="",
-                            instantaneous_coefficients=np.zeros(0), mac=""))
+                            instantaneous_coefficients=np.zeros(0), converged=False, mac=""))
                         write(f"{ns}/consensus_status", "slip_msgs/msg/ConsensusStatus", t,
                               T["slip_msgs/msg/ConsensusStatus"](
                                   header=_header(ts, t), robot=r, round=round_id, irls_iteration=it,

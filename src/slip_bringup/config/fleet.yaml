@@ -135,7 +135,8 @@ estimator:
   local_mode: robust
   # [seed reproduction] Algorithm 1 iterations in local_mode seed
   seed_iterations: 1
-  # Ring rounds (reweightings) per update in distributed_irls
+  # Most ring rounds (reweightings) per update in distributed_irls (fewer once the fit converges:
+  # consensus.convergence_tolerance)
   irls_rounds: 8
   # Samples kept per robot and patch (bounded memory)
   max_samples_per_patch: 5000
@@ -210,6 +211,10 @@ consensus:
   # information: a patch crossed along one path gets no model that swings wide off it; 0 solves F
   # theta = a as the seed (-)
   patch_ridge: 1.0e-06
+  # [seed reproduction] An update's IRLS rounds end after the first robust round that moved every
+  # patch's prediction by at most this fraction of its residual scale (RMS over the round's weighted
+  # samples; at most estimator.irls_rounds rounds); 0 runs every round as the seed (-)
+  convergence_tolerance: 0.01
   # [testing] Fault injection: fraction of outgoing ring messages dropped (-)
   fault_drop: 0.0
   # [testing] Fault injection: fraction of outgoing ring messages sent twice (-)

@@ -10,7 +10,8 @@ The ring's first pass sums the robots' information; the robot that closes a roun
 decides whether to conclude it: when every robot of the ring is in the sum, or, once
 `partial_after` has passed since this update began here, without the robots that are missing
 (taken as dead); otherwise it runs the round again after `resync_delay`. It solves the sum once
-(fleet_round.solve_sums) and the second pass carries the model to every robot, which publishes
+(fleet_round.solve_sums; against the model of the update's round before, whether the update's
+rounds end here: `convergence_tolerance`) and the second pass carries the model to every robot, which publishes
 it on `slip_model` (reliable, transient local) for the controller and the estimator: the model of
 its current (update, IRLS round), or of a later round of it when this robot was left out of one
 (its estimator goes on from there). Statistics go to `consensus_status`.
@@ -90,6 +91,7 @@ class ConsensusNode(Node):
         # round keys whose global model is out; only the current key is ever looked up, so the
         # last few are enough (bounded: a long run must not grow it)
         self.done_keys: deque[int] = deque(maxlen=DONE_KEYS_KEPT)
+        self.last_solution: Optional[RoundSolution] = None   # of the newest key published here
         self.model_round = 0
         self.bytes_sent = 0
         self.bytes_received = 0
@@ -254,7 +256,8 @@ class ConsensusNode(Node):
             self.resync_at = self._now() + delay
             return None
         penalty, nested = self._solve_features(sums)
-        return solve_sums(sums, penalty=penalty, nested=nested, ridge=self.p["patch_ridge"])
+        return solve_sums(sums, penalty=penalty, nested=nested, ridge=self.p["patch_ridge"],
+                          previous=self.last_solution, tolerance=self.p["convergence_tolerance"])
 
     def _collect_results(self) -> None:
         for result in self.ring.pop_results():
@@ -262,6 +265,8 @@ class ConsensusNode(Node):
             if key in self.done_keys or (self.current_key is not None and key < self.current_key):
                 continue     # a model we published, or of a round this robot is past
             self.done_keys.append(key)
+            if self.last_solution is None or key > self.last_solution.key:
+                self.last_solution = result.solution
             self._publish_model(result)
 
     def _publish_model(self, result: RoundResult) -> None:
@@ -280,7 +285,8 @@ class ConsensusNode(Node):
         self.model_round += 1
         msg = patch_models_to_msg(models, map_features, robot=self.robot, round_id=self.model_round,
                                   update=update, irls_iteration=iteration, contributors=sorted(result.contributors),
-                                  skipped=result.skipped, scales=scales, instantaneous=instantaneous)
+                                  skipped=result.skipped, scales=scales, instantaneous=instantaneous,
+                                  converged=result.solution.converged)
         msg.header.stamp = self.update_stamp
         self.model_pub.publish(sign(msg, self.key))
         self.last_round_wall = time.monotonic() - self.key_since_wall

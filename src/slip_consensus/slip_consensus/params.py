@@ -22,7 +22,7 @@ from slip_common.params import (
 )
 from slip_common.shared_params import SECURITY_PARAMS
 from slip_consensus.token_protocol import ProtocolConfig
-from slip_estimator.fleet_irls import PATCH_RIDGE
+from slip_estimator.fleet_irls import CONVERGENCE_TOLERANCE, PATCH_RIDGE
 
 
 def _ring(v: Any) -> str | None:
@@ -54,6 +54,10 @@ CONSENSUS_PARAMS: tuple[Param, ...] = (
     Param("patch_ridge", PATCH_RIDGE, "Ridge of the per-patch solve, relative to the diagonal of the summed "
           "information: a patch crossed along one path gets no model that swings wide off it; 0 solves F theta "
           "= a as the seed (-)", non_negative, "consensus.patch_ridge", group=SEED),
+    Param("convergence_tolerance", CONVERGENCE_TOLERANCE, "An update's IRLS rounds end after the first robust "
+          "round that moved every patch's prediction by at most this fraction of its residual scale (RMS over "
+          "the round's weighted samples; at most estimator.irls_rounds rounds); 0 runs every round as the seed (-)",
+          non_negative, "consensus.convergence_tolerance", group=SEED),
     *SECURITY_PARAMS,
     Param("fault_drop", 0.0, "Fault injection: fraction of outgoing ring messages dropped (-)", probability,
           "consensus.fault_drop", group=TESTING),

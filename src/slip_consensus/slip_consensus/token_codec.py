@@ -25,7 +25,8 @@ Top-level object (canonical JSON: sorted keys, no spaces, ASCII)::
               (bins/histogram and input_range optional: the residual counts per output and the
               wheel-speed range of slip_estimator.fleet_irls, summed and united like F and a)
     result    (distribute) the global model the round's sum solves to:
-              {"key": int, "contributors": [robot ids],
+              {"key": int, "contributors": [robot ids], "converged": bool (the update's rounds
+               end with this one: slip_estimator.fleet_irls.round_converged),
                "patches": {"<patch id>": {"p": int, "n": int, "theta": A, "scale": A,
                                           "input_range": [[2], [2]], "q": int, "instantaneous": A}}}
               (theta absent: the sum did not determine the patch; scale absent: no histogram yet;
@@ -89,7 +90,7 @@ import numpy as np
 from slip_estimator.information import NUM_OUTPUTS, LocalInformation, PatchInformation
 
 SCHEMA = "slip-token"
-VERSION = 2
+VERSION = 3
 KINDS = ("collect", "distribute", "ack", "nack", "hello")
 DATA_KINDS = ("collect", "distribute")  # kinds that carry a round's payload and are acknowledged
 ERROR_KINDS = ("too_large", "bad_json", "duplicate", "non_finite", "schema", "version",
@@ -116,6 +117,7 @@ _ID_RE = re.compile(r"0|[1-9][0-9]{0,15}")  # canonical decimal, no sign, no lea
 _MAC_FIELD_RE = re.compile(r'\{"hmac":"([0-9a-f]{64})",|,"hmac":"([0-9a-f]{64})"(?=[,}])')
 _NUMBER_TYPES = frozenset({int, float})
 _SUM_KEYS = frozenset({"key", "contributors", "patches"})
+_RESULT_KEYS = _SUM_KEYS | {"converged"}
 _SUM_PATCH_REQUIRED = frozenset({"p", "n", "F", "a"})
 _SUM_PATCH_KEYS = _SUM_PATCH_REQUIRED | {"bins", "histogram", "input_range"}
 _RESULT_PATCH_KEYS = frozenset({"n", "p", "theta", "scale", "input_range", "q", "instantaneous"})
@@ -226,6 +228,7 @@ class RoundSolution:
     key: int
     contributors: tuple[int, ...]
     patches: dict[int, PatchSolution]
+    converged: bool = False       # the update's rounds end with this one (fleet_irls.round_converged)
 
 
 @dataclass
@@ -663,7 +666,7 @@ def solution_to_wire(solution: RoundSolution, bounds: Optional[PhysicalBounds] =
         patches[str(pid)] = entry
     wire = {"key": _int_field(solution.key, "key"),
             "contributors": [_int_field(r, "contributor") for r in solution.contributors],
-            "patches": patches}
+            "patches": patches, "converged": bool(solution.converged)}
     if bounds is not None:
         wire_to_solution(wire, bounds)
     return wire
@@ -673,7 +676,9 @@ def wire_to_solution(wire: Any, bounds: PhysicalBounds = DEFAULT_BOUNDS,
                      known: Optional[frozenset[int]] = None) -> RoundSolution:
     """Validate a global model's wire form and rebuild it."""
     where = "result"
-    key, contributors, raw = _key_and_contributors(wire, _SUM_KEYS, known, bounds, where)
+    key, contributors, raw = _key_and_contributors(wire, _RESULT_KEYS, known, bounds, where)
+    if not isinstance(wire["converged"], bool):
+        raise TokenError("schema", f"{where}: converged must be true or false")
     max_n = bounds.max_samples * len(contributors)
     patches: dict[int, PatchSolution] = {}
     for k, patch in raw.items():
@@ -701,7 +706,7 @@ def wire_to_solution(wire: Any, bounds: PhysicalBounds = DEFAULT_BOUNDS,
             if v is not None and np.any(np.abs(v) > bounds.max_coefficient_abs):
                 raise TokenError("out_of_bounds", f"{pw}: |{name}| > {bounds.max_coefficient_abs:g}")
         patches[pid] = ps
-    return RoundSolution(key, contributors, {pid: patches[pid] for pid in sorted(patches)})
+    return RoundSolution(key, contributors, {pid: patches[pid] for pid in sorted(patches)}, wire["converged"])
 
 
 # --------------------------------------------------------------------------------------------

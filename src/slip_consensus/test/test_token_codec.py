@@ -197,9 +197,9 @@ def test_known_answer_for_a_tiny_token():
     sol = RoundSolution(2, (1,), {3: PatchSolution(4, np.array([[0.5], [-0.25], [2.0]]))})
     token = Token("distribute", 9, 0, 5, 1, 2, (0, 1, 2), (), result=sol)
     theta = independent_pack([0.5, -0.25, 2.0])
-    expected = ('{"hop":5,"kind":"distribute","origin":0,"result":{"contributors":[1],"key":2,'
+    expected = ('{"hop":5,"kind":"distribute","origin":0,"result":{"contributors":[1],"converged":false,"key":2,'
                 '"patches":{"3":{"n":4,"p":1,"theta":"' + theta + '"}}},"ring":[0,1,2],"round":9,'
-                '"schema":"slip-token","sender":1,"skipped":[],"to":2,"version":2}')
+                '"schema":"slip-token","sender":1,"skipped":[],"to":2,"version":3}')
     assert encode_token(token) == expected
     assert json.loads(encode_token(make_token("collect", sums=None)))["sum"] is None
 

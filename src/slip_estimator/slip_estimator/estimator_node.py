@@ -4,7 +4,8 @@ It time-aligns encoders, GPS and IMU by stamp, computes a slip sample (seed eq. 
 it under the patch the robot is on (SlipMap: bounded buffers, documented rejection rules). At the
 end of lap 1 and then every half lap (seed schedule, parameters) it starts an update:
 
-- `distributed_irls` (default): `irls_rounds` rounds of slip_estimator.fleet_irls. Each round it
+- `distributed_irls` (default): at most `irls_rounds` rounds of slip_estimator.fleet_irls, fewer
+  when the ring marks a round's model converged (consensus `convergence_tolerance`). Each round it
   publishes its per-patch information (and residual histogram) on `local_information`; its
   consensus node agrees on the sums with the ring and answers with the global model on
   `slip_model`; the estimator re-weights its samples against it for the next round (against a
@@ -295,7 +296,9 @@ class EstimatorNode(Node):
         # A later round's model: the ring concluded rounds without us (we were cut off). Each round
         # weights against the previous round's global model only, so we go on from this one.
         self.round_in_update = int(msg.irls_iteration)
-        if self.round_in_update + 1 >= self.rounds:
+        # the update's last round: by count, or the ring found the fit converged (not with the
+        # wheel history, whose terms only the count's last round carries)
+        if self.round_in_update + 1 >= self.rounds or (msg.converged and self.history is None):
             self.final_round_id = int(msg.round)
             if not self.p["wait_for_controller"] or self.controller_round >= self.final_round_id:
                 self._finish_update("done")

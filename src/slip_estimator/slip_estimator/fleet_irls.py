@@ -18,8 +18,13 @@ Rounds (lagged by one, so each round needs a single exchange):
   round j: Huber weights of r(theta_{j-1}) / s_{j-1}, histogram of r(theta_{j-1})
                                                                   -> theta_j, s_j
 At a fixed point this is the pooled Huber M-estimate with the scale re-estimated from its own
-residuals; `centralised_fleet_irls` runs the same rounds on pooled data (the reference the fleet
-must match to rounding), and `fit_irls(mode="robust")` is the exact-MAD estimator it approximates.
+residuals. An update runs at most the estimator's `irls_rounds` rounds and ends after the first
+robust round (j >= 2) that moved the fit by less than a tolerance on every patch
+(`round_converged`: the RMS change of the prediction over the round's weighted samples, a
+fraction of the residual scale; seen by the robot that solves the sum, from the sum alone).
+`centralised_fleet_irls` runs the same rounds on pooled data (the reference the fleet must match
+to rounding, `rounds_run` ends them as the fleet does), and `fit_irls(mode="robust")` is the
+exact-MAD estimator it approximates.
 """
 from __future__ import annotations
 
@@ -52,6 +57,14 @@ NUM_BINS = SCALE_EDGES.size + 1
 # a little gets that swing as feedforward (docs/model.md). 1e-6 acts only on directions the Jacobi-scaled
 # information holds a millionth as firmly as its best one. The default of consensus.patch_ridge.
 PATCH_RIDGE = 1e-6
+
+
+# An update's rounds end once a robust round moves every patch's prediction, RMS over the round's
+# weighted samples, by less than this fraction of the residual scale: the next rounds would move
+# it less still (IRLS converges linearly), far below the noise. The default of
+# consensus.convergence_tolerance (0: every round of estimator.irls_rounds, as the seed).
+CONVERGENCE_TOLERANCE = 0.01
+FIRST_ROBUST_ROUND = 2
 
 
 def residual_histogram(residuals: np.ndarray) -> np.ndarray:
@@ -149,6 +162,54 @@ def combine_contributions(contributions: Sequence[PatchInformation],
     hist = total.histogram
     scale = histogram_scale(hist) if hist is not None and hist.sum() > 0 else None
     return GlobalRound(total, theta, scale)
+
+
+def prediction_change(info: PatchInformation, theta: np.ndarray, previous: np.ndarray,
+                      scale: np.ndarray) -> float:
+    """How far a round moved one patch's fit: per output k, sqrt(d_k' F_k d_k / n) / s_k with
+    d = theta - previous over the round's information F (the weights it gave its samples),
+    n samples and residual scale s; the largest of the three. The prediction's RMS change over
+    the round's weighted samples, in units of the residual scale."""
+    d = np.asarray(theta, dtype=float) - np.asarray(previous, dtype=float)
+    ms = np.einsum("kp,kpq,kq->k", d, info.F, d) / max(int(info.num_samples), 1)
+    return float(np.max(np.sqrt(np.maximum(ms, 0.0)) / np.asarray(scale, dtype=float)))
+
+
+def round_converged(iteration: int, current: dict[int, tuple[PatchInformation, Optional[np.ndarray],
+                                                             Optional[np.ndarray]]],
+                    previous: dict[int, Optional[np.ndarray]], tolerance: float) -> bool:
+    """Whether an update's rounds end with round ``iteration``.
+
+    current: per patch (summed information, theta, scale) of the round; previous: per patch the
+    theta of the round before. True from the first robust round on when the two rounds have the
+    same patches and every patch moved by at most ``tolerance`` (``prediction_change``), or has no
+    model in either round; False for tolerance 0."""
+    if tolerance <= 0 or iteration < FIRST_ROBUST_ROUND or set(current) != set(previous):
+        return False
+    for patch, (info, theta, scale) in current.items():
+        before = previous[patch]
+        if theta is None and before is None:
+            continue
+        if theta is None or before is None or scale is None or np.shape(theta) != np.shape(before):
+            return False
+        if not prediction_change(info, theta, before, scale) <= tolerance:
+            return False
+    return True
+
+
+def rounds_run(per_patch: dict[int, Sequence[GlobalRound]], tolerance: float) -> int:
+    """How many of the computed rounds the fleet runs: up to the first that ``round_converged``
+    (all of them when none does). per_patch: every patch's rounds, as ``centralised_fleet_irls``
+    gives them (the same count for every patch)."""
+    counts = {len(r) for r in per_patch.values()}
+    if len(counts) > 1:
+        raise ValueError(f"every patch needs the same number of rounds, got {sorted(counts)}")
+    total = counts.pop() if counts else 0
+    for j in range(1, total):
+        current = {k: (r[j].info, r[j].theta, r[j].scale) for k, r in per_patch.items()}
+        if round_converged(j, current, {k: r[j - 1].theta for k, r in per_patch.items()}, tolerance):
+            return j + 1
+    return total
 
 
 def next_round_inputs(previous: Optional[GlobalRound]) -> tuple[Optional[np.ndarray], Optional[np.ndarray]]:

@@ -165,10 +165,13 @@ def patch_models_to_msg(models: dict[int, PatchModel], features: Any, *, robot: 
                         round_id: int, update: int, irls_iteration: int, contributors, skipped,
                         scales: dict[int, np.ndarray] | None = None,
                         condition: dict[int, float] | None = None,
-                        instantaneous: tuple[InstantaneousFeatureMap, np.ndarray] | None = None) -> SlipModelMsg:
-    """``instantaneous``: (features, theta (3, P_i)) of the model of the instantaneous slip."""
+                        instantaneous: tuple[InstantaneousFeatureMap, np.ndarray] | None = None,
+                        converged: bool = False) -> SlipModelMsg:
+    """``instantaneous``: (features, theta (3, P_i)) of the model of the instantaneous slip;
+    ``converged``: the update's rounds end with this model."""
     msg = SlipModelMsg()
     msg.robot, msg.round, msg.irls_iteration = int(robot), int(round_id), int(irls_iteration)
+    msg.converged = bool(converged)
     msg.update = int(update)
     _put_features(msg, features)
     msg.contributors = [int(c) for c in contributors]

@@ -76,7 +76,8 @@ ESTIMATOR_PARAMS: tuple[Param, ...] = (
           one_of(*LOCAL_MODES), "estimator.local_mode", group=SEED),
     Param("seed_iterations", 1, "Algorithm 1 iterations in local_mode seed", at_least(1),
           "estimator.seed_iterations", group=SEED),
-    Param("irls_rounds", 8, "Ring rounds (reweightings) per update in distributed_irls", in_range(1, 100),
+    Param("irls_rounds", 8, "Most ring rounds (reweightings) per update in distributed_irls (fewer once the "
+          "fit converges: consensus.convergence_tolerance)", in_range(1, 100),
           "estimator.irls_rounds", group=COMMON),
     Param("max_samples_per_patch", 5000, "Samples kept per robot and patch (bounded memory)", at_least(10),
           "estimator.max_samples_per_patch"),

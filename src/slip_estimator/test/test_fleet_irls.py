@@ -5,13 +5,18 @@ import pytest
 
 from slip_estimator.features import FeatureMap
 from slip_estimator.fleet_irls import (
+    CONVERGENCE_TOLERANCE,
+    FIRST_ROBUST_ROUND,
     SCALE_EDGES,
     centralised_fleet_irls,
     combine_contributions,
     histogram_median,
     next_round_inputs,
+    prediction_change,
     residual_histogram,
     robot_contribution,
+    round_converged,
+    rounds_run,
 )
 from slip_estimator.irls import fit_irls, information, solve_information
 
@@ -104,3 +109,56 @@ def test_a_patch_crossed_along_one_path_keeps_a_sane_model_off_the_path():
             assert off_error(ridged) < 0.06 < off_error(plain)
             on = fm.transform(np.array([5.0]), np.array([7.0]))
             assert np.max(np.abs(on @ ridged.T - on @ plain.T)) < 1e-3
+
+
+def test_prediction_change_is_the_weighted_rms_move_of_the_prediction():
+    rng = np.random.default_rng(7)
+    X, Y, _ = _data(500, rng)
+    w = rng.uniform(0.2, 1.0, (3, 500))
+    info = information(X, Y, w)
+    before = rng.normal(0, 0.02, (3, X.shape[1]))
+    after = before + rng.normal(0, 1e-3, before.shape)
+    scale = np.array([0.01, 0.02, 0.05])
+    # sqrt(sum_i w_ki (x_i . d_k)^2 / n) / s_k, largest over the outputs, straight from the samples
+    direct = np.sqrt(np.sum(w * ((after - before) @ X.T) ** 2, axis=1) / 500) / scale
+    assert prediction_change(info, after, before, scale) == pytest.approx(direct.max(), rel=1e-9)
+    assert prediction_change(info, before, before, scale) == 0.0
+
+
+def test_rounds_end_at_the_first_robust_round_that_moved_no_patch():
+    rng = np.random.default_rng(8)
+    clean = centralised_fleet_irls(*_data(3000, rng, outliers=0.0)[:2], 12)
+    dirty = centralised_fleet_irls(*_data(3000, rng, outliers=0.15)[:2], 12)
+
+    def moved(rounds, j):
+        g, prev = rounds[j], rounds[j - 1]
+        return prediction_change(g.info, g.theta, prev.theta, g.scale)
+    tol = CONVERGENCE_TOLERANCE
+    for per_patch in ({0: clean}, {0: clean, 5: dirty}):
+        ran = rounds_run(per_patch, tol)
+        assert FIRST_ROBUST_ROUND + 1 <= ran < 12
+        last = ran - 1
+        assert all(moved(r, last) <= tol for r in per_patch.values())
+        for j in range(FIRST_ROBUST_ROUND, last):      # every earlier robust round moved a patch
+            assert any(moved(r, j) > tol for r in per_patch.values())
+    # gross outliers take more rounds than clean data, and a fleet waits for its slowest patch
+    assert rounds_run({0: clean}, tol) < rounds_run({0: dirty}, tol) == rounds_run({0: clean, 5: dirty}, tol)
+    # round 1 repeats round 0's model (it only adds the scale): never the end
+    assert moved(clean, 1) == 0.0 and not round_converged(1, {0: (clean[1].info, clean[1].theta, clean[1].scale)},
+                                                          {0: clean[0].theta}, tol)
+    assert rounds_run({0: clean}, 0.0) == 12                      # tolerance 0: every round
+    assert rounds_run({}, tol) == 0
+
+
+def test_a_patch_that_gains_or_loses_its_model_is_not_converged():
+    rng = np.random.default_rng(9)
+    rounds = centralised_fleet_irls(*_data(2000, rng, outliers=0.0)[:2], 6)
+    g, prev = rounds[4], rounds[3]
+    current = {0: (g.info, g.theta, g.scale)}
+    assert round_converged(4, current, {0: prev.theta}, 1.0)
+    assert not round_converged(4, current, {0: None}, 1.0)                  # gained a model
+    assert not round_converged(4, {0: (g.info, None, g.scale)}, {0: prev.theta}, 1.0)   # lost it
+    assert round_converged(4, {0: (g.info, None, g.scale)}, {0: None}, 1.0)  # none in either
+    assert not round_converged(4, current, {0: prev.theta, 1: None}, 1.0)   # another set of patches
+    with pytest.raises(ValueError, match="same number"):
+        rounds_run({0: rounds, 1: rounds[:3]}, 0.01)

@@ -4,6 +4,9 @@ uint32 robot                    # robot whose consensus node produced it
 uint32 round                    # consensus round id (count)
 uint32 update                   # estimator update (fit_index) the contributions belong to (count)
 uint32 irls_iteration           # distributed-IRLS outer iterations behind it (count)
+bool converged                  # the update's rounds end with this model: its round moved every patch's
+                                # fit by at most consensus.convergence_tolerance (a model of the update's
+                                # last round, estimator.irls_rounds, ends it too, marked or not)
 string feature_set              # feature map name, e.g. "seed" or "full"
 uint32 degree                   # polynomial degree
 float64[2] input_offset         # feature scaling offsets for (wheel_l, wheel_r) (rad/s)

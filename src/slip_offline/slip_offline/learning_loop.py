@@ -14,10 +14,11 @@ A *learner* (``FleetLearner``) owns the robots' buffers and the global fit:
 - ``PatchFleetLearner``: the fleet as it is (seed III-C): per robot a ``slip_map.SlipMap`` on
   the patch layout (same acceptance rules and bounded buffers as the estimator node), and per
   patch the pooled robust fit the distributed IRLS converges to: ``fleet_irls.
-  centralised_fleet_irls`` on the robots' samples pooled in robot order, ``rounds`` reweightings
-  (the ROS fleet sums the robots' contributions in robot order instead, so the two differ only
-  by rounding). A patch whose fit is ill-conditioned keeps its previous model, as the controller
-  node does with a patch marked not valid.
+  centralised_fleet_irls`` on the robots' samples pooled in robot order, at most ``rounds``
+  reweightings, ending where the fleet's update ends (``fleet_irls.rounds_run``); the ROS fleet
+  sums the robots' contributions in robot order instead, so the two differ only by rounding. A
+  patch whose fit is ill-conditioned keeps its previous model, as the controller node does with
+  a patch marked not valid.
 - ``slip_offline.position_learning.PositionFleetLearner``: the position-aware map.
 
 Differences from the ROS fleet, all deliberate: no message passing, no wall-clock timeouts, the
@@ -137,9 +138,10 @@ class PatchFleetLearner:
     def __init__(self, layout: Any, n_robots: int, *, feature_map: Any = None, rounds: int = 8,
                  max_samples_per_patch: int = 5000, warmup_time: float = 5.0,
                  max_wheel_accel: float = DEFAULT_MAX_WHEEL_ACCEL, wheel_range: tuple[float, float] = (0.0, 11.0),
-                 max_condition: Optional[float] = None, ridge: Optional[float] = None) -> None:
+                 max_condition: Optional[float] = None, ridge: Optional[float] = None,
+                 tolerance: Optional[float] = None) -> None:
         from slip_estimator.features import FeatureMap
-        from slip_estimator.fleet_irls import PATCH_RIDGE
+        from slip_estimator.fleet_irls import CONVERGENCE_TOLERANCE, PATCH_RIDGE
         from slip_estimator.irls import DEFAULT_MAX_CONDITION
         from slip_estimator.slip_map import SlipMap
 
@@ -150,6 +152,8 @@ class PatchFleetLearner:
         self.rounds = int(rounds)
         self.max_condition = DEFAULT_MAX_CONDITION if max_condition is None else float(max_condition)
         self.ridge = PATCH_RIDGE if ridge is None else float(ridge)     # consensus.patch_ridge
+        # consensus.convergence_tolerance: the update ends early as the fleet's does
+        self.tolerance = CONVERGENCE_TOLERANCE if tolerance is None else float(tolerance)
         # as the estimator node builds its SlipMap (start_time 0: warm-up counts from sim time 0)
         self.maps = [SlipMap(layout, self.features, "robust", robot=i,
                              max_samples_per_patch=max_samples_per_patch, buffer_policy="recent",
@@ -177,16 +181,20 @@ class PatchFleetLearner:
         return np.vstack(Xs), np.vstack(Ys), rng
 
     def update(self) -> tuple[Any, dict[str, Any]]:
-        from slip_estimator.fleet_irls import centralised_fleet_irls, robot_contribution
+        from slip_estimator.fleet_irls import centralised_fleet_irls, robot_contribution, rounds_run
         from slip_estimator.slip_map import PatchModel
 
-        new, kept, counts, robot0 = {}, [], {}, {}
+        new, kept, counts, robot0, per_patch, pooled = {}, [], {}, {}, {}, {}
         for patch in range(int(self.layout.num_patches)):
             X, Y, rng = self.pooled(patch)
             if Y.shape[0] == 0:
                 continue
-            counts[patch] = int(Y.shape[0])
-            rounds = centralised_fleet_irls(X, Y, self.rounds, max_condition=self.max_condition, ridge=self.ridge)
+            counts[patch], pooled[patch] = int(Y.shape[0]), rng
+            per_patch[patch] = centralised_fleet_irls(X, Y, self.rounds, max_condition=self.max_condition,
+                                                      ridge=self.ridge)
+        ran = rounds_run(per_patch, self.tolerance)     # the update's rounds end as the fleet's do
+        for patch, all_rounds in per_patch.items():
+            rounds, rng = all_rounds[:ran], pooled[patch]
             g = rounds[-1]
             _, wl0, wr0, Y0 = self.maps[0].patch_data(patch)
             if Y0.shape[0] and len(rounds) > 1:   # robot 0's share of the last round, as sent
@@ -201,7 +209,7 @@ class PatchFleetLearner:
             new[patch] = PatchModel(patch, g.theta, self.features, rng, g.info.num_samples)
         self.models = {**self.models, **new}
         details = {"samples": counts, "kept": kept, "parameters": int(self.features.num_features),
-                   "bytes": information_bytes(robot0) if robot0 else 0}
+                   "bytes": information_bytes(robot0) if robot0 else 0, "rounds": ran}
         if not self.models:
             return None, details
         return LearnedPredictor(self.layout, dict(self.models)), details

@@ -77,8 +77,9 @@ class PositionFleetLearner:
                  capacity: int = 45000, warmup_time: float = 5.0, max_wheel_accel: float = DEFAULT_MAX_WHEEL_ACCEL,
                  wheel_range: tuple[float, float] = (0.0, 11.0),
                  max_condition: Optional[float] = None, measure_bytes: bool = True,
-                 history_taus: Optional[tuple[float, ...]] = None) -> None:
+                 history_taus: Optional[tuple[float, ...]] = None, tolerance: Optional[float] = None) -> None:
         from slip_domain.terrain import TerrainMap
+        from slip_estimator.fleet_irls import CONVERGENCE_TOLERANCE
         from slip_estimator.instantaneous import InstantaneousFeatureMap, WheelHistory
         from slip_estimator.irls import DEFAULT_MAX_CONDITION
         from slip_estimator.slip_map import SlipMap
@@ -99,6 +100,9 @@ class PositionFleetLearner:
         self.histories = [WheelHistory(history_taus) for _ in range(int(n_robots))] if self.nested else []
         extra = self.nested.num_history_terms if self.nested else 0
         self.rounds = int(rounds)
+        # consensus.convergence_tolerance: the update ends early as the fleet's does (not with the
+        # wheel history: the fleet runs all its rounds, the last one carries the history terms)
+        self.tolerance = CONVERGENCE_TOLERANCE if tolerance is None else float(tolerance)
         self.max_condition = DEFAULT_MAX_CONDITION if max_condition is None else float(max_condition)
         self.storage = TerrainMap(x0, y0, size, np.ones((rows, cols)))   # cells: geometry only
         self.maps = [SlipMap(self.storage, self.features.wheel, "robust", robot=i,
@@ -137,7 +141,7 @@ class PositionFleetLearner:
                 else self.features.transform(wl, wr, x, y))
 
     def update(self) -> tuple[Any, dict[str, Any]]:
-        from slip_estimator.fleet_irls import robot_contribution
+        from slip_estimator.fleet_irls import robot_contribution, rounds_run
         from slip_estimator.instantaneous import InstantaneousSlipModel, centralised_nested_irls
         from slip_estimator.position_map import PositionSlipModel, centralised_position_irls
 
@@ -147,12 +151,14 @@ class PositionFleetLearner:
             return None, {"samples": 0}
         wl, wr, x, y, Y, H = (np.concatenate([s[j] for s in per_robot]) for j in range(6))
         X = self._design(wl, wr, x, y, H)
-        rounds = (centralised_nested_irls(X, Y, self.rounds, self.nested, max_condition=self.max_condition)
-                  if self.nested else
-                  centralised_position_irls(X, Y, self.rounds, self.penalty, max_condition=self.max_condition))
+        if self.nested:
+            rounds = centralised_nested_irls(X, Y, self.rounds, self.nested, max_condition=self.max_condition)
+        else:
+            rounds = centralised_position_irls(X, Y, self.rounds, self.penalty, max_condition=self.max_condition)
+            rounds = rounds[:rounds_run({0: rounds}, self.tolerance)]
         g = rounds[-1]
         details: dict[str, Any] = {"samples": int(Y.shape[0]), "parameters": int(X.shape[1]),
-                                   "kept": [] if g.theta is not None else ["all"]}
+                                   "kept": [] if g.theta is not None else ["all"], "rounds": len(rounds)}
         if self.measure_bytes:   # one robot's share of a robust round as it would travel
             wl0, wr0, x0, y0, Y0, H0 = per_robot[0]
             prev = rounds[-2] if len(rounds) > 1 else None

@@ -10,6 +10,7 @@ from slip_domain.friction_field import GaussianBumpField
 from slip_domain.terrain import TerrainMap
 from slip_estimator.features import FeatureMap
 from slip_estimator.fleet_irls import centralised_fleet_irls
+from slip_estimator.irls import residuals_of, weights_for
 from slip_estimator.position_map import centralised_position_irls
 from slip_estimator.slip_map import SlipMap
 from slip_offline.learning_loop import (
@@ -85,12 +86,35 @@ def test_patch_learner_is_the_pooled_fit_and_the_node_rules():
             _, wl, wr, Y = sm.patch_data(patch)
             Xs.append(fm.transform(wl, wr))
             Ys.append(Y)
-        ref = centralised_fleet_irls(np.vstack(Xs), np.vstack(Ys), 8)[-1]
+        # the update's rounds end where the fleet's do: the first robust round that moved no patch
+        ref = centralised_fleet_irls(np.vstack(Xs), np.vstack(Ys), 8)[details["rounds"] - 1]
         # equal up to BLAS rounding (the products may be blocked differently)
         np.testing.assert_allclose(model.theta, ref.theta, rtol=0, atol=1e-9 * np.abs(ref.theta).max())
         assert model.num_samples == sum(len(y) for y in Ys)
     assert details["bytes"] > 0 and details["parameters"] == 10
     assert set(details["samples"]) == set(learner.models) | set(details["kept"])   # kept: ill-conditioned
+    # the stop, checked on the pooled samples: every robust round before it moved some patch's
+    # prediction by more than the tolerance, the last one moved none by more
+    tol = learner.tolerance
+    assert 3 <= details["rounds"] < 8
+    moved = []
+    for j in range(2, details["rounds"]):
+        most = 0.0
+        for patch in learner.models:
+            X = np.vstack([fm.transform(*sm.patch_data(patch)[1:3]) for sm in learner.maps])
+            Y = np.vstack([sm.patch_data(patch)[3] for sm in learner.maps])
+            rounds = centralised_fleet_irls(X, Y, j + 1)
+            prev, cur = rounds[j - 1], rounds[j]
+            w = weights_for(residuals_of(X, Y, prev.theta), prev.scale, "huber")
+            change = np.sqrt(np.mean(w * ((cur.theta - prev.theta) @ X.T) ** 2, axis=1)) / cur.scale
+            most = max(most, float(change.max()))
+        moved.append(most)
+    assert all(m > tol for m in moved[:-1]) and moved[-1] <= tol, moved
+    # tolerance 0: every round
+    full = PatchFleetLearner(terrain, 2, tolerance=0.0)
+    for i, sm in enumerate(learner.maps):
+        full.maps[i] = sm
+    assert full.update()[1]["rounds"] == 8
 
 
 def test_position_learner_is_the_pooled_penalised_fit():
@@ -104,7 +128,8 @@ def test_position_learner_is_the_pooled_penalised_fit():
     parts = [learner.robot_samples(i) for i in range(2)]
     wl, wr, x, y, Y, _ = (np.concatenate([p[j] for p in parts]) for j in range(6))
     fm = learner.features
-    ref = centralised_position_irls(fm.transform(wl, wr, x, y), Y, 8, fm.penalty)[-1]
+    ref = centralised_position_irls(fm.transform(wl, wr, x, y), Y, 8, fm.penalty)[details["rounds"] - 1]
+    assert 3 <= details["rounds"] <= 8
     np.testing.assert_allclose(learner.model.theta, ref.theta, rtol=0, atol=1e-9 * np.abs(ref.theta).max())
     assert details["samples"] == Y.shape[0] and details["parameters"] == fm.num_features
     # the predictor evaluates the model at the feedforward and the measured position
@@ -129,14 +154,14 @@ def test_position_learner_with_a_prior_per_sample_solves_with_the_pooled_count()
     for i in range(2):
         t, x, y, wl, wr, Y = _samples(1500, rng, t0=6.0 + 50 * i)
         learner.add_samples(i, t, x, y, wl, wr, *Y.T)
-    learner.update()
+    ran = learner.update()[1]["rounds"]
     parts = [learner.robot_samples(i) for i in range(2)]
     wl, wr, x, y, Y, _ = (np.concatenate([p[j] for p in parts]) for j in range(6))
     X = fm.transform(wl, wr, x, y)
     grown = replace(fm, smoothing=fm.smoothing + 0.01 * Y.shape[0], smoothing_per_sample=0.0)
-    ref = centralised_position_irls(X, Y, 8, grown.penalty())[-1]
+    ref = centralised_position_irls(X, Y, 8, grown.penalty())[ran - 1]
     np.testing.assert_allclose(learner.model.theta, ref.theta, rtol=0, atol=1e-9 * np.abs(ref.theta).max())
-    fixed = centralised_position_irls(X, Y, 8, fm.penalty())[-1]     # the fixed part alone differs
+    fixed = centralised_position_irls(X, Y, 8, fm.penalty())[ran - 1]     # the fixed part alone differs
     assert np.abs(learner.model.theta - fixed.theta).max() > 1e-6 * np.abs(ref.theta).max()
 
 

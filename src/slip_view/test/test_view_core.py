@@ -136,7 +136,7 @@ def test_the_fleet_view_draws_the_newest_model_beside_the_terrain():
 
 def _token(kind, to, *, key=3, round_id=5, origin=0, hop=1):
     body = {"key": key, "contributors": [0]}
-    return json.dumps({"schema": "slip-token", "version": 2, "kind": kind, "round": round_id, "origin": origin,
+    return json.dumps({"schema": "slip-token", "version": 3, "kind": kind, "round": round_id, "origin": origin,
                        "hop": hop, "to": to, "sender": origin, "ring": [0, 1, 2], "skipped": [],
                        "sum" if kind == "collect" else "result": body})
 
