@@ -3,6 +3,7 @@
 
     ./bench/fleet_ring_figures.py [--robots 5 10] [--strategies irls irls_position] [--laps 1.6]
                                   [--seed 13] [--keep DIR] [--run-timeout 1500] [--discovery-server]
+                                  [--set KEY=VALUE ...]
 
 Runs the fleet once per (robots, strategy) and prints per run:
 - ring bytes sent per robot per model update: a robot's total bytes sent over the run (its last
@@ -364,11 +365,13 @@ def world_events(log: Path) -> list[str]:
 
 
 def run_fleet(robots: int, strategy: str, laps: float, seed: int, out: Path, timeout_s: float,
-              env: dict[str, str] | None = None) -> RunFigures:
-    """One fleet run into `out` (env: variables added to the fleet's), then its figures from
-    run.json, the estimator logs and the bag."""
+              env: dict[str, str] | None = None, overrides: tuple[str, ...] = ()) -> RunFigures:
+    """One fleet run into `out` (env: variables added to the fleet's; overrides: KEY=VALUE for
+    fleet.py's --set), then its figures from run.json, the estimator logs and the bag."""
     cmd = [str(ROOT / "scripts" / "fleet.py"), "--robots", str(robots), "--laps", str(laps),
            "--strategy", strategy, "--seed", str(seed), "--quiet", "--out", str(out)]
+    for item in overrides:
+        cmd += ["--set", item]
     t0 = time.monotonic()
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, env={**os.environ, **(env or {})})
     cpu = CpuSampler(proc.pid)
@@ -441,7 +444,7 @@ def run_all(args: argparse.Namespace, env: dict[str, str]) -> list[RunFigures]:
                 out = keep / f"robots_{n}_{strategy}" if keep else Path(tmp) / "run"
                 if out.exists():
                     shutil.rmtree(out)   # a stale run.json or log would pass for this run's
-                fig = run_fleet(n, strategy, args.laps, args.seed, out, args.run_timeout, env)
+                fig = run_fleet(n, strategy, args.laps, args.seed, out, args.run_timeout, env, tuple(args.set))
             latencies = finite(fig.latencies())
             print(f" {fig.run_wall_s:.0f} s wall, {fig.num_updates} updates, real-time factor "
                   f"{fmt(fig.real_time_factor, '.2f')}, slowest update {fmt(max(latencies, default=NAN), '.2f')} s"
@@ -465,6 +468,9 @@ def main() -> int:
                     help="keep the run directories as DIR/robots_<n>_<strategy> (replaced if present)")
     ap.add_argument("--run-timeout", type=float, default=1500.0, metavar="S",
                     help="stop a run after this many wall seconds and report what it left (default 1500)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a fleet configuration override for every run (scripts/fleet.py --set), repeatable; "
+                         "e.g. consensus.convergence_tolerance=0 runs every IRLS round")
     ap.add_argument("--discovery-server", action="store_true",
                     help="discover through a Fast DDS discovery server on 127.0.0.1 started for the runs "
                          "(needed for ten robots on a 2-core host: the module docstring)")

@@ -192,10 +192,11 @@ def learner_for(ctx: Context, strategy: str) -> Any:
         return PatchFleetLearner(TerrainMap(x0, y0, x1 - x0, [[1.0]]), n)
     if name == "irls_position":
         # irls_position:nx=6,ny=6,degree=1,smoothing=0.1 overrides position_learning.DEFAULT_SPATIAL
-        # (e.g. wheel_degree=4: the seed's second limitation, non-linear slip at the range's edges)
+        # (e.g. wheel_degree=4: the seed's second limitation, non-linear slip at the range's edges);
+        # capacity, max_wheel_accel and tolerance (consensus.convergence_tolerance) go to the learner
         from slip_offline.position_learning import PositionFleetLearner, default_features
         alpha_smoothing = over.pop("alpha_smoothing", None)
-        learner_kw = {k: over.pop(k) for k in ("capacity", "max_wheel_accel") if k in over}
+        learner_kw = {k: over.pop(k) for k in ("capacity", "max_wheel_accel", "tolerance") if k in over}
         extent = (ctx.layout.x_min, ctx.layout.y_min, ctx.layout.x_max, ctx.layout.y_max)
         learner = PositionFleetLearner.for_extent(ctx.layout, n, features=default_features(extent, **over),
                                                   **learner_kw)
