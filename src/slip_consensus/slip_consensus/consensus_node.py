@@ -10,11 +10,11 @@ The ring's first pass sums the robots' information; the robot that closes a roun
 decides whether to conclude it: when every robot of the ring is in the sum, or, once
 `partial_after` has passed since this update began here, without the robots that are missing
 (taken as dead); otherwise it runs the round again after `resync_delay`. It solves the sum once
-(fleet_round.solve_sums; against the model of the update's round before, whether the update's
-rounds end here: `convergence_tolerance`) and the second pass carries the model to every robot, which publishes
-it on `slip_model` (reliable, transient local) for the controller and the estimator: the model of
-its current (update, IRLS round), or of a later round of it when this robot was left out of one
-(its estimator goes on from there). Statistics go to `consensus_status`.
+(fleet_round.solve_sums, which also tells against the model of the update's round before whether
+the update's rounds end here: `convergence_tolerance`) and the second pass carries the model to
+every robot, which publishes it on `slip_model` (reliable, transient local) for the controller
+and the estimator: the model of its current (update, IRLS round), or of a later round of it when
+this robot was left out of one (its estimator goes on from there). Statistics go to `consensus_status`.
 
 With the fleet key (`key_file`, or the SLIP_FLEET_KEY environment variable: slip_common.fleet_key)
 ring tokens carry an HMAC-SHA256, and so do the models it publishes; local information that its
