@@ -28,8 +28,9 @@ exact-MAD estimator it approximates.
 """
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
-from typing import Optional, Sequence
+from typing import Iterator, Optional, Sequence
 
 import numpy as np
 
@@ -197,6 +198,21 @@ def round_converged(iteration: int, current: dict[int, tuple[PatchInformation, O
     return True
 
 
+def run_to_convergence(per_patch: dict[int, Iterator[GlobalRound]], rounds: int,
+                       tolerance: float) -> dict[int, list[GlobalRound]]:
+    """The rounds an update runs, every patch's taken one round at a time from its iterator
+    (``iter_fleet_irls``): at most ``rounds``, up to the first that ``round_converged``; the
+    rounds after it are never computed."""
+    out: dict[int, list[GlobalRound]] = {k: [] for k in per_patch}
+    for j in range(int(rounds)):
+        for k, it in per_patch.items():
+            out[k].append(next(it))
+        if j and round_converged(j, {k: (r[j].info, r[j].theta, r[j].scale) for k, r in out.items()},
+                                 {k: r[j - 1].theta for k, r in out.items()}, tolerance):
+            break
+    return out
+
+
 def rounds_run(per_patch: dict[int, Sequence[GlobalRound]], tolerance: float) -> int:
     """How many of the computed rounds the fleet runs: up to the first that ``round_converged``
     (all of them when none does). per_patch: every patch's rounds, as ``centralised_fleet_irls``
@@ -205,11 +221,8 @@ def rounds_run(per_patch: dict[int, Sequence[GlobalRound]], tolerance: float) ->
     if len(counts) > 1:
         raise ValueError(f"every patch needs the same number of rounds, got {sorted(counts)}")
     total = counts.pop() if counts else 0
-    for j in range(1, total):
-        current = {k: (r[j].info, r[j].theta, r[j].scale) for k, r in per_patch.items()}
-        if round_converged(j, current, {k: r[j - 1].theta for k, r in per_patch.items()}, tolerance):
-            return j + 1
-    return total
+    ran = run_to_convergence({k: iter(r) for k, r in per_patch.items()}, total, tolerance)
+    return len(next(iter(ran.values()))) if ran else 0
 
 
 def next_round_inputs(previous: Optional[GlobalRound]) -> tuple[Optional[np.ndarray], Optional[np.ndarray]]:
@@ -219,14 +232,19 @@ def next_round_inputs(previous: Optional[GlobalRound]) -> tuple[Optional[np.ndar
     return previous.theta, previous.scale
 
 
+def iter_fleet_irls(X: np.ndarray, Y: np.ndarray, kind: str = "huber",
+                    max_condition: float = DEFAULT_MAX_CONDITION,
+                    ridge: float = PATCH_RIDGE) -> Iterator[GlobalRound]:
+    """The fleet's rounds on the pooled samples, one at a time, without end."""
+    prev: Optional[GlobalRound] = None
+    while True:
+        theta, scale = next_round_inputs(prev)
+        prev = combine_contributions([robot_contribution(X, Y, theta, scale, kind)], max_condition, ridge)
+        yield prev
+
+
 def centralised_fleet_irls(X: np.ndarray, Y: np.ndarray, rounds: int, kind: str = "huber",
                            max_condition: float = DEFAULT_MAX_CONDITION,
                            ridge: float = PATCH_RIDGE) -> list[GlobalRound]:
     """The same rounds on the pooled samples, as one robot holding everything would run them."""
-    out: list[GlobalRound] = []
-    prev: Optional[GlobalRound] = None
-    for _ in range(int(rounds)):
-        theta, scale = next_round_inputs(prev)
-        prev = combine_contributions([robot_contribution(X, Y, theta, scale, kind)], max_condition, ridge)
-        out.append(prev)
-    return out
+    return list(itertools.islice(iter_fleet_irls(X, Y, kind, max_condition, ridge), int(rounds)))

@@ -32,8 +32,9 @@ scale), with ``combine_penalised`` in place of ``combine_contributions``.
 """
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
-from typing import Any, Callable, Optional, Sequence, Union
+from typing import Any, Callable, Iterator, Optional, Sequence, Union
 
 import numpy as np
 from scipy.interpolate import BSpline
@@ -44,7 +45,7 @@ from slip_estimator.information import NUM_OUTPUTS, PatchInformation
 from slip_estimator.irls import DEFAULT_MAX_CONDITION, solve_information
 
 __all__ = ["SpatialBasis", "PositionFeatureMap", "PositionSlipModel", "combine_penalised",
-           "centralised_position_irls", "MODULATION_SETS"]
+           "centralised_position_irls", "iter_position_irls", "MODULATION_SETS"]
 
 OUTPUT_LIMIT = 1.0   # as slip_map: predictions clipped to [-1, 1] (m/s, rad)
 
@@ -268,13 +269,17 @@ def centralised_position_irls(X: np.ndarray, Y: np.ndarray, rounds: int, penalty
                               kind: str = "huber",
                               max_condition: float = DEFAULT_MAX_CONDITION) -> list[GlobalRound]:
     """The fleet's rounds (fleet_irls module docstring) on pooled samples, with the penalty."""
-    out: list[GlobalRound] = []
+    return list(itertools.islice(iter_position_irls(X, Y, penalty, kind, max_condition), int(rounds)))
+
+
+def iter_position_irls(X: np.ndarray, Y: np.ndarray, penalty: Penalty, kind: str = "huber",
+                       max_condition: float = DEFAULT_MAX_CONDITION) -> Iterator[GlobalRound]:
+    """``centralised_position_irls``'s rounds one at a time, without end."""
     prev: Optional[GlobalRound] = None
-    for _ in range(int(rounds)):
+    while True:
         theta, scale = next_round_inputs(prev)
         prev = combine_penalised([robot_contribution(X, Y, theta, scale, kind)], penalty, max_condition)
-        out.append(prev)
-    return out
+        yield prev
 
 
 def checked_model(theta: Any, num_features: int, input_range: Any) -> tuple[np.ndarray, np.ndarray]:

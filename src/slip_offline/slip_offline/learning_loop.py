@@ -15,7 +15,7 @@ A *learner* (``FleetLearner``) owns the robots' buffers and the global fit:
   the patch layout (same acceptance rules and bounded buffers as the estimator node), and per
   patch the pooled robust fit the distributed IRLS converges to: ``fleet_irls.
   centralised_fleet_irls`` on the robots' samples pooled in robot order, at most ``rounds``
-  reweightings, ending where the fleet's update ends (``fleet_irls.rounds_run``); the ROS fleet
+  reweightings, ending where the fleet's update ends (``fleet_irls.run_to_convergence``); the ROS fleet
   sums the robots' contributions in robot order instead, so the two differ only by rounding. A
   patch whose fit is ill-conditioned keeps its previous model, as the controller node does with
   a patch marked not valid.
@@ -181,7 +181,7 @@ class PatchFleetLearner:
         return np.vstack(Xs), np.vstack(Ys), rng
 
     def update(self) -> tuple[Any, dict[str, Any]]:
-        from slip_estimator.fleet_irls import centralised_fleet_irls, robot_contribution, rounds_run
+        from slip_estimator.fleet_irls import iter_fleet_irls, robot_contribution, run_to_convergence
         from slip_estimator.slip_map import PatchModel
 
         new, kept, counts, robot0, per_patch, pooled = {}, [], {}, {}, {}, {}
@@ -190,11 +190,12 @@ class PatchFleetLearner:
             if Y.shape[0] == 0:
                 continue
             counts[patch], pooled[patch] = int(Y.shape[0]), rng
-            per_patch[patch] = centralised_fleet_irls(X, Y, self.rounds, max_condition=self.max_condition,
-                                                      ridge=self.ridge)
-        ran = rounds_run(per_patch, self.tolerance)     # the update's rounds end as the fleet's do
-        for patch, all_rounds in per_patch.items():
-            rounds, rng = all_rounds[:ran], pooled[patch]
+            per_patch[patch] = iter_fleet_irls(X, Y, max_condition=self.max_condition, ridge=self.ridge)
+        # the update's rounds end as the fleet's do
+        ran_rounds = run_to_convergence(per_patch, self.rounds, self.tolerance)
+        ran = len(next(iter(ran_rounds.values()))) if ran_rounds else 0
+        for patch, rounds in ran_rounds.items():
+            rng = pooled[patch]
             g = rounds[-1]
             _, wl0, wr0, Y0 = self.maps[0].patch_data(patch)
             if Y0.shape[0] and len(rounds) > 1:   # robot 0's share of the last round, as sent

@@ -141,9 +141,9 @@ class PositionFleetLearner:
                 else self.features.transform(wl, wr, x, y))
 
     def update(self) -> tuple[Any, dict[str, Any]]:
-        from slip_estimator.fleet_irls import robot_contribution, rounds_run
+        from slip_estimator.fleet_irls import robot_contribution, run_to_convergence
         from slip_estimator.instantaneous import InstantaneousSlipModel, centralised_nested_irls
-        from slip_estimator.position_map import PositionSlipModel, centralised_position_irls
+        from slip_estimator.position_map import PositionSlipModel, iter_position_irls
 
         per_robot = [self.robot_samples(i) for i in range(len(self.maps))]
         per_robot = [s for s in per_robot if s[4].shape[0]]
@@ -154,8 +154,8 @@ class PositionFleetLearner:
         if self.nested:
             rounds = centralised_nested_irls(X, Y, self.rounds, self.nested, max_condition=self.max_condition)
         else:
-            rounds = centralised_position_irls(X, Y, self.rounds, self.penalty, max_condition=self.max_condition)
-            rounds = rounds[:rounds_run({0: rounds}, self.tolerance)]
+            rounds = run_to_convergence({0: iter_position_irls(X, Y, self.penalty, max_condition=self.max_condition)},
+                                        self.rounds, self.tolerance)[0]
         g = rounds[-1]
         details: dict[str, Any] = {"samples": int(Y.shape[0]), "parameters": int(X.shape[1]),
                                    "kept": [] if g.theta is not None else ["all"], "rounds": len(rounds)}
