@@ -91,8 +91,13 @@ def run(n: int, model: str, updates: int, rounds: int, seed: int) -> dict:
             queue.append((sender, o))
 
     now = 0.0
-    for i in ids:                          # the greetings of a fresh start, not counted
-        nodes[i].on_tick(now)
+    # a fresh start, not counted: the greetings and the leader's first (empty) round, delivered
+    # so that no round is left out waiting for its timeout
+    for i in ids:
+        deliver(i, nodes[i].on_tick(now))
+    while queue:
+        sender, o = queue.popleft()
+        deliver(o.to, nodes[o.to].on_message(sender, o.text, now))
     for node in nodes.values():
         node.pop_results()
     base_sent, base_started = dict(sent), nodes[0].stats["rounds_started"]

@@ -4,12 +4,12 @@ The seed passes "a JSON message containing its local estimation, identified by t
 unique ID" around the ring, and every robot ends up with every estimate: a token of n robots is
 O(n) long and a round costs O(n^2) bytes. Here the first pass carries the running SUM of the
 robots' information (plus the list of who is in it), and the second pass the solved global model,
-so a token's size does not depend on the number of robots: schema ``"slip-token"``, version 2.
+so a token's size does not depend on the number of robots: schema ``"slip-token"``, version 3.
 
 Top-level object (canonical JSON: sorted keys, no spaces, ASCII)::
 
     schema    "slip-token"
-    version   2
+    version   3
     kind      "collect" (first pass) | "distribute" (second pass) | "ack" | "nack" | "hello"
     round     int >= 0, increasing per originator
     origin    robot id that started the round (the round leader)
