@@ -146,6 +146,21 @@ class FeatureMap:
             pr.append(pr[-1] * zr)
         return [pl[i] * pr[j] for i, j in self._exponent_pairs]
 
+    def gradient_row(self, wheel_l: float, wheel_r: float) -> tuple[list[float], list[float]]:
+        """``gradient`` of one point in plain floats, value for value (as ``row``)."""
+        if not (math.isfinite(wheel_l) and math.isfinite(wheel_r)):
+            raise ValueError("wheel speeds must be finite")
+        zl = (wheel_l - self.offset[0]) / self.scale[0]
+        zr = (wheel_r - self.offset[1]) / self.scale[1]
+        pl, pr = [1.0], [1.0]
+        for _ in range(self.degree):
+            pl.append(pl[-1] * zl)
+            pr.append(pr[-1] * zr)
+        sl, sr = self.scale
+        dl = [i * pl[max(i - 1, 0)] * pr[j] / sl for i, j in self._exponent_pairs]
+        dr = [j * pl[i] * pr[max(j - 1, 0)] / sr for i, j in self._exponent_pairs]
+        return dl, dr
+
     @property
     def _exponent_pairs(self) -> tuple[tuple[int, int], ...]:
         pairs = self.__dict__.get("_pairs")

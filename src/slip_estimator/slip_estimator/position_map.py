@@ -33,6 +33,7 @@ scale), with ``combine_penalised`` in place of ``combine_contributions``.
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass
 from typing import Any, Callable, Iterator, Optional, Sequence, Union
 
@@ -282,6 +283,15 @@ def iter_position_irls(X: np.ndarray, Y: np.ndarray, penalty: Penalty, kind: str
         yield prev
 
 
+def _hat(v: float, lo: float, hi: float, n: int) -> tuple[int, float]:
+    """(i, f) of one coordinate on n hat intervals: hats i and i + 1 are 1 - f and f there
+    (SpatialBasis._axis for degree 1, the same operations)."""
+    v = min(max(v, lo), hi)
+    g = (v - lo) / ((hi - lo) / n)
+    i = min(max(math.floor(g), 0), n - 1)
+    return i, g - i
+
+
 def checked_model(theta: Any, num_features: int, input_range: Any) -> tuple[np.ndarray, np.ndarray]:
     """(theta (3, num_features), input_range (2, 2)) as float arrays; ValueError if malformed."""
     theta = np.asarray(theta, dtype=float)
@@ -338,7 +348,13 @@ class PositionSlipModel:
     def predict_with_rate(self, wheel_l: float, wheel_r: float, x: float, y: float, dwl_dt: float,
                           dwr_dt: float) -> tuple[np.ndarray, float]:
         """predict and alpha_rate at one point with the basis evaluated once (the controller's
-        call, 50 times a second): ((3,) slips, d alpha / dt)."""
+        call, 50 times a second): ((3,) slips, d alpha / dt). With hats (spatial degree 1, the
+        default) in plain floats over the four functions that are not zero there: numpy's cost
+        per call was most of a position-aware controller's step. The two paths agree to rounding
+        (the sums run in another order)."""
+        if self.features.spatial.degree == 1 and self.features.modulated:
+            return self._hat_point_with_rate(float(wheel_l), float(wheel_r), float(x), float(y),
+                                             float(dwl_dt), float(dwr_dt))
         _, cl, cr, _, _, in_l, in_r = self._inputs(wheel_l, wheel_r, x, y)
         S = self.features.spatial.transform([float(x)], [float(y)])
         wheel = self.features.wheel
@@ -352,6 +368,46 @@ class PositionSlipModel:
             if abs(alpha) <= self.output_limit:
                 rate = float((self.features.assemble(gl, S)[0] @ th) * dwl_dt * in_l[0]
                              + (self.features.assemble(gr, S)[0] @ th) * dwr_dt * in_r[0])
+        return out, rate
+
+    def _hat_point_with_rate(self, wl: float, wr: float, x: float, y: float, dwl: float,
+                             dwr: float) -> tuple[np.ndarray, float]:
+        if not all(math.isfinite(v) for v in (wl, wr, x, y)):
+            raise ValueError("wheel speeds and positions must be finite")
+        cache = self.__dict__.get("_point")
+        if cache is None:    # per model: its coefficients as lists, the layout of its columns
+            fm = self.features
+            cache = self.__dict__["_point"] = (
+                self.theta.tolist(), self.input_range.tolist(), fm.global_terms, fm.modulated,
+                len(fm.global_terms), fm.spatial.num_functions)
+        theta, ((l_lo, l_hi), (r_lo, r_hi)), global_terms, modulated, ng, m = cache
+        cl, cr = min(max(wl, l_lo), l_hi), min(max(wr, r_lo), r_hi)
+        sp = self.features.spatial
+        x0, y0, x1, y1 = sp.extent
+        ix, fx = _hat(x, x0, x1, sp.nx)
+        iy, fy = _hat(y, y0, y1, sp.ny)
+        row = sp.nx + 1       # functions along x: the basis is ordered x fastest (transform)
+        hats = ((iy * row + ix, (1.0 - fy) * (1.0 - fx)), (iy * row + ix + 1, (1.0 - fy) * fx),
+                ((iy + 1) * row + ix, fy * (1.0 - fx)), ((iy + 1) * row + ix + 1, fy * fx))
+
+        def dot(w: list[float], coef: list[float]) -> float:
+            acc = 0.0
+            for c, j in enumerate(global_terms):
+                acc += w[j] * coef[c]
+            for t, j in enumerate(modulated):
+                base = ng + t * m
+                for s, h in hats:
+                    acc += w[j] * h * coef[base + s]
+            return acc
+        wheel = self.features.wheel
+        w = wheel.row(cl, cr)
+        lim = self.output_limit
+        raw = [dot(w, coef) for coef in theta]
+        out = np.array([min(max(v, -lim), lim) for v in raw])
+        rate = 0.0
+        if (dwl != 0.0 or dwr != 0.0) and abs(raw[2]) <= lim:
+            gl, gr = wheel.gradient_row(cl, cr)
+            rate = (dot(gl, theta[2]) * dwl * (cl == wl) + dot(gr, theta[2]) * dwr * (cr == wr))
         return out, rate
 
     def to_dict(self) -> dict[str, Any]:

@@ -173,6 +173,29 @@ def test_recovers_a_position_dependent_slip():
         assert np.sum((p0[k] - truth[k]) ** 2) > 4 * np.sum((pred[k] - truth[k]) ** 2), k
 
 
+def test_point_prediction_equals_the_vectorised_one_on_hats_and_splines():
+    """The controller's one-point call (plain floats on hats) agrees with predict / alpha_rate to
+    rounding: inside and outside the input range and the extent, on grid lines and at the edges."""
+    rng = np.random.default_rng(11)
+    ext = EXTENT
+    for degree, mod in ((1, "linear"), (1, "quadratic"), (3, "linear")):
+        fm = PositionFeatureMap(FeatureMap.full(3), SpatialBasis(ext, 5, 4, degree), MODULATION_SETS[mod])
+        model = PositionSlipModel(rng.normal(0, 0.05, (3, fm.num_features)), fm,
+                                  np.array([[2.0, 9.0], [3.0, 8.0]]), output_limit=0.4)
+        h = (ext[2] - ext[0]) / 5
+        points = [(5.0, 6.0, ext[0] + 2 * h, 0.0, 1.0, -2.0), (12.0, 1.0, ext[2], ext[3], 2.0, 0.5),
+                  (4.0, 4.0, ext[0] - 3.0, ext[3] + 1.0, 0.0, 0.0), (9.0, 8.0, ext[0], ext[1], 0.0, -1.5)]
+        points += [tuple(v) for v in np.column_stack([rng.uniform(0, 11, (2, 200)).T,
+                                                      rng.uniform(-7, 7, (2, 200)).T,
+                                                      rng.normal(0, 3, (2, 200)).T])]
+        for args in points:
+            out, rate = model.predict_with_rate(*args)
+            np.testing.assert_allclose(out, model.predict(*args[:4])[:, 0], rtol=1e-12, atol=1e-15)
+            assert rate == pytest.approx(float(model.alpha_rate(*args)[0]), rel=1e-11, abs=1e-14), (degree, args)
+        with pytest.raises(ValueError, match="finite"):
+            model.predict_with_rate(5.0, float("nan"), 0.0, 0.0, 0.0, 0.0)
+
+
 def test_model_clipping_rates_and_round_trip():
     fm = _fmap("linear")
     rng = np.random.default_rng(6)
