@@ -20,11 +20,12 @@ Strategies (``name[:key=value,...]``):
                   range there (fields; interpolated by the friction under the robot)
   irls            the per-patch estimator, told the patches (a 3 x 3 layout of the extent on a field);
                   options capacity (samples a robot keeps per patch), rounds (reweightings),
-                  wheel_degree (of the wheel-speed polynomial) and ridge (of the per-patch solve,
-                  consensus.patch_ridge; 0: the plain solve)
+                  wheel_degree (of the wheel-speed polynomial), ridge (of the per-patch solve,
+                  consensus.patch_ridge; 0: the plain solve) and tolerance (where an update's
+                  rounds end, consensus.convergence_tolerance; 0: every round)
   irls_position   the position-aware map, told only the extent; options override
                   position_learning.DEFAULT_SPATIAL (nx, ny, degree, smoothing, ridge, ...) and
-                  capacity (samples a robot keeps) and rounds
+                  capacity (samples a robot keeps), rounds and tolerance
   +compbeta       after a learned strategy: beta evaluated at the wheel speeds the compensated
                   command turns (controller.beta_at_commanded_speeds)
 
@@ -67,13 +68,13 @@ LOST_LOOP = 1.0     # m: a lap's mean xy error above it, without compensation, m
 MAX_EXTRA = 30      # scenarios drawn beyond --scenarios to replace those left out
 FIELD_IDENTIFY_POINTS = 6
 NEAR_LOOP = 0.5     # m either side of the loop: the frictions the robots meet
-FLOAT_OPTIONS = {"smoothing", "ridge", "smoothing_per_sample"}
+FLOAT_OPTIONS = {"smoothing", "ridge", "smoothing_per_sample", "tolerance"}
 INT_OPTIONS = {"nx", "ny", "degree", "wheel_degree", "capacity", "rounds"}
 TEXT_OPTIONS = {"modulated"}
 
 
 # ------------------------------------------------------------------------------ strategies
-OPTIONS = {"none": set(), "exponential": set(), "irls": {"capacity", "rounds", "wheel_degree", "ridge"},
+OPTIONS = {"none": set(), "exponential": set(), "irls": {"capacity", "rounds", "wheel_degree", "ridge", "tolerance"},
            "irls_position": FLOAT_OPTIONS | INT_OPTIONS | TEXT_OPTIONS}
 
 
@@ -152,7 +153,7 @@ def build(spec: str, scenario: Any, plan: Any, out: Path) -> Any:
         if "wheel_degree" in options:
             kw["feature_map"] = FeatureMap.full(options.pop("wheel_degree"), (0.0, 11.0))
         return PatchFleetLearner(layout_of(plan.terrain), n, **kw, **options)
-    learner_kw = {k: options.pop(k) for k in ("capacity", "rounds") if k in options}
+    learner_kw = {k: options.pop(k) for k in ("capacity", "rounds", "tolerance") if k in options}
     return PositionFleetLearner(scenario.extent, n, features=default_features(scenario.extent, **options),
                                 measure_bytes=False, **learner_kw)
 
