@@ -192,6 +192,7 @@ def test_point_prediction_equals_the_vectorised_one_on_hats_and_splines():
             out, rate = model.predict_with_rate(*args)
             np.testing.assert_allclose(out, model.predict(*args[:4])[:, 0], rtol=1e-12, atol=1e-15)
             assert rate == pytest.approx(float(model.alpha_rate(*args)[0]), rel=1e-11, abs=1e-14), (degree, args)
+        assert ("_point" in model.__dict__) == (degree == 1)     # hats took the plain-float path
         with pytest.raises(ValueError, match="finite"):
             model.predict_with_rate(5.0, float("nan"), 0.0, 0.0, 0.0, 0.0)
 
