@@ -132,30 +132,28 @@ class FeatureMap:
         e = self.exponents
         return (pl[e[:, 0]] * pr[e[:, 1]]).T
 
+    def _power_lists(self, wheel_l: float, wheel_r: float) -> tuple[list[float], list[float]]:
+        """``_powers`` of one point's scaled speeds in plain floats (zl^0 .. zl^d, zr^0 .. zr^d)."""
+        if not (math.isfinite(wheel_l) and math.isfinite(wheel_r)):
+            raise ValueError("wheel speeds must be finite")
+        zl = (wheel_l - self.offset[0]) / self.scale[0]
+        zr = (wheel_r - self.offset[1]) / self.scale[1]
+        pl, pr = [1.0], [1.0]
+        for _ in range(self.degree):
+            pl.append(pl[-1] * zl)
+            pr.append(pr[-1] * zr)
+        return pl, pr
+
     def row(self, wheel_l: float, wheel_r: float) -> list[float]:
         """The feature row of one point in plain floats: ``transform`` for N = 1, value for value
         (the same operations in the same order), without numpy's per-call cost (the controller
         evaluates its model every step)."""
-        if not (math.isfinite(wheel_l) and math.isfinite(wheel_r)):
-            raise ValueError("wheel speeds must be finite")
-        zl = (wheel_l - self.offset[0]) / self.scale[0]
-        zr = (wheel_r - self.offset[1]) / self.scale[1]
-        pl, pr = [1.0], [1.0]
-        for _ in range(self.degree):
-            pl.append(pl[-1] * zl)
-            pr.append(pr[-1] * zr)
+        pl, pr = self._power_lists(wheel_l, wheel_r)
         return [pl[i] * pr[j] for i, j in self._exponent_pairs]
 
     def gradient_row(self, wheel_l: float, wheel_r: float) -> tuple[list[float], list[float]]:
         """``gradient`` of one point in plain floats, value for value (as ``row``)."""
-        if not (math.isfinite(wheel_l) and math.isfinite(wheel_r)):
-            raise ValueError("wheel speeds must be finite")
-        zl = (wheel_l - self.offset[0]) / self.scale[0]
-        zr = (wheel_r - self.offset[1]) / self.scale[1]
-        pl, pr = [1.0], [1.0]
-        for _ in range(self.degree):
-            pl.append(pl[-1] * zl)
-            pr.append(pr[-1] * zr)
+        pl, pr = self._power_lists(wheel_l, wheel_r)
         sl, sr = self.scale
         dl = [i * pl[max(i - 1, 0)] * pr[j] / sl for i, j in self._exponent_pairs]
         dr = [j * pl[i] * pr[max(j - 1, 0)] / sr for i, j in self._exponent_pairs]
