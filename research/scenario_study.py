@@ -28,6 +28,7 @@ Strategies (``name[:key=value,...]``):
                   capacity (samples a robot keeps), rounds and tolerance
   +compbeta       after a learned strategy: beta evaluated at the wheel speeds the compensated
                   command turns (controller.beta_at_commanded_speeds)
+  +comp           after a learned strategy: all three slips evaluated there (alpha too)
 
 Each scenario is cached as OUT/runs/<scenario>.json (per strategy, per robot, per lap: mean xy
 and theta error) and skipped when cached, so the study resumes and a new strategy runs only
@@ -78,23 +79,26 @@ OPTIONS = {"none": set(), "exponential": set(), "irls": {"capacity", "rounds", "
            "irls_position": FLOAT_OPTIONS | INT_OPTIONS | TEXT_OPTIONS}
 
 
-def parse_strategy(spec: str) -> tuple[str, dict[str, Any], bool]:
-    """(name, options, at_commanded_speeds) of ``name[:key=value,...][+compbeta]``."""
+MODIFIERS = {"compbeta": "beta", "comp": "all"}    # +modifier: CompensatedInputPredictor's components
+
+
+def parse_strategy(spec: str) -> tuple[str, dict[str, Any], str]:
+    """(name, options, modifier) of ``name[:key=value,...][+compbeta|+comp]``; modifier "" for none."""
     base, plus, mod = spec.partition("+")
-    if plus and mod != "compbeta":
-        raise ValueError(f"{spec}: the only modifier is +compbeta")
+    if plus and mod not in MODIFIERS:
+        raise ValueError(f"{spec}: the modifiers are {', '.join('+' + m for m in MODIFIERS)}")
     name, _, rest = base.partition(":")
     if name not in DEFAULT_STRATEGIES:
         raise ValueError(f"unknown strategy {name!r}; one of {', '.join(DEFAULT_STRATEGIES)}")
     if plus and name in ("none", "exponential"):
-        raise ValueError(f"{spec}: +compbeta is for the learned strategies")
+        raise ValueError(f"{spec}: +{mod} is for the learned strategies")
     options: dict[str, Any] = {}
     for item in filter(None, rest.split(",")):
         key, _, value = item.partition("=")
         if key not in OPTIONS[name]:
             raise ValueError(f"{spec}: {name} takes no option {key!r}")
         options[key] = float(value) if key in FLOAT_OPTIONS else int(value) if key in INT_OPTIONS else value
-    return name, options, bool(plus)
+    return name, options, mod
 
 
 def layout_of(terrain: Any) -> Any:
@@ -159,14 +163,19 @@ def build(spec: str, scenario: Any, plan: Any, out: Path) -> Any:
 
 
 def wraps_for(specs: list[str]) -> dict[str, Any]:
-    """The +compbeta strategies' wrap: beta evaluated at the wheel speeds the compensated
-    command turns (the controller's beta_at_commanded_speeds)."""
+    """The +compbeta and +comp strategies' wraps: beta (the controller's
+    beta_at_commanded_speeds), or all three slips, evaluated at the wheel speeds the compensated
+    command turns."""
     from slip_controller.compensated_inputs import CompensatedInputPredictor
     from slip_sim.vehicle import VehicleParams
 
     r = VehicleParams().sprocket_radius
-    return {s: (lambda p: CompensatedInputPredictor(p, r, 2, components="beta"))
-            for s in specs if parse_strategy(s)[2]}
+    wraps = {}
+    for s in specs:
+        mod = parse_strategy(s)[2]
+        if mod:
+            wraps[s] = (lambda p, components=MODIFIERS[mod]: CompensatedInputPredictor(p, r, 2, components=components))
+    return wraps
 
 
 def run_scenario(job: tuple[Path, int, int, list[str]]) -> dict[str, Any]:
