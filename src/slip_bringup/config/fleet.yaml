@@ -112,6 +112,10 @@ controller:
   # eq. 19; alpha stays at w_ff. Lowers the position and course error, raises the body-heading error
   # (docs/research/compensated_inputs.md)
   beta_at_commanded_speeds: false
+  # Learned models: evaluate alpha and its rate at the wheel speeds the compensated command will
+  # turn (as beta_at_commanded_speeds does beta_l, beta_r; both true: all three slips there). Lowers
+  # the position error further, raises the body-heading error (docs/research/compensated_inputs.md)
+  alpha_at_commanded_speeds: false
   # Exponential-model constants per friction (strategy exponential): a shipped table (loop:
   # identified at the loop's speed and turning radii; seed: docs/model.md 8's protocol) or a YAML
   # path

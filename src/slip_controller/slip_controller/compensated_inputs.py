@@ -30,11 +30,12 @@ class CompensatedInputPredictor:
     """Wraps a wheel-speed predictor: evaluate it at w = w_ff + beta(w)/r (``iterations`` fixed-
     point steps from w_ff), with the rates as given (the offset beta/r changes slowly).
 
-    components: "all" or "beta" (the controller's `compensated_inputs`): all slips, or only beta_l, beta_r
-    from the compensated speeds, alpha and its rate from w_ff (the body heading rises with the
-    better position either way, docs/research/heading_or_course.md)."""
+    components: which slips come from the compensated speeds, the rest from w_ff: "all", "beta"
+    (beta_l, beta_r; the controller's `beta_at_commanded_speeds`) or "alpha" (alpha and its rate;
+    `alpha_at_commanded_speeds`). The body heading rises with the better position either way
+    (docs/research/heading_or_course.md)."""
 
-    COMPONENTS = ("beta", "all")
+    COMPONENTS = ("beta", "alpha", "all")
 
     def __init__(self, inner: Any, sprocket_radius: float, iterations: int = 2,
                  components: str = "all") -> None:
@@ -55,4 +56,6 @@ class CompensatedInputPredictor:
                                       v_d, omega_d, x, y, **kwargs)
         if self.components == "beta":
             return SlipPrediction(pred.beta_l, pred.beta_r, at_ff.alpha, at_ff.alpha_dot)
+        if self.components == "alpha":
+            return SlipPrediction(at_ff.beta_l, at_ff.beta_r, pred.alpha, pred.alpha_dot)
         return pred

@@ -7,9 +7,9 @@ publishes it stamped t, with a tracking status. Strategies: `none` (unicycle bas
 slip model from the consensus node; before the first one arrives it behaves as `none`),
 `irls_position` (the same with the position-aware map: one model over wheel speeds and the
 measured position), `replay` (the tracking floor: an earlier run's true slip, step by step, from
-`replay_file`; slip_controller.replay). With `compensated_inputs` beta (or all) a learned model's
-beta_l, beta_r (or all its slips) are evaluated at the wheel speeds the compensated command will
-turn (compensated_inputs.CompensatedInputPredictor).
+`replay_file`; slip_controller.replay). With `beta_at_commanded_speeds` (and/or
+`alpha_at_commanded_speeds`) a learned model's beta_l, beta_r (alpha and its rate) are evaluated at
+the wheel speeds the compensated command will turn (compensated_inputs.CompensatedInputPredictor).
 
 Topics (robot namespace): gps, imu in (sensor QoS, taken raw: slip_common.cdr); slip_model in
 (reliable, transient local); model_ack out (StepAck MODEL: the round of the model now in use);
@@ -80,7 +80,10 @@ class ControllerNode(Node):
         self.reference = ReferenceSampler(self.trajectory, self.phase, int(round(p["control_period"] * 1e9)))
         self.terrain = terrain_from(p)
         self.predictor = NoCompensation()
-        self.beta_at_commanded_speeds = bool(p["beta_at_commanded_speeds"])
+        # which slips of a learned model come from the commanded wheel speeds (compensated_inputs)
+        at_commanded = {(True, True): "all", (True, False): "beta", (False, True): "alpha"}
+        self.at_commanded_speeds = at_commanded.get(
+            (bool(p["beta_at_commanded_speeds"]), bool(p["alpha_at_commanded_speeds"])))
         if self.strategy == "exponential":
             try:
                 table = load_constants(p["exponential_constants"])
@@ -235,8 +238,8 @@ class ControllerNode(Node):
                 # keeps the model this controller already holds for it.
                 merged = {**self.patch_models, **models}
                 predictor = LearnedPredictor(self.terrain, merged)
-            if self.beta_at_commanded_speeds and predictor is not self.predictor:
-                predictor = CompensatedInputPredictor(predictor, self.r, 2, components="beta")
+            if self.at_commanded_speeds and predictor is not self.predictor:
+                predictor = CompensatedInputPredictor(predictor, self.r, 2, components=self.at_commanded_speeds)
         except ValueError as exc:
             self._reject("slip_model", f"round {msg.round}: {exc}")
             return

@@ -67,6 +67,10 @@ CONTROLLER_PARAMS: tuple[Param, ...] = (
           "feedforward speeds w_ff of seed eq. 19; alpha stays at w_ff. Lowers the position and course error, raises "
           "the body-heading error (docs/research/compensated_inputs.md)", None, "controller.beta_at_commanded_speeds",
           group=COMMON),
+    Param("alpha_at_commanded_speeds", False, "Learned models: evaluate alpha and its rate at the wheel speeds the "
+          "compensated command will turn (as beta_at_commanded_speeds does beta_l, beta_r; both true: all three slips "
+          "there). Lowers the position error further, raises the body-heading error "
+          "(docs/research/compensated_inputs.md)", None, "controller.alpha_at_commanded_speeds", group=COMMON),
     Param("exponential_constants", DEFAULT_TABLE, "Exponential-model constants per friction (strategy "
           "exponential): a shipped table (loop: identified at the loop's speed and turning radii; seed: "
           "docs/model.md 8's protocol) or a YAML path", None, "controller.exponential_constants", group=COMMON),

@@ -40,15 +40,18 @@ def test_compensated_inputs_reach_the_fixed_point():
         CompensatedInputPredictor(_Linear(c), 0.0)
 
 
-def test_compensated_inputs_for_beta_only_keep_alpha_at_the_feedforward():
+def test_compensated_inputs_for_one_kind_keep_the_other_at_the_feedforward():
     c = 0.02
     full = CompensatedInputPredictor(_Linear(c), R, 2).predict(3.0, 8.0, 0.5, 0.3, 0.0, 0.0)
     beta = CompensatedInputPredictor(_Linear(c), R, 2, components="beta").predict(3.0, 8.0, 0.5, 0.3, 0.0, 0.0)
     at_ff = _Linear(c).predict(3.0, 8.0, 0.5, 0.3, 0.0, 0.0)
     assert (beta.beta_l, beta.beta_r) == (full.beta_l, full.beta_r)
     assert (beta.alpha, beta.alpha_dot) == (at_ff.alpha, at_ff.alpha_dot) and beta.alpha != full.alpha
+    alpha = CompensatedInputPredictor(_Linear(c), R, 2, components="alpha").predict(3.0, 8.0, 0.5, 0.3, 0.0, 0.0)
+    assert (alpha.beta_l, alpha.beta_r) == (at_ff.beta_l, at_ff.beta_r)
+    assert (alpha.alpha, alpha.alpha_dot) == (full.alpha, full.alpha_dot)
     with pytest.raises(ValueError, match="components"):
-        CompensatedInputPredictor(_Linear(c), R, 2, components="alpha")
+        CompensatedInputPredictor(_Linear(c), R, 2, components="theta")
 
 
 def test_feedforward_inputs_file_samples_under_the_reference_wheel_speeds():
