@@ -9,7 +9,10 @@ ways to make the two consistent, each kept only if it improves the fleet's track
 - ``CompensatedInputPredictor`` (evaluate where the wheels will turn): the prediction at the
   wheel speeds the compensated command will have, w = w_ff + beta(w) / r, by fixed-point
   iteration from w_ff (the map w -> w_ff + beta(w)/r contracts when |d beta / d w| < r, true of
-  any slip that grows slower than the track speed); alpha and its rate at the same point.
+  any slip that grows slower than the track speed); alpha and its rate at the same point. Where
+  the iteration does not contract (a model fitted along a narrow band of wheel speeds can be
+  steep off it), the commanded speeds are not a point the model can be trusted at, and the
+  prediction at w_ff is used.
 - training on the feedforward (``learning_loop.OnlineLearningFleet(inputs="feedforward")``):
   the samples' inputs are the reference's feedforward wheel speeds at the sample time (which
   the estimator can compute from the controller's TrackingStatus v_desired, omega_desired) and
@@ -19,6 +22,7 @@ ways to make the two consistent, each kept only if it improves the fleet's track
 """
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from slip_controller.predictors import SlipPrediction
@@ -37,6 +41,10 @@ class CompensatedInputPredictor:
 
     COMPONENTS = ("beta", "alpha", "all")
 
+    # the fixed point is used only where each step moves at most this share of the step before
+    # (|d beta / d w| below half the sprocket radius, well beyond any physical slip's slope)
+    MAX_CONTRACTION = 0.5
+
     def __init__(self, inner: Any, sprocket_radius: float, iterations: int = 2,
                  components: str = "all") -> None:
         if not sprocket_radius > 0:
@@ -51,9 +59,16 @@ class CompensatedInputPredictor:
     def predict(self, wheel_l_ff: float, wheel_r_ff: float, v_d: float, omega_d: float,
                 x: float, y: float, **kwargs: Any) -> SlipPrediction:
         at_ff = pred = self.inner.predict(wheel_l_ff, wheel_r_ff, v_d, omega_d, x, y, **kwargs)
-        for _ in range(self.iterations):
-            pred = self.inner.predict(wheel_l_ff + pred.beta_l / self.r, wheel_r_ff + pred.beta_r / self.r,
-                                      v_d, omega_d, x, y, **kwargs)
+        step = math.hypot(pred.beta_l, pred.beta_r)     # the first step's length times r
+        for k in range(self.iterations):
+            nxt = self.inner.predict(wheel_l_ff + pred.beta_l / self.r, wheel_r_ff + pred.beta_r / self.r,
+                                     v_d, omega_d, x, y, **kwargs)
+            if k + 1 < self.iterations:
+                moved = math.hypot(nxt.beta_l - pred.beta_l, nxt.beta_r - pred.beta_r)
+                if moved > self.MAX_CONTRACTION * step:
+                    return at_ff
+                step = moved
+            pred = nxt
         if self.components == "beta":
             return SlipPrediction(pred.beta_l, pred.beta_r, at_ff.alpha, at_ff.alpha_dot)
         if self.components == "alpha":

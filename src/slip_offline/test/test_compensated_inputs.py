@@ -40,6 +40,18 @@ def test_compensated_inputs_reach_the_fixed_point():
         CompensatedInputPredictor(_Linear(c), 0.0)
 
 
+def test_compensated_inputs_fall_back_to_the_feedforward_where_the_iteration_does_not_contract():
+    # |d beta / d w| = c: each step moves c / r of the one before; above half of it, w_ff is used
+    for c, contracts in ((0.45 * R, True), (0.55 * R, False), (1.5 * R, False)):
+        at_ff = _Linear(c).predict(3.0, 8.0, 0.5, 0.3, 0.0, 0.0)
+        got = CompensatedInputPredictor(_Linear(c), R, 2).predict(3.0, 8.0, 0.5, 0.3, 0.0, 0.0)
+        assert (got == at_ff) is not contracts, c / R
+    # one step takes no second look: it is the plain first step
+    one = CompensatedInputPredictor(_Linear(1.5 * R), R, 1).predict(3.0, 8.0, 0.5, 0.3, 0.0, 0.0)
+    at_ff = _Linear(1.5 * R).predict(3.0, 8.0, 0.5, 0.3, 0.0, 0.0)
+    assert one == _Linear(1.5 * R).predict(3.0 + at_ff.beta_l / R, 8.0 + at_ff.beta_r / R, 0.5, 0.3, 0.0, 0.0)
+
+
 def test_compensated_inputs_for_one_kind_keep_the_other_at_the_feedforward():
     c = 0.02
     full = CompensatedInputPredictor(_Linear(c), R, 2).predict(3.0, 8.0, 0.5, 0.3, 0.0, 0.0)
