@@ -28,7 +28,8 @@ Strategies (``name[:key=value,...]``):
                   capacity (samples a robot keeps), rounds and tolerance
   +compbeta       after a learned strategy: beta evaluated at the wheel speeds the compensated
                   command turns (controller.beta_at_commanded_speeds)
-  +comp           after a learned strategy: all three slips evaluated there (alpha too)
+  +comp           after a learned strategy: all three slips evaluated there (with
+                  controller.alpha_at_commanded_speeds as well)
 
 Each scenario is cached as OUT/runs/<scenario>.json (per strategy, per robot, per lap: mean xy
 and theta error) and skipped when cached, so the study resumes and a new strategy runs only
