@@ -42,7 +42,7 @@ class CompensatedInputPredictor:
     COMPONENTS = ("beta", "alpha", "all")
 
     # the fixed point is used only where each step moves at most this share of the step before
-    # (|d beta / d w| below half the sprocket radius, well beyond any physical slip's slope)
+    # (|d beta / d w| below half the sprocket radius; docs/research/compensated_inputs.md)
     MAX_CONTRACTION = 0.5
 
     def __init__(self, inner: Any, sprocket_radius: float, iterations: int = 2,
