@@ -23,11 +23,17 @@ ways to make the two consistent, each kept only if it improves the fleet's track
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Optional
 
 from slip_controller.predictors import SlipPrediction
 
-__all__ = ["CompensatedInputPredictor"]
+__all__ = ["CompensatedInputPredictor", "components_for"]
+
+
+def components_for(beta_at_commanded: bool, alpha_at_commanded: bool) -> Optional[str]:
+    """The ``components`` of the controller's two switches, None when both are off."""
+    return {(True, True): "all", (True, False): "beta", (False, True): "alpha"}.get(
+        (bool(beta_at_commanded), bool(alpha_at_commanded)))
 
 
 class CompensatedInputPredictor:

@@ -43,7 +43,7 @@ from slip_common.rotations import yaw_from_quaternion
 from slip_common.shared_params import terrain_from
 from slip_common.stamps import RejectCounts, StampMatcher, is_stale, out_of_range
 from slip_common.topics import ACTUAL_PATH, GPS, IMU, MODEL_ACK, SLIP_MODEL, TRACKING_STATUS, WHEEL_CMD
-from slip_controller.compensated_inputs import CompensatedInputPredictor
+from slip_controller.compensated_inputs import CompensatedInputPredictor, components_for
 from slip_controller.control_law import compute_wheel_command
 from slip_controller.exponential import load_constants
 from slip_controller.lyapunov import ControllerGains, wrap_angle
@@ -80,10 +80,8 @@ class ControllerNode(Node):
         self.reference = ReferenceSampler(self.trajectory, self.phase, int(round(p["control_period"] * 1e9)))
         self.terrain = terrain_from(p)
         self.predictor = NoCompensation()
-        # which slips of a learned model come from the commanded wheel speeds (compensated_inputs)
-        at_commanded = {(True, True): "all", (True, False): "beta", (False, True): "alpha"}
-        self.at_commanded_speeds = at_commanded.get(
-            (bool(p["beta_at_commanded_speeds"]), bool(p["alpha_at_commanded_speeds"])))
+        # which slips of a learned model come from the commanded wheel speeds
+        self.at_commanded_speeds = components_for(p["beta_at_commanded_speeds"], p["alpha_at_commanded_speeds"])
         if self.strategy == "exponential":
             try:
                 table = load_constants(p["exponential_constants"])
