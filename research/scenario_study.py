@@ -26,6 +26,8 @@ Strategies (``name[:key=value,...]``):
   irls_position   the position-aware map, told only the extent; options override
                   position_learning.DEFAULT_SPATIAL (nx, ny, degree, smoothing, ridge, ...) and
                   capacity (samples a robot keeps), rounds and tolerance
+                  both take fits: no fit after that many updates (learning_loop.FrozenLearner),
+                  the model of the last one drives the rest of the run (fits=5: from lap 3 on)
   +compbeta       after a learned strategy: beta evaluated at the wheel speeds the compensated
                   command turns (controller.beta_at_commanded_speeds)
   +comp           after a learned strategy: all three slips evaluated there (with
@@ -71,12 +73,13 @@ MAX_EXTRA = 30      # scenarios drawn beyond --scenarios to replace those left o
 FIELD_IDENTIFY_POINTS = 6
 NEAR_LOOP = 0.5     # m either side of the loop: the frictions the robots meet
 FLOAT_OPTIONS = {"smoothing", "ridge", "smoothing_per_sample", "tolerance"}
-INT_OPTIONS = {"nx", "ny", "degree", "wheel_degree", "capacity", "rounds"}
+INT_OPTIONS = {"nx", "ny", "degree", "wheel_degree", "capacity", "rounds", "fits"}
 TEXT_OPTIONS = {"modulated"}
 
 
 # ------------------------------------------------------------------------------ strategies
-OPTIONS = {"none": set(), "exponential": set(), "irls": {"capacity", "rounds", "wheel_degree", "ridge", "tolerance"},
+OPTIONS = {"none": set(), "exponential": set(),
+           "irls": {"capacity", "rounds", "wheel_degree", "ridge", "tolerance", "fits"},
            "irls_position": FLOAT_OPTIONS | INT_OPTIONS | TEXT_OPTIONS}
 
 
@@ -100,6 +103,11 @@ def parse_strategy(spec: str) -> tuple[str, dict[str, Any], str]:
             raise ValueError(f"{spec}: {name} takes no option {key!r}")
         options[key] = float(value) if key in FLOAT_OPTIONS else int(value) if key in INT_OPTIONS else value
     return name, options, mod
+
+
+def spec_of(name: str, options: dict[str, Any]) -> str:
+    """The strategy spec of ``name`` and ``options`` (parse_strategy's inverse, no modifier)."""
+    return name + (":" + ",".join(f"{k}={v}" for k, v in options.items()) if options else "")
 
 
 def layout_of(terrain: Any) -> Any:
@@ -145,6 +153,11 @@ def build(spec: str, scenario: Any, plan: Any, out: Path) -> Any:
     from slip_offline.position_learning import PositionFleetLearner, default_features
 
     name, options, _ = parse_strategy(spec)
+    if "fits" in options:
+        from slip_offline.learning_loop import FrozenLearner
+
+        fits = options.pop("fits")
+        return FrozenLearner(build(spec_of(name, options), scenario, plan, out), fits)
     n = scenario.robots
     if name == "none":
         return [NoCompensation() for _ in range(n)]
@@ -320,7 +333,31 @@ def tables(records: list[dict[str, Any]], strategies: list[str]) -> str:
         lines.append(f"| {s} | {100 * good:.0f} % | {below} of {n} | {reg_xy:.0f} % | {reg_th:.0f} % |")
     worst = {s: records[int(np.nanargmax(stats[s]["regression xy"]))]["scenario"] for s in strategies}
     lines += ["", "Largest regression xy: " + ", ".join(f"{s} {worst[s]}" for s in strategies)]
+    pairs = [(learning, s) for s in strategies if (learning := unfrozen(s)) in strategies]
+    if pairs:
+        lines += ["", "Does more data make it worse? Laps 4-6 xy of a learner over the same learner frozen "
+                  "(no fit after the fits-th update); and the frozen one's last two laps, one model: "
+                  "|lap 6 / lap 5 - 1|", "",
+                  "| learner | frozen | learning / frozen: median / 10th / 90th percentile / worst | "
+                  "worse than frozen by > 5 % | frozen lap 6 against lap 5: median / 90th percentile / worst | "
+                  "frozen regression xy <= 5 % |", "|---|---|---|---|---|---|"]
+        for learning, frozen in pairs:
+            ratio = np.array([later(r, learning, "xy") / later(r, frozen, "xy") for r in records])
+            last_two = np.array([abs(float(laps[5] / laps[4]) - 1.0)
+                                 for laps in (lap_means(r, frozen, "xy") for r in records)])
+            q = (np.median(ratio), np.percentile(ratio, 10), np.percentile(ratio, 90), np.max(ratio))
+            lines.append(f"| {learning} | {frozen} | {' / '.join(f'{x:.3f}' for x in q)} | "
+                         f"{100 * np.mean(ratio > 1.05):.0f} % | {dist(last_two, True)} | "
+                         f"{100 * np.mean(stats[frozen]['regression xy'] <= 0.05):.0f} % |")
     return "\n".join(lines) + "\n"
+
+
+def unfrozen(spec: str) -> str | None:
+    """The learning twin of a strategy with the fits option (the same spec without it), else None."""
+    name, options, mod = parse_strategy(spec)
+    if options.pop("fits", None) is None:
+        return None
+    return spec_of(name, options) + (f"+{mod}" if mod else "")
 
 
 def model_error_tables(records: list[dict[str, Any]], strategies: list[str]) -> str:

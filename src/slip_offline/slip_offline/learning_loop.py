@@ -20,6 +20,7 @@ A *learner* (``FleetLearner``) owns the robots' buffers and the global fit:
   patch whose fit is ill-conditioned keeps its previous model, as the controller node does with
   a patch marked not valid.
 - ``slip_offline.position_learning.PositionFleetLearner``: the position-aware map.
+- ``FrozenLearner``: either of them, no longer fitted after a given number of updates.
 
 Differences from the ROS fleet, all deliberate: no message passing, no wall-clock timeouts, the
 pooled sums are formed once instead of in robot order (rounding), and everything runs in one
@@ -40,7 +41,7 @@ from slip_estimator.slip_map import DEFAULT_MAX_WHEEL_ACCEL
 from slip_offline.closed_loop import ClosedLoopResult, simulate_fleet
 
 __all__ = ["UpdateSchedule", "FleetLearner", "PatchFleetLearner", "OnlineLearningFleet",
-           "LearningRun", "UpdateRecord", "simulate_learning_fleet", "plan_from_config",
+           "FrozenLearner", "LearningRun", "UpdateRecord", "simulate_learning_fleet", "plan_from_config",
            "fleet_kwargs", "information_bytes", "simulate_side_by_side"]
 
 
@@ -239,6 +240,31 @@ class PatchFleetLearner:
                     out[:, sel] = np.vstack(model.predict(wl[sel], wr[sel]))
             return out
         return f
+
+
+class FrozenLearner:
+    """A learner that stops fitting after ``fits`` updates: it still files every sample, and the
+    model of its last fit drives the robots for the rest of the run. The control for a learner's
+    later laps: how much they differ with no new model, from the sensor noise and the loop alone."""
+
+    def __init__(self, learner: Any, fits: int) -> None:
+        if isinstance(fits, bool) or not isinstance(fits, int) or fits < 1:
+            raise ValueError(f"fits must be an integer >= 1, got {fits!r}")
+        self.learner, self.fits, self.updates = learner, fits, 0
+
+    def add_samples(self, *args: Any) -> np.ndarray:
+        return self.learner.add_samples(*args)
+
+    def update(self) -> tuple[Any, dict[str, Any]]:
+        self.updates += 1
+        if self.updates > self.fits:
+            return None, {"frozen": True}
+        return self.learner.update()
+
+    def __getattr__(self, name: str) -> Any:     # scoring_function, blob, ... of the wrapped learner
+        if name == "learner":                    # not set yet (copy, unpickling): no recursion
+            raise AttributeError(name)
+        return getattr(self.learner, name)
 
 
 # ------------------------------------------------------------------------------ hooks

@@ -210,6 +210,32 @@ def test_learning_fleet_swaps_after_the_update_step():
     assert r.pred_beta_l[701] == pytest.approx(want[0, 0], abs=1e-15)
 
 
+def test_a_frozen_learner_keeps_its_last_fit_and_files_every_sample():
+    from slip_offline.learning_loop import FrozenLearner
+
+    cfg = load_config(None, {"robots": 2})
+    plan = plan_from_config(cfg)
+    sch = UpdateSchedule(14.0, 6.0, 0.02)                    # updates at steps 700 and 1000
+    learning = simulate_learning_fleet(plan, PatchFleetLearner(plan.terrain, 2), duration=22.0, schedule=sch)
+    frozen_learner = FrozenLearner(PatchFleetLearner(plan.terrain, 2), 1)
+    frozen = simulate_learning_fleet(plan, frozen_learner, duration=22.0, schedule=sch,
+                                     snapshot=lambda lr: lr.scoring_function())
+    assert [u.step for u in frozen.updates] == [700, 1000] and frozen.updates[1].details == {"frozen": True}
+    for a, b in zip(learning.results, frozen.results, strict=True):
+        assert np.array_equal(a.pred_beta_l[:1001], b.pred_beta_l[:1001])     # the same run to the second fit
+        assert not np.array_equal(a.pred_beta_l[1001:], b.pred_beta_l[1001:])
+    # after step 1000 the step-700 model still drives the robot, at the feedforward speeds
+    r, model = frozen.results[0], frozen.updates[0].learner_state
+    k = np.arange(1001, len(r))
+    want = model(r.ff_wheel_l[k], r.ff_wheel_r[k], r.meas_x[k], r.meas_y[k])
+    np.testing.assert_allclose(r.pred_beta_l[k], want[0], rtol=0, atol=1e-12)
+    # the samples after the last fit are filed all the same
+    assert sum(int(sm.buffer_sizes.sum()) for sm in frozen_learner.maps) > 1001
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match="fits must be an integer >= 1"):
+            FrozenLearner(PatchFleetLearner(plan.terrain, 2), bad)
+
+
 def test_default_features_size():
     fm = default_features((-4.5, -4.5, 4.5, 4.5))
     assert fm.num_features == len(fm.global_terms) + len(fm.modulated) * fm.spatial.num_functions
