@@ -5,6 +5,7 @@
                                    [--strategies none exponential irls irls_position ...]
     research/scenario_study.py OUT --tables-only
     research/scenario_study.py OUT --only 2 5 --strategies irls irls+compbeta   # variants on a few
+    research/scenario_study.py OUT --noise-seeds 3 --strategies irls irls:fits=5   # more data, or noise?
 
 Scenario i of the study is ``slip_offline.scenarios.generate(i, study_seed)``: a patch map or a
 smooth field, a random drivable loop inside it, 3-5 robots, 6 laps. Every strategy of a scenario
@@ -42,8 +43,10 @@ the scenarios (median, 90th percentile, worst) of laps 4-6 xy and theta as a rat
 exponential, and of the regression: how much worse the worst later lap is than the best earlier
 lap (lap k against the best of laps 2 to k - 1, for k = 3..6; laps 2 on have a learned model). A
 scenario whose uncompensated robots lose the loop (``followable``) is left out and the next index
-drawn in its place, so the tables hold ``--scenarios`` followable ones. It measures and prints; it
-asserts nothing.
+drawn in its place, so the tables hold ``--scenarios`` followable ones. With ``--noise-seeds K``
+every scenario also runs with K - 1 other fleet seeds (start points and sensor noise) and each
+metric is that of the K fleets together; a learner given with and without ``fits`` gets a table of
+its later laps against the frozen one's. It measures and prints; it asserts nothing.
 """
 from __future__ import annotations
 
@@ -72,6 +75,7 @@ LOST_LOOP = 1.0     # m: a lap's mean xy error above it, without compensation, m
 MAX_EXTRA = 30      # scenarios drawn beyond --scenarios to replace those left out
 FIELD_IDENTIFY_POINTS = 6
 NEAR_LOOP = 0.5     # m either side of the loop: the frictions the robots meet
+NOISE_SEED_STRIDE = 10000   # noise seed j of a scenario: its fleet seed + j x this (scenario seeds: 1-9999)
 FLOAT_OPTIONS = {"smoothing", "ridge", "smoothing_per_sample", "tolerance"}
 INT_OPTIONS = {"nx", "ny", "degree", "wheel_degree", "capacity", "rounds", "fits"}
 TEXT_OPTIONS = {"modulated"}
@@ -192,46 +196,74 @@ def wraps_for(specs: list[str]) -> dict[str, Any]:
     return wraps
 
 
-def run_scenario(job: tuple[Path, int, int, list[str]]) -> dict[str, Any]:
-    """Run the strategies of one scenario not cached yet; returns its cached record."""
+def run_scenario(job: tuple[Path, int, int, list[str], int]) -> dict[str, Any]:
+    """Run the strategies of one scenario not cached yet, for each of its noise seeds; returns
+    its cached record (the scenario's own seed under "strategies", seed j >= 1 under
+    "noise_seeds"/str(j))."""
     from slip_offline.closed_loop import per_lap_mean_errors
     from slip_offline.learning_loop import plan_from_config, simulate_side_by_side
     from slip_offline.scenarios import generate
 
-    out, index, study_seed, strategies = job
+    out, index, study_seed, strategies, noise_seeds = job
     scenario = generate(index, study_seed)
     path = out / "runs" / f"{scenario.name}.json"
     record = json.loads(path.read_text()) if path.exists() else {
         "scenario": scenario.name, "describe": scenario.describe(), "kind": scenario.kind,
         "robots": scenario.robots, "lap_time": scenario.lap_time, "strategies": {}}
-    todo = [s for s in strategies if s not in record["strategies"]]
-    if not todo:
-        return record
     (out / "scenarios" / f"{scenario.name}.yaml").write_text(scenario.to_yaml())
-    plan = plan_from_config(scenario.config())
-    t0, c0 = time.perf_counter(), time.process_time()
-    built = {s: build(s, scenario, plan, out) for s in todo}
-    t_identify = time.perf_counter() - t0
-    runs = simulate_side_by_side(plan, built, wraps=wraps_for(todo), snapshot=lambda lr: lr.scoring_function())
-    for s, run in runs.items():
-        laps = np.array([per_lap_mean_errors(r) for r in run.results])     # (robots, laps, 2)
-        record["strategies"][s] = {"xy": laps[:, :, 0].tolist(), "theta": laps[:, :, 1].tolist(),
-                                   "updates": len(run.updates), "model_rms": model_errors(run)}
-    record.setdefault("timing", []).append({"strategies": todo, "wall_s": round(time.perf_counter() - t0, 1),
-                                            "cpu_s": round(time.process_time() - c0, 1),
-                                            "identify_s": round(t_identify, 1)})
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(record))
-    tmp.replace(path)
-    return record
+    ran = 0.0
+    for j in range(noise_seeds):
+        runs_j = record["strategies"] if j == 0 else record.setdefault("noise_seeds", {}).setdefault(str(j), {})
+        todo = [s for s in strategies if s not in runs_j]
+        if not todo:
+            continue
+        cfg = scenario.config()
+        cfg["seed"] = scenario.seed + NOISE_SEED_STRIDE * j      # another draw of start points and noise
+        plan = plan_from_config(cfg)
+        t0, c0 = time.perf_counter(), time.process_time()
+        built = {s: build(s, scenario, plan, out) for s in todo}
+        t_identify = time.perf_counter() - t0
+        runs = simulate_side_by_side(plan, built, wraps=wraps_for(todo),
+                                     snapshot=(lambda lr: lr.scoring_function()) if j == 0 else None)
+        for s, run in runs.items():
+            laps = np.array([per_lap_mean_errors(r) for r in run.results])     # (robots, laps, 2)
+            runs_j[s] = {"xy": laps[:, :, 0].tolist(), "theta": laps[:, :, 1].tolist(),
+                         "updates": len(run.updates)}
+            if j == 0:
+                runs_j[s]["model_rms"] = model_errors(run)
+        record.setdefault("timing", []).append({"strategies": todo, "noise_seed": j,
+                                                "wall_s": round(time.perf_counter() - t0, 1),
+                                                "cpu_s": round(time.process_time() - c0, 1),
+                                                "identify_s": round(t_identify, 1)})
+        ran += time.perf_counter() - t0
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(record))
+        tmp.replace(path)
+    return dict(record, ran_s=ran)      # ran_s: this call's wall time (not cached)
+
+
+def pooled(record: dict[str, Any], strategies: list[str], noise_seeds: int) -> dict[str, Any] | None:
+    """The record with each strategy's robots of noise seeds 0..noise_seeds-1 side by side (as one
+    larger fleet: the metrics then average over the seeds), or None if a seed is missing."""
+    if noise_seeds == 1:
+        return record if all(s in record["strategies"] for s in strategies) else None
+    seeds = [record["strategies"], *(record.get("noise_seeds", {}).get(str(j), {}) for j in range(1, noise_seeds))]
+    if not all(s in runs for runs in seeds for s in strategies):
+        return None
+    merged = {s: {k: [row for runs in seeds for row in runs[s][k]] for k in ("xy", "theta")} for s in strategies}
+    for s in strategies:
+        merged[s]["model_rms"] = record["strategies"][s].get("model_rms", [])
+    return dict(record, strategies=merged)
 
 
 def model_errors(run: Any) -> list[list[float]]:
     """Per update of a learned strategy: [step, rms of beta_l, beta_r, alpha against the true slip
-    at the measured wheel speeds, the same at the feedforward wheel speeds], the model of that
-    update evaluated on every robot's last lap (measured position; the true slip is that of the
-    state the robot was in). The first three say how well the model fits where it learned, the
-    last three how well it serves where the controller asks it (seed eq. 19, at w_ff)."""
+    at the measured wheel speeds, the same at the feedforward wheel speeds, the same at the
+    commanded wheel speeds], the model of that update evaluated on every robot's last lap
+    (measured position; the true slip is that of the state the robot was in). The first three say
+    how well the model fits where it learned, the next three how well it serves where the
+    controller asks it by default (seed eq. 19, at w_ff), the last three where the wheels were
+    told to turn."""
     if not run.updates:
         return []
     last = [(r.lap == r.lap.max()) for r in run.results]
@@ -241,14 +273,14 @@ def model_errors(run: Any) -> list[list[float]]:
 
     x, y = cat("meas_x"), cat("meas_y")
     truth = np.stack([cat("true_beta_l"), cat("true_beta_r"), cat("true_alpha")])
-    measured, feedforward = (cat("meas_wheel_l"), cat("meas_wheel_r")), (cat("ff_wheel_l"), cat("ff_wheel_r"))
+    points = [(cat(f"{kind}_wheel_l"), cat(f"{kind}_wheel_r")) for kind in ("meas", "ff", "cmd")]
     out = []
     for u in run.updates:
         f = u.learner_state
-        at_measured = f(*measured, x, y) - truth
-        at_ff = f(*feedforward, x, y) - truth
-        out.append([int(u.step), *(float(v) for v in np.sqrt(np.mean(at_measured ** 2, axis=1))),
-                    *(float(v) for v in np.sqrt(np.mean(at_ff ** 2, axis=1)))])
+        row = [int(u.step)]
+        for wheels in points:
+            row += [float(v) for v in np.sqrt(np.mean((f(*wheels, x, y) - truth) ** 2, axis=1))]
+        out.append(row)
     return out
 
 
@@ -367,9 +399,10 @@ def model_error_tables(records: list[dict[str, Any]], strategies: list[str]) -> 
             rows = rec["strategies"][s].get("model_rms")
             if not rows:
                 continue
+            points = ("measured", "feedforward", "commanded")[:(len(rows[0]) - 1) // 3]   # older caches: two
             lines += [f"{rec['scenario']} {s}: rms against the true slip on the last lap (rad, m/s)", "",
-                      "| update step | measured: beta_l | beta_r | alpha | feedforward: beta_l | beta_r | alpha |",
-                      "|---|---|---|---|---|---|---|"]
+                      "| update step | " + " | ".join(f"{p}: beta_l | beta_r | alpha" for p in points) + " |",
+                      "|---|" + "---|---|---|" * len(points)]
             lines += ["| " + " | ".join([str(int(r[0]))] + [f"{v:.4f}" for v in r[1:]]) + " |" for r in rows]
             lines.append("")
     return "\n".join(lines)
@@ -414,6 +447,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--strategies", nargs="+", default=list(DEFAULT_STRATEGIES),
                     help="name[:key=value,...] (module docstring); none is always run")
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="processes (default: the cores)")
+    ap.add_argument("--noise-seeds", type=int, default=1, metavar="K",
+                    help="run every scenario with K fleet seeds (its own, then + 10000 j: other start points "
+                         "and sensor noise, the same map, loop and robots) and average the metrics over them: "
+                         "lap-to-lap differences from one draw of the noise shrink, a learner that gets worse "
+                         "with more data stays")
     ap.add_argument("--tables-only", action="store_true", help="tables and figure from the cached runs only")
     ap.add_argument("--model-errors", action="store_true",
                     help="also print, per scenario and learned strategy, each update's model error against the "
@@ -425,6 +463,8 @@ def main(argv: list[str] | None = None) -> int:
             parse_strategy(s)
     except ValueError as exc:
         ap.error(str(exc))
+    if args.noise_seeds < 1:
+        ap.error(f"--noise-seeds must be >= 1, got {args.noise_seeds}")
     for sub in ("runs", "scenarios", "exponential"):
         (args.out / sub).mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -444,20 +484,19 @@ def main(argv: list[str] | None = None) -> int:
         following, nxt = 0, (max(pending) + 1 if pending else 0)
         with mp.get_context("spawn").Pool(max(1, args.jobs)) as pool:
             while pending:
-                jobs = [(args.out, i, args.study_seed, strategies) for i in pending]
+                jobs = [(args.out, i, args.study_seed, strategies, args.noise_seeds) for i in pending]
                 pending = []
                 for rec in pool.imap_unordered(run_scenario, jobs):
                     records.append(rec)
                     following += followable(rec)
-                    last = rec.get("timing", [{}])[-1]
-                    print(f"[{len(records)}] {rec['describe']}: {last.get('wall_s', 0):.0f} s "
+                    print(f"[{len(records)}] {rec['describe']}: {rec['ran_s']:.0f} s "
                           f"({time.perf_counter() - t0:.0f} s since start)"
                           + ("" if followable(rec) else "; the uncompensated robots lose the loop: left out"),
                           flush=True)
                 if not args.only and following < wanted and nxt < args.scenarios + MAX_EXTRA:
                     pending = list(range(nxt, min(nxt + wanted - following, args.scenarios + MAX_EXTRA)))
                     nxt = pending[-1] + 1
-    records = [r for r in records if all(s in r["strategies"] for s in strategies)]
+    records = [p for p in (pooled(r, strategies, args.noise_seeds) for r in records) if p is not None]
     lost = sorted(r["scenario"] for r in records if not followable(r))
     records = [r for r in records if followable(r)]
     if args.tables_only and not args.only:
