@@ -27,8 +27,9 @@ Strategies (``name[:key=value,...]``):
   irls_position   the position-aware map, told only the extent; options override
                   position_learning.DEFAULT_SPATIAL (nx, ny, degree, smoothing, ridge, ...) and
                   capacity (samples a robot keeps), rounds and tolerance
-                  both take fits: no fit after that many updates (learning_loop.FrozenLearner),
-                  the model of the last one drives the rest of the run (fits=5: from lap 3 on)
+  (both)          fits: no fit after that many updates (learning_loop.FrozenLearner), the
+                  model of the last one drives the rest of the run (fits=5: the fit at the
+                  end of lap 3 drives laps 4-6)
   +compbeta       after a learned strategy: beta evaluated at the wheel speeds the compensated
                   command turns (controller.beta_at_commanded_speeds)
   +comp           after a learned strategy: all three slips evaluated there (with
