@@ -369,8 +369,8 @@ def tables(records: list[dict[str, Any]], strategies: list[str]) -> str:
     pairs = [(learning, s) for s in strategies if (learning := unfrozen(s)) in strategies]
     if pairs:
         lines += ["", "Does more data make it worse? Laps 4-6 xy of a learner over the same learner frozen "
-                  "(no fit after the fits-th update); and the frozen one's last two laps, one model: "
-                  "|lap 6 / lap 5 - 1|", "",
+                  "(no fit after the fits-th update); and the frozen one's laps 5 and 6 (one model when its last "
+                  "fit is before lap 5: fits <= 7 with the default schedule): |lap 6 / lap 5 - 1|", "",
                   "| learner | frozen | learning / frozen: median / 10th / 90th percentile / worst | "
                   "worse than frozen by > 5 % | frozen lap 6 against lap 5: median / 90th percentile / worst | "
                   "frozen regression xy <= 5 % |", "|---|---|---|---|---|---|"]
