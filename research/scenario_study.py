@@ -110,11 +110,6 @@ def parse_strategy(spec: str) -> tuple[str, dict[str, Any], str]:
     return name, options, mod
 
 
-def spec_of(name: str, options: dict[str, Any]) -> str:
-    """The strategy spec of ``name`` and ``options`` (parse_strategy's inverse, no modifier)."""
-    return name + (":" + ",".join(f"{k}={v}" for k, v in options.items()) if options else "")
-
-
 def layout_of(terrain: Any) -> Any:
     from slip_domain.friction_field import patch_layout
     from slip_domain.terrain import TerrainMap
@@ -153,22 +148,29 @@ def exponential_table(scenario: Any, plan: Any, cache: Path) -> dict[float, Any]
 def build(spec: str, scenario: Any, plan: Any, out: Path) -> Any:
     """What simulate_side_by_side takes for one strategy: predictors or a learner."""
     from slip_controller.predictors import NoCompensation
-    from slip_offline.learning_loop import PatchFleetLearner
     from slip_offline.oracles import FieldExponentialPredictor
-    from slip_offline.position_learning import PositionFleetLearner, default_features
 
     name, options, _ = parse_strategy(spec)
     if "fits" in options:
         from slip_offline.learning_loop import FrozenLearner
 
         fits = options.pop("fits")
-        return FrozenLearner(build(spec_of(name, options), scenario, plan, out), fits)
+        return FrozenLearner(_learner(name, options, scenario, plan), fits)
     n = scenario.robots
     if name == "none":
         return [NoCompensation() for _ in range(n)]
     if name == "exponential":
         table = exponential_table(scenario, plan, out / "exponential" / f"{scenario.name}.yaml")
         return [FieldExponentialPredictor(plan.terrain, table) for _ in range(n)]
+    return _learner(name, options, scenario, plan)
+
+
+def _learner(name: str, options: dict[str, Any], scenario: Any, plan: Any) -> Any:
+    """The learner of ``irls`` or ``irls_position`` with parsed ``options`` (consumed)."""
+    from slip_offline.learning_loop import PatchFleetLearner
+    from slip_offline.position_learning import PositionFleetLearner, default_features
+
+    n = scenario.robots
     if name == "irls":
         from slip_estimator.features import FeatureMap
 
@@ -366,7 +368,7 @@ def tables(records: list[dict[str, Any]], strategies: list[str]) -> str:
         lines.append(f"| {s} | {100 * good:.0f} % | {below} of {n} | {reg_xy:.0f} % | {reg_th:.0f} % |")
     worst = {s: records[int(np.nanargmax(stats[s]["regression xy"]))]["scenario"] for s in strategies}
     lines += ["", "Largest regression xy: " + ", ".join(f"{s} {worst[s]}" for s in strategies)]
-    pairs = [(learning, s) for s in strategies if (learning := unfrozen(s)) in strategies]
+    pairs = [(learning, s) for s in strategies if (learning := unfrozen(s, strategies)) is not None]
     if pairs:
         lines += ["", "Does more data make it worse? Laps 4-6 xy of a learner over the same learner frozen "
                   "(no fit after the fits-th update); and the frozen one's laps 5 and 6 (one model when its last "
@@ -376,7 +378,7 @@ def tables(records: list[dict[str, Any]], strategies: list[str]) -> str:
                   "frozen regression xy <= 5 % |", "|---|---|---|---|---|---|"]
         for learning, frozen in pairs:
             ratio = np.array([later(r, learning, "xy") / later(r, frozen, "xy") for r in records])
-            last_two = np.array([abs(float(laps[5] / laps[4]) - 1.0)
+            last_two = np.array([abs(float(laps[-1] / laps[-2]) - 1.0)
                                  for laps in (lap_means(r, frozen, "xy") for r in records)])
             q = (np.median(ratio), np.percentile(ratio, 10), np.percentile(ratio, 90), np.max(ratio))
             lines.append(f"| {learning} | {frozen} | {' / '.join(f'{x:.3f}' for x in q)} | "
@@ -385,12 +387,13 @@ def tables(records: list[dict[str, Any]], strategies: list[str]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def unfrozen(spec: str) -> str | None:
-    """The learning twin of a strategy with the fits option (the same spec without it), else None."""
+def unfrozen(spec: str, strategies: list[str]) -> str | None:
+    """The strategy of ``strategies`` that is ``spec`` without its fits option (the learning twin
+    of a frozen learner), else None; compared parsed, so smoothing=30 and smoothing=30.0 match."""
     name, options, mod = parse_strategy(spec)
     if options.pop("fits", None) is None:
         return None
-    return spec_of(name, options) + (f"+{mod}" if mod else "")
+    return next((s for s in strategies if parse_strategy(s) == (name, options, mod)), None)
 
 
 def model_error_tables(records: list[dict[str, Any]], strategies: list[str]) -> str:
