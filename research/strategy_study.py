@@ -40,9 +40,10 @@ the instantaneous slip, scored whole) and controls with them at the reference's 
 rates, irls_position_history_static with its quasi-static part; a learner followed by +comp is
 evaluated at the compensated wheel speeds, +compbeta the same for beta only (the controller's
 compensated_inputs=beta), +ff trains on the feedforward wheel speeds; irls_position_history_ff
-controls with the terms of the feedforward's own history. A cached run is reused by its name:
-one cached under the former transient threshold of 20 rad/s^2 (the default is now
-slip_map.DEFAULT_MAX_WHEEL_ACCEL) is reused as it is; give a fresh OUT.
+controls with the terms of the feedforward's own history; fits=N after any learner's colon makes
+no fit after N updates (learning_loop.FrozenLearner, the fleet's estimator.max_updates). A cached
+run is reused by its name: one cached under the former transient threshold of 20 rad/s^2 (the
+default is now slip_map.DEFAULT_MAX_WHEEL_ACCEL) is reused as it is; give a fresh OUT.
 """
 from __future__ import annotations
 
@@ -177,8 +178,15 @@ def strategy_options(strategy: str) -> dict[str, Any]:
 
 
 def learner_for(ctx: Context, strategy: str) -> Any:
+    over = strategy_options(strategy)
+    if "fits" in over:
+        # LEARNER:...,fits=N: no fit after N updates, the fleet's estimator.max_updates
+        from slip_offline.learning_loop import FrozenLearner
+        fits = over.pop("fits")
+        rest = ",".join(f"{k}={v}" for k, v in over.items())
+        return FrozenLearner(learner_for(ctx, strategy.partition(":")[0] + (f":{rest}" if rest else "")), fits)
     n = int(ctx.plan.config["robots"])
-    name, over = strategy.partition(":")[0], strategy_options(strategy)
+    name = strategy.partition(":")[0]
     if name == "irls_patch":
         # irls_patch:max_wheel_accel=A: the transient rule's threshold (rad/s^2); ridge=R: the
         # per-patch solve's ridge (consensus.patch_ridge; 0: the plain solve); rounds=N: the most

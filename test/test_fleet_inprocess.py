@@ -25,12 +25,12 @@ from ros_testing import capture_update_snapshots, record_messages  # noqa: E402
 CIRCLE = [(2.0 * math.cos(2 * math.pi * k / 8), 1.2 * math.sin(2 * math.pi * k / 8)) for k in range(8)]
 
 
-def short_plan(laps: float = 1.3, seed: int = 5, rounds: int = 3):
+def short_plan(laps: float = 1.3, seed: int = 5, rounds: int = 3, **overrides):
     cfg = load_config(None, {"robots": 2, "laps": laps, "seed": seed, "strategy": "irls",
                              "trajectory.via_points": [list(p) for p in CIRCLE],
                              "trajectory.lap_time": 18.0, "trajectory.ramp_time": 2.0, "estimator.degree": 2,
                              "trajectory.start_gap": [3.0, 4.0],
-                             "estimator.irls_rounds": rounds})
+                             "estimator.irls_rounds": rounds, **overrides})
     return make_plan(cfg)
 
 
@@ -125,6 +125,35 @@ def test_short_run_model_update_equals_centralised_fit(ros_context):
         assert any(abs(s.beta_l_compensation) > 1e-4 for s in used)
         before = [s for s in status[r] if s.model_round == 0]
         assert all(s.beta_l_compensation == 0.0 for s in before)
+
+
+@pytest.mark.slow
+def test_a_held_model_drives_the_rest_of_the_run(ros_context):
+    """estimator.max_updates 1 over 1.7 laps: the instant of lap 1.5 comes and fits nothing on
+    either robot, no model is published after update 1, and the controllers keep its model to
+    the end, as the pure loop's schedule of the same plan (one update step) says."""
+    from slip_offline.learning_loop import UpdateSchedule
+
+    plan = short_plan(laps=1.7, **{"estimator.max_updates": 1})
+    pure = UpdateSchedule.from_plan(plan)
+    assert len(pure.steps(int(round(plan.duration / pure.control_dt)))) == 1
+    second = pure.first_update_time + pure.update_period       # the instant held
+    assert second < plan.duration - 1.0
+    with InProcessFleet(plan, ros_context) as fleet:
+        models = record_messages(fleet, SlipModel, "slip_model")
+        status = record_messages(fleet, TrackingStatus, "tracking_status")
+        updates = capture_update_snapshots(fleet)
+        assert fleet.run_until(lambda: fleet.world.started, 60), "fleet never became READY"
+        assert fleet.run_until(lambda: fleet.world.finished, 300), f"stuck at t = {fleet.sim_time}"
+        held = {r: fleet.nodes[(r, "estimator")].schedule.held for r in plan.robots}
+
+    assert list(updates) == [1], list(updates)
+    assert held == {r: 1 for r in plan.robots}, held
+    for r in plan.robots:
+        assert models[r] and {m.update for m in models[r]} == {1}, [m.update for m in models[r]]
+        last = models[r][-1].round
+        late = [s for s in status[r] if s.header.stamp.sec + 1e-9 * s.header.stamp.nanosec > second]
+        assert late and all(s.model_round == last for s in late), {s.model_round for s in late}
 
 
 @pytest.mark.slow

@@ -156,6 +156,9 @@ estimator:
   max_wheel_accel: 100.0
   # Condition-number bound of a patch's scaled F blocks (-)
   max_condition: 10000000000.0
+  # Updates after which the model is held: later instants fit nothing and the controller keeps the
+  # last update's model, samples are still filed; 0 = no limit (count)
+  max_updates: 0
   # Wall seconds an update may take before the clock is released (s)
   update_timeout: 20.0
   # position: the map's square extent x_min, y_min, x_max, y_max; all 0 = the terrain's extent (m)

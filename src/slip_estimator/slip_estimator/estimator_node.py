@@ -117,7 +117,8 @@ class EstimatorNode(Node):
         # lockstep: an instant passed by more than a second is a clock jump (we were declared dead
         # and the fleet ran that update without us): skip it (UpdateSchedule says why)
         self.schedule = UpdateSchedule(int(round(p["first_update_time"] * 1e9)), int(round(p["update_period"] * 1e9)),
-                                       skip_after_ns=1_000_000_000 if p["lockstep"] else None)
+                                       skip_after_ns=1_000_000_000 if p["lockstep"] else None,
+                                       last_index=int(p["max_updates"]) or None)
         self.update = 0                  # updates started
         self.updating = False
         self.held_sample: Optional[bytes] = None
@@ -175,7 +176,11 @@ class EstimatorNode(Node):
                                               f"{self.max_age_ns * 1e-9:g} s before the clock ({now_ns * 1e-9:.3f} s)")
             return
         self.sensors.drop_older(t_ns)
+        held = self.schedule.held
         starts_update = self.schedule.due(t_ns, busy=self.updating)
+        if self.schedule.held == 1 and held == 0:
+            self.get_logger().info(f"model of update {self.schedule.last_index} held: no update after it "
+                                   "(estimator.max_updates)")
         sample = self._sample_bytes(t_ns, *self._file_sample(t_ns, triple["encoders"], triple["gps"], triple["imu"]))
         if starts_update:
             self._start_update(t_ns)

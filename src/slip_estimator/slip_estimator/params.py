@@ -95,6 +95,9 @@ ESTIMATOR_PARAMS: tuple[Param, ...] = (
           positive, DERIVED),
     Param("update_period", 25.0, "Sim time between fits after the first (the fleet: estimator.update_laps) (s)",
           positive, DERIVED),
+    Param("max_updates", 0, "Updates after which the model is held: later instants fit nothing and the controller "
+          "keeps the last update's model, samples are still filed; 0 = no limit (count)", at_least(0),
+          "estimator.max_updates"),
     Param("update_timeout", 20.0, "Wall seconds an update may take before the clock is released (s)", positive,
           "estimator.update_timeout"),
     Param("wait_for_controller", True, "Hold the clock until the controller holds the new model (the fleet: "

@@ -18,13 +18,23 @@ class UpdateSchedule:
     robot the world declared dead and went on without (a host cut off and back). The
     rest of the fleet ran that update without it, and a late update of its own would only wait
     for estimates nobody sends.
+
+    With `last_index`, no instant after that one is due (counted in `held`): the model of that
+    update is held for the rest of the run. The number is the instant's, so every robot stops
+    after the same update.
     """
 
-    def __init__(self, first_ns: int, period_ns: int, skip_after_ns: int | None = None) -> None:
+    def __init__(self, first_ns: int, period_ns: int, skip_after_ns: int | None = None,
+                 last_index: int | None = None) -> None:
         if first_ns < 0 or period_ns <= 0:
             raise ValueError(f"need first_ns >= 0 and period_ns > 0, got {first_ns}, {period_ns}")
         if skip_after_ns is not None and skip_after_ns < 0:
             raise ValueError(f"need skip_after_ns >= 0, got {skip_after_ns}")
+        if last_index is not None and (isinstance(last_index, bool) or int(last_index) != last_index
+                                       or last_index < 1):
+            raise ValueError(f"need an integer last_index >= 1, got {last_index!r}")
+        self.last_index = None if last_index is None else int(last_index)
+        self.held = 0             # instants not taken because they come after last_index
         self.first_ns = int(first_ns)
         self.next_ns = int(first_ns)
         self.period_ns = int(period_ns)
@@ -43,6 +53,9 @@ class UpdateSchedule:
         instant = self.first_ns + k * self.period_ns
         self.next_ns = instant + self.period_ns
         late_busy, self._late_busy = self._late_busy, False
+        if self.last_index is not None and k + 1 > self.last_index:
+            self.held += 1
+            return False
         if self.skip_after_ns is not None and not late_busy and t_ns - instant > self.skip_after_ns:
             self.skipped += 1
             return False

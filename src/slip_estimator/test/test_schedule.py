@@ -51,3 +51,16 @@ def test_a_clock_jump_past_an_instant_skips_it_when_asked():
     assert sch.due(50 * S + DT) and sch.index == 1
     with pytest.raises(ValueError):
         UpdateSchedule(0, S, skip_after_ns=-1)
+
+
+def test_no_instant_after_the_last_one_is_due():
+    """estimator.max_updates: updates 1 and 2 are taken, none after (counted as held), on every
+    robot alike since the count is the instant's number, also across a clock jump."""
+    sch = UpdateSchedule(50 * S, 25 * S, last_index=2)
+    due = [k * DT for k in range(0, 200 * S // DT) if sch.due(k * DT)]
+    assert due == [50 * S, 75 * S] and sch.index == 2 and sch.held == 4      # 100 .. 175 s held
+    sch = UpdateSchedule(50 * S, 25 * S, last_index=2)
+    assert sch.due(50 * S) and not sch.due(110 * S) and sch.index == 1 and sch.held == 1
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError):
+            UpdateSchedule(50 * S, 25 * S, last_index=bad)

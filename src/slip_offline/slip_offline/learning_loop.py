@@ -20,7 +20,8 @@ A *learner* (``FleetLearner``) owns the robots' buffers and the global fit:
   patch whose fit is ill-conditioned keeps its previous model, as the controller node does with
   a patch marked not valid.
 - ``slip_offline.position_learning.PositionFleetLearner``: the position-aware map.
-- ``FrozenLearner``: either of them, no longer fitted after a given number of updates.
+- ``FrozenLearner``: either of them, no longer fitted after a given number of updates (as the
+  fleet with ``estimator.max_updates``, which the plan's ``UpdateSchedule`` also follows).
 
 Differences from the ROS fleet, all deliberate: no message passing, no wall-clock timeouts, the
 pooled sums are formed once instead of in robot order (rounding), and everything runs in one
@@ -77,25 +78,29 @@ def fleet_kwargs(plan: Any) -> dict[str, Any]:
 @dataclass(frozen=True)
 class UpdateSchedule:
     """The estimator node's update instants: the first step at or after ``first_update_time``,
-    then every ``update_period`` (s). Steps are k * control_dt; compared in integer nanoseconds
-    as the node does, so 52.5 s is step 2625 at 0.02 s, not 2626 by a rounding error."""
+    then every ``update_period`` (s), at most ``max_updates`` of them when that is not 0. Steps
+    are k * control_dt; compared in integer nanoseconds as the node does, so 52.5 s is step 2625
+    at 0.02 s, not 2626 by a rounding error."""
 
     first_update_time: float
     update_period: float
     control_dt: float
+    max_updates: int = 0        # estimator.max_updates: no update after that many; 0 = no limit
 
     def __post_init__(self) -> None:
         for name in ("first_update_time", "update_period", "control_dt"):
             v = float(getattr(self, name))
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be > 0, got {v}")
+        if isinstance(self.max_updates, bool) or not isinstance(self.max_updates, int) or self.max_updates < 0:
+            raise ValueError(f"max_updates must be an integer >= 0, got {self.max_updates!r}")
 
     @classmethod
     def from_plan(cls, plan: Any) -> "UpdateSchedule":
         est = plan.config.get("estimator", {})
         return cls(plan.trajectory.time_for_laps(float(est.get("first_update_laps", 1.0))),
                    float(est.get("update_laps", 0.5)) * plan.trajectory.lap_time,
-                   float(plan.config["control_period"]))
+                   float(plan.config["control_period"]), int(est.get("max_updates", 0)))
 
     def steps(self, n_steps: int) -> list[int]:
         dt_ns = int(round(self.control_dt * 1e9))
@@ -106,7 +111,7 @@ class UpdateSchedule:
             if k * dt_ns >= nxt:
                 out.append(k)
                 nxt += ((k * dt_ns - nxt) // period + 1) * period
-        return out
+        return out[:self.max_updates] if self.max_updates else out
 
 
 def information_bytes(patches: dict[int, Any], fit_index: int = 1) -> int:

@@ -36,6 +36,12 @@ def test_schedule_is_the_estimator_nodes():
     assert sch.steps(n) == expected == [2625, 3875, 5125, 6375, 7625, 8875, 10125, 11375]
     # 0.05 -> step 2 (0.06 s); next 0.15 -> step 5 (0.15 s); next 0.25 -> step 9 (0.27 s)
     assert UpdateSchedule(0.05, 0.1, 0.03).steps(12) == [2, 5, 9]
+    # estimator.max_updates: the first ones only, as the node's schedule holds the rest
+    held = UpdateSchedule.from_plan(make_plan(load_config(None, {"estimator.max_updates": 3})))
+    assert held.max_updates == 3 and held.steps(n) == expected[:3]
+    for bad in (-1, 1.0, True):
+        with pytest.raises(ValueError):
+            UpdateSchedule(0.05, 0.1, 0.03, bad)
 
 
 def test_plan_from_config_reads_fields_and_keeps_the_rest():
