@@ -45,8 +45,8 @@ exponential, and of the regression: how much worse the worst later lap is than t
 lap (lap k against the best of laps 2 to k - 1, for k = 3..6; laps 2 on have a learned model). A
 scenario whose uncompensated robots lose the loop (``followable``) is left out and the next index
 drawn in its place, so the tables hold ``--scenarios`` followable ones. With ``--noise-seeds K``
-every scenario also runs with K - 1 other fleet seeds (start points and sensor noise) and each
-metric is that of the K fleets together; a learner given with and without ``fits`` gets a table of
+every scenario also runs with K - 1 other fleet seeds (start points and sensor noise; not one
+left out by its own seed) and each metric is that of the K fleets together; a learner given with and without ``fits`` gets a table of
 its later laps against the frozen one's. It measures and prints; it asserts nothing.
 """
 from __future__ import annotations
@@ -216,6 +216,8 @@ def run_scenario(job: tuple[Path, int, int, list[str], int]) -> dict[str, Any]:
     (out / "scenarios" / f"{scenario.name}.yaml").write_text(scenario.to_yaml())
     ran = 0.0
     for j in range(noise_seeds):
+        if j and "none" in record["strategies"] and not followable(record):
+            break                 # left out of the study: no other fleet seed of it is needed
         runs_j = record["strategies"] if j == 0 else record.setdefault("noise_seeds", {}).setdefault(str(j), {})
         todo = [s for s in strategies if s not in runs_j]
         if not todo:
@@ -500,9 +502,10 @@ def main(argv: list[str] | None = None) -> int:
                 if not args.only and following < wanted and nxt < args.scenarios + MAX_EXTRA:
                     pending = list(range(nxt, min(nxt + wanted - following, args.scenarios + MAX_EXTRA)))
                     nxt = pending[-1] + 1
-    records = [p for p in (pooled(r, strategies, args.noise_seeds) for r in records) if p is not None]
-    lost = sorted(r["scenario"] for r in records if not followable(r))
-    records = [r for r in records if followable(r)]
+    # left out by the scenario's own fleet seed, as when it ran (its other seeds are not run)
+    lost = sorted(r["scenario"] for r in records if "none" in r["strategies"] and not followable(r))
+    records = [p for p in (pooled(r, strategies, args.noise_seeds) for r in records
+                           if r["scenario"] not in lost) if p is not None]
     if args.tables_only and not args.only:
         records = sorted(records, key=lambda r: r["scenario"])[:args.scenarios]
     if not records:
