@@ -46,8 +46,9 @@ lap (lap k against the best of laps 2 to k - 1, for k = 3..6; laps 2 on have a l
 scenario whose uncompensated robots lose the loop (``followable``) is left out and the next index
 drawn in its place, so the tables hold ``--scenarios`` followable ones. With ``--noise-seeds K``
 every scenario also runs with K - 1 other fleet seeds (start points and sensor noise; not one
-left out by its own seed) and each metric is that of the K fleets together; a learner given with and without ``fits`` gets a table of
-its later laps against the frozen one's. It measures and prints; it asserts nothing.
+left out by its own seed) and each metric is that of the K fleets together; a learner given with
+and without ``fits`` gets a table of its later laps against the frozen one's. It measures and
+prints; it asserts nothing.
 """
 from __future__ import annotations
 
