@@ -34,6 +34,17 @@ def short_plan(laps: float = 1.3, seed: int = 5, rounds: int = 3, **overrides):
     return make_plan(cfg)
 
 
+def run_whole(fleet) -> tuple[dict, dict, dict]:
+    """Record every robot's models and statuses and the estimators' update snapshots while the
+    fleet runs from READY to its end."""
+    models = record_messages(fleet, SlipModel, "slip_model")
+    status = record_messages(fleet, TrackingStatus, "tracking_status")
+    updates = capture_update_snapshots(fleet)
+    assert fleet.run_until(lambda: fleet.world.started, 60), "fleet never became READY"
+    assert fleet.run_until(lambda: fleet.world.finished, 300), f"stuck at t = {fleet.sim_time}"
+    return models, status, updates
+
+
 def _canonical(msg) -> tuple:
     """Every field, floats as their exact hex (for readable failure messages)."""
     out = []
@@ -140,11 +151,7 @@ def test_a_held_model_drives_the_rest_of_the_run(ros_context):
     second = pure.first_update_time + pure.update_period       # the instant held
     assert second < plan.duration - 1.0
     with InProcessFleet(plan, ros_context) as fleet:
-        models = record_messages(fleet, SlipModel, "slip_model")
-        status = record_messages(fleet, TrackingStatus, "tracking_status")
-        updates = capture_update_snapshots(fleet)
-        assert fleet.run_until(lambda: fleet.world.started, 60), "fleet never became READY"
-        assert fleet.run_until(lambda: fleet.world.finished, 300), f"stuck at t = {fleet.sim_time}"
+        models, status, updates = run_whole(fleet)
         held = {r: fleet.nodes[(r, "estimator")].schedule.held for r in plan.robots}
 
     assert list(updates) == [1], list(updates)
@@ -223,11 +230,7 @@ def test_position_aware_update_equals_centralised_penalised_fit(ros_context):
                              "estimator.instantaneous_model": True})
     plan = make_plan(cfg)
     with InProcessFleet(plan, ros_context) as fleet:
-        models = record_messages(fleet, SlipModel, "slip_model")
-        status = record_messages(fleet, TrackingStatus, "tracking_status")
-        updates = capture_update_snapshots(fleet)
-        assert fleet.run_until(lambda: fleet.world.started, 60), "fleet never became READY"
-        assert fleet.run_until(lambda: fleet.world.finished, 300), f"stuck at t = {fleet.sim_time}"
+        models, status, updates = run_whole(fleet)
 
     assert list(updates) == [1], list(updates)
     finals = {r: [m for m in models[r] if m.irls_iteration == rounds - 1] for r in plan.robots}
