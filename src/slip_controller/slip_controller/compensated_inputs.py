@@ -12,7 +12,8 @@ ways to make the two consistent, each kept only if it improves the fleet's track
   any slip that grows slower than the track speed); alpha and its rate at the same point. Where
   the iteration does not contract (a model fitted along a narrow band of wheel speeds can be
   steep off it), the commanded speeds are not a point the model can be trusted at, and the
-  prediction at w_ff is used.
+  prediction at w_ff is used; so it is where the iteration ends at the models' output clip
+  (a clipped value is not a fitted one, and the clip makes any iteration look contracting).
 - training on the feedforward (``learning_loop.OnlineLearningFleet(inputs="feedforward")``):
   the samples' inputs are the reference's feedforward wheel speeds at the sample time (which
   the estimator can compute from the controller's TrackingStatus v_desired, omega_desired) and
@@ -26,6 +27,7 @@ import math
 from typing import Any, Optional
 
 from slip_controller.predictors import SlipPrediction
+from slip_estimator.slip_map import OUTPUT_LIMIT
 
 __all__ = ["CompensatedInputPredictor", "components_for"]
 
@@ -52,15 +54,18 @@ class CompensatedInputPredictor:
     MAX_CONTRACTION = 0.5
 
     def __init__(self, inner: Any, sprocket_radius: float, iterations: int = 2,
-                 components: str = "all") -> None:
+                 components: str = "all", output_limit: float = OUTPUT_LIMIT) -> None:
         if not sprocket_radius > 0:
             raise ValueError(f"sprocket_radius must be > 0, got {sprocket_radius}")
+        if not output_limit > 0:
+            raise ValueError(f"output_limit must be > 0, got {output_limit}")
         if int(iterations) < 0:
             raise ValueError(f"iterations must be >= 0, got {iterations}")
         if components not in self.COMPONENTS:
             raise ValueError(f"components must be one of {self.COMPONENTS}, got {components!r}")
         self.inner, self.r, self.iterations = inner, float(sprocket_radius), int(iterations)
         self.components = components
+        self.output_limit = float(output_limit)       # the inner models' clip of every slip
 
     def predict(self, wheel_l_ff: float, wheel_r_ff: float, v_d: float, omega_d: float,
                 x: float, y: float, **kwargs: Any) -> SlipPrediction:
@@ -75,6 +80,12 @@ class CompensatedInputPredictor:
                     return at_ff
                 step = moved
             pred = nxt
+        used = {"beta": (pred.beta_l, pred.beta_r), "alpha": (pred.alpha,)}.get(
+            self.components, (pred.beta_l, pred.beta_r, pred.alpha))
+        if self.iterations and max(abs(v) for v in used) >= self.output_limit:
+            # a cubic off the band it was fitted on can run the iteration into the clip, where
+            # every step "contracts": the clip is no fitted value (docs/research/compensated_inputs.md)
+            return at_ff
         if self.components == "beta":
             return SlipPrediction(pred.beta_l, pred.beta_r, at_ff.alpha, at_ff.alpha_dot)
         if self.components == "alpha":

@@ -52,6 +52,36 @@ def test_compensated_inputs_fall_back_to_the_feedforward_where_the_iteration_doe
     assert one == _Linear(1.5 * R).predict(3.0 + at_ff.beta_l / R, 8.0 + at_ff.beta_r / R, 0.5, 0.3, 0.0, 0.0)
 
 
+class _Clipped:
+    """beta = c (w - 5) per wheel clipped to [-limit, limit], as a learned model's output clip."""
+
+    def __init__(self, c, limit=1.0):
+        self.c, self.limit = c, limit
+
+    def predict(self, wl, wr, v_d, omega_d, x, y, **kw):
+        lim = self.limit
+        return SlipPrediction(min(max(self.c * (wl - 5.0), -lim), lim), min(max(self.c * (wr - 5.0), -lim), lim),
+                              0.01 * (wr - wl), 0.0)
+
+
+def test_compensated_inputs_fall_back_to_the_feedforward_where_the_iteration_ends_at_the_clip():
+    # a slope beyond r runs the iteration out to the clip, where the steps stop growing: the
+    # contraction test alone passes it (0.41 moved after a first step of 1.08)
+    model = _Clipped(0.3)
+    at_ff = model.predict(3.0, 8.0, 0.5, 0.3, 0.0, 0.0)
+    assert (at_ff.beta_l, at_ff.beta_r) == pytest.approx((-0.6, 0.9))
+    assert CompensatedInputPredictor(model, R, 2).predict(3.0, 8.0, 0.5, 0.3, 0.0, 0.0) == at_ff
+    # told a wider limit than the model's clip, it takes the clipped fixed point
+    wide = CompensatedInputPredictor(model, R, 2, output_limit=2.0).predict(3.0, 8.0, 0.5, 0.3, 0.0, 0.0)
+    assert (wide.beta_l, wide.beta_r) == (-1.0, 1.0)
+    # below the clip nothing changes: the fixed point of a gentle slope
+    gentle = _Clipped(0.02)
+    assert CompensatedInputPredictor(gentle, R, 2).predict(3.0, 8.0, 0.5, 0.3, 0.0, 0.0) == \
+        CompensatedInputPredictor(_Linear(0.02), R, 2).predict(3.0, 8.0, 0.5, 0.3, 0.0, 0.0)
+    with pytest.raises(ValueError, match="output_limit"):
+        CompensatedInputPredictor(model, R, 2, output_limit=0.0)
+
+
 def test_compensated_inputs_for_one_kind_keep_the_other_at_the_feedforward():
     c = 0.02
     full = CompensatedInputPredictor(_Linear(c), R, 2).predict(3.0, 8.0, 0.5, 0.3, 0.0, 0.0)
