@@ -12,8 +12,8 @@ ways to make the two consistent, each kept only if it improves the fleet's track
   any slip that grows slower than the track speed); alpha and its rate at the same point. Where
   the iteration does not contract (a model fitted along a narrow band of wheel speeds can be
   steep off it), the commanded speeds are not a point the model can be trusted at, and the
-  prediction at w_ff is used; so it is where the iteration ends at the models' output clip
-  (a clipped value is not a fitted one, and the clip makes any iteration look contracting).
+  prediction at w_ff is used; it is used as well where the iteration ends at the models' output
+  clip (a clipped value is not a fitted one, and the clip makes any iteration look contracting).
 - training on the feedforward (``learning_loop.OnlineLearningFleet(inputs="feedforward")``):
   the samples' inputs are the reference's feedforward wheel speeds at the sample time (which
   the estimator can compute from the controller's TrackingStatus v_desired, omega_desired) and
@@ -67,6 +67,15 @@ class CompensatedInputPredictor:
         self.components = components
         self.output_limit = float(output_limit)       # the inner models' clip of every slip
 
+    def _at_clip(self, pred: SlipPrediction) -> bool:
+        """Whether a slip this wrapper returns from the iteration is at the output clip."""
+        lim = self.output_limit
+        beta = abs(pred.beta_l) >= lim or abs(pred.beta_r) >= lim
+        if self.components == "beta":
+            return beta
+        alpha = abs(pred.alpha) >= lim
+        return alpha if self.components == "alpha" else beta or alpha
+
     def predict(self, wheel_l_ff: float, wheel_r_ff: float, v_d: float, omega_d: float,
                 x: float, y: float, **kwargs: Any) -> SlipPrediction:
         at_ff = pred = self.inner.predict(wheel_l_ff, wheel_r_ff, v_d, omega_d, x, y, **kwargs)
@@ -80,9 +89,7 @@ class CompensatedInputPredictor:
                     return at_ff
                 step = moved
             pred = nxt
-        used = {"beta": (pred.beta_l, pred.beta_r), "alpha": (pred.alpha,)}.get(
-            self.components, (pred.beta_l, pred.beta_r, pred.alpha))
-        if self.iterations and max(abs(v) for v in used) >= self.output_limit:
+        if self.iterations and self._at_clip(pred):
             # a cubic off the band it was fitted on can run the iteration into the clip, where
             # every step "contracts": the clip is no fitted value (docs/research/compensated_inputs.md)
             return at_ff
