@@ -1,5 +1,7 @@
 """Compensated-input candidates: evaluation at the compensated wheel speeds, samples filed under the
 feedforward wheel speeds."""
+import math
+
 import numpy as np
 import pytest
 
@@ -12,13 +14,16 @@ R = 0.0856
 
 
 class _Linear:
-    """beta = c (w - 5) per wheel, alpha = 0.01 (wr - wl)."""
+    """beta = c (w - 5) per wheel, clipped to [-limit, limit] as a learned model's output (no clip
+    by default), alpha = 0.01 (wr - wl)."""
 
-    def __init__(self, c):
-        self.c = c
+    def __init__(self, c, limit=math.inf):
+        self.c, self.limit = c, limit
 
     def predict(self, wl, wr, v_d, omega_d, x, y, **kw):
-        return SlipPrediction(self.c * (wl - 5.0), self.c * (wr - 5.0), 0.01 * (wr - wl), 0.0)
+        lim = self.limit
+        return SlipPrediction(min(max(self.c * (wl - 5.0), -lim), lim), min(max(self.c * (wr - 5.0), -lim), lim),
+                              0.01 * (wr - wl), 0.0)
 
 
 def test_compensated_inputs_reach_the_fixed_point():
@@ -52,22 +57,10 @@ def test_compensated_inputs_fall_back_to_the_feedforward_where_the_iteration_doe
     assert one == _Linear(1.5 * R).predict(3.0 + at_ff.beta_l / R, 8.0 + at_ff.beta_r / R, 0.5, 0.3, 0.0, 0.0)
 
 
-class _Clipped:
-    """beta = c (w - 5) per wheel clipped to [-limit, limit], as a learned model's output clip."""
-
-    def __init__(self, c, limit=1.0):
-        self.c, self.limit = c, limit
-
-    def predict(self, wl, wr, v_d, omega_d, x, y, **kw):
-        lim = self.limit
-        return SlipPrediction(min(max(self.c * (wl - 5.0), -lim), lim), min(max(self.c * (wr - 5.0), -lim), lim),
-                              0.01 * (wr - wl), 0.0)
-
-
 def test_compensated_inputs_fall_back_to_the_feedforward_where_the_iteration_ends_at_the_clip():
     # a slope beyond r runs the iteration out to the clip, where the steps stop growing: the
     # contraction test alone passes it (0.41 moved after a first step of 1.08)
-    model = _Clipped(0.3)
+    model = _Linear(0.3, limit=1.0)
     at_ff = model.predict(3.0, 8.0, 0.5, 0.3, 0.0, 0.0)
     assert (at_ff.beta_l, at_ff.beta_r) == pytest.approx((-0.6, 0.9))
     assert CompensatedInputPredictor(model, R, 2).predict(3.0, 8.0, 0.5, 0.3, 0.0, 0.0) == at_ff
@@ -75,7 +68,7 @@ def test_compensated_inputs_fall_back_to_the_feedforward_where_the_iteration_end
     wide = CompensatedInputPredictor(model, R, 2, output_limit=2.0).predict(3.0, 8.0, 0.5, 0.3, 0.0, 0.0)
     assert (wide.beta_l, wide.beta_r) == (-1.0, 1.0)
     # below the clip nothing changes: the fixed point of a gentle slope
-    gentle = _Clipped(0.02)
+    gentle = _Linear(0.02, limit=1.0)
     assert CompensatedInputPredictor(gentle, R, 2).predict(3.0, 8.0, 0.5, 0.3, 0.0, 0.0) == \
         CompensatedInputPredictor(_Linear(0.02), R, 2).predict(3.0, 8.0, 0.5, 0.3, 0.0, 0.0)
     with pytest.raises(ValueError, match="output_limit"):
