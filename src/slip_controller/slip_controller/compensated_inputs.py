@@ -27,7 +27,7 @@ import math
 from typing import Any, Optional
 
 from slip_controller.predictors import SlipPrediction
-from slip_estimator.slip_map import OUTPUT_LIMIT
+from slip_estimator.information import OUTPUT_LIMIT
 
 __all__ = ["CompensatedInputPredictor", "components_for"]
 

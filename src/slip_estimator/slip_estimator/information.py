@@ -21,6 +21,7 @@ import numpy as np
 
 NUM_OUTPUTS = 3  # beta_l (m/s), beta_r (m/s), alpha (rad)
 OUTPUT_NAMES = ("beta_l", "beta_r", "alpha")
+OUTPUT_LIMIT = 1.0  # seed: every model's predictions clipped to [-1, 1] (m/s for beta, rad for alpha)
 
 
 @dataclass

@@ -36,9 +36,9 @@ from typing import Any, Optional, Sequence
 import numpy as np
 
 from slip_estimator.fleet_irls import GlobalRound, histogram_scale, next_round_inputs, robot_contribution
-from slip_estimator.information import PatchInformation
+from slip_estimator.information import OUTPUT_LIMIT, PatchInformation
 from slip_estimator.irls import DEFAULT_MAX_CONDITION, solve_information
-from slip_estimator.position_map import OUTPUT_LIMIT, PositionFeatureMap, checked_model
+from slip_estimator.position_map import PositionFeatureMap, checked_model
 
 __all__ = ["DEFAULT_HISTORY_TAUS", "WheelHistory", "InstantaneousFeatureMap", "InstantaneousSlipModel",
            "features_from_dict", "combine_nested", "centralised_nested_irls"]

@@ -42,13 +42,11 @@ from scipy.interpolate import BSpline
 
 from slip_estimator.features import FeatureMap
 from slip_estimator.fleet_irls import GlobalRound, histogram_scale, next_round_inputs, robot_contribution
-from slip_estimator.information import NUM_OUTPUTS, PatchInformation
+from slip_estimator.information import NUM_OUTPUTS, OUTPUT_LIMIT, PatchInformation
 from slip_estimator.irls import DEFAULT_MAX_CONDITION, solve_information
 
 __all__ = ["SpatialBasis", "PositionFeatureMap", "PositionSlipModel", "combine_penalised",
            "centralised_position_irls", "iter_position_irls", "MODULATION_SETS"]
-
-OUTPUT_LIMIT = 1.0   # as slip_map: predictions clipped to [-1, 1] (m/s, rad)
 
 # which wheel terms of the full cubic vary in space (indices into FeatureMap.full(3).exponents:
 # 0 = 1, 1 = zl, 2 = zr, 3..5 = quadratic, 6..9 = cubic)

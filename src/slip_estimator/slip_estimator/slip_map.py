@@ -45,14 +45,13 @@ from typing import Any, Optional, Sequence
 import numpy as np
 
 from slip_estimator.features import DEFAULT_WHEEL_RANGE, FeatureMap
-from slip_estimator.information import NUM_OUTPUTS, LocalInformation, PatchInformation
+from slip_estimator.information import NUM_OUTPUTS, OUTPUT_LIMIT, LocalInformation, PatchInformation
 from slip_estimator.irls import DEFAULT_MAX_CONDITION, FitResult, fit_irls, residuals_of, reweighted_information
 
 REJECT_REASONS = ("non_finite", "time", "warmup", "wheel_range", "transient")
 BUFFER_POLICIES = ("recent", "reservoir")
 # the transient rule's threshold (module docstring, rule 5): above the closed loop's own jitter
 DEFAULT_MAX_WHEEL_ACCEL = 100.0   # rad/s^2
-OUTPUT_LIMIT = 1.0  # seed: predictions clipped to [-1, 1] (m/s for beta, rad for alpha)
 
 
 # --------------------------------------------------------------------------------------------
