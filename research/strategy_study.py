@@ -897,6 +897,35 @@ def figures(out: Path, ctxs: dict[tuple[str, int], Context], metas, maps, seeds)
         fig.tight_layout()
         fig.savefig(out / f"laps_{m}.png", dpi=90)
         plt.close(fig)
+        # position against heading: a robot exactly on its path has |e_theta| = |alpha|
+        # (docs/research/heading_or_course.md), so the two cannot both fall far
+        fig, ax = plt.subplots(figsize=(7, 5.5))
+        floors = []
+        for (mm, s, st), me in sorted(metas.items()):
+            if mm != m:
+                continue
+            L = np.array(me["laps"])[2:5]
+            first = s == seeds[0]
+            ax.plot(L[:, 0].mean(), L[:, 1].mean(), "o" if first else "s", color="k" if first else "grey",
+                    ms=5 if first else 4)
+            if first:     # the other seeds' points (grey) sit next to these
+                ax.annotate(st, (L[:, 0].mean(), L[:, 1].mean()), fontsize=6, xytext=(4, 2),
+                            textcoords="offset points")
+            if me.get("mean_abs_alpha"):
+                floors.append(np.mean(me["mean_abs_alpha"][2:5]))
+        if floors:
+            ax.axhline(float(np.mean(floors)), ls="--", color="tab:red",
+                       label=f"mean |alpha|, laps 3-5 ({np.mean(floors):.4f} rad): the heading error on the path")
+            ax.legend(fontsize=7, loc="center right")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("laps 3-5 mean xy error (m)")
+        ax.set_ylabel("laps 3-5 mean heading error |e_theta| (rad)")
+        ax.set_title(f"{m} map: position against body heading per strategy (black: seed {seeds[0]}, "
+                     "grey: the other seeds)", fontsize=9)
+        fig.tight_layout()
+        fig.savefig(out / f"position_heading_{m}.png", dpi=90)
+        plt.close(fig)
 
 
 def _final_model(ctx: Context, strategy: str) -> Any:
