@@ -148,8 +148,7 @@ def exponential_table(scenario: Any, plan: Any, cache: Path) -> dict[float, Any]
 
 def build(spec: str, scenario: Any, plan: Any, out: Path) -> Any:
     """What simulate_side_by_side takes for one strategy: predictors or a learner."""
-    from slip_controller.predictors import NoCompensation
-    from slip_offline.oracles import FieldExponentialPredictor
+    from slip_controller.predictors import ExponentialPredictor, NoCompensation
 
     name, options, _ = parse_strategy(spec)
     if "fits" in options:
@@ -162,7 +161,7 @@ def build(spec: str, scenario: Any, plan: Any, out: Path) -> Any:
         return [NoCompensation() for _ in range(n)]
     if name == "exponential":
         table = exponential_table(scenario, plan, out / "exponential" / f"{scenario.name}.yaml")
-        return [FieldExponentialPredictor(plan.terrain, table) for _ in range(n)]
+        return [ExponentialPredictor(plan.terrain, table) for _ in range(n)]
     return _learner(name, options, scenario, plan)
 
 

@@ -64,12 +64,12 @@ if __name__ == "__main__":
 
 import numpy as np  # noqa: E402  (after entering the environment: the venv has numpy, the system python may not)
 
-from slip_controller.predictors import NoCompensation  # noqa: E402
+from slip_controller.predictors import ExponentialPredictor, NoCompensation  # noqa: E402
 from slip_domain.friction_field import friction_image, patch_layout  # noqa: E402
 from slip_domain.terrain import TerrainMap  # noqa: E402
 from slip_offline.closed_loop import SteadyStateSlipTable, per_lap_mean_errors, simulate_fleet  # noqa: E402
 from slip_offline.learning_loop import PatchFleetLearner, fleet_kwargs, plan_from_config, simulate_learning_fleet  # noqa: E402
-from slip_offline.oracles import FieldExponentialPredictor, FieldOraclePredictor, FrictionSlipTable, InstantaneousOracle  # noqa: E402
+from slip_offline.oracles import FieldOraclePredictor, FrictionSlipTable, InstantaneousOracle  # noqa: E402
 
 # (the seed map is the shipped fleet config, src/slip_bringup/config/fleet.yaml)
 MAPS = {"seed": "fleet", "smooth": "smooth_field"}     # shipped configs (slip_bringup/config/)
@@ -512,7 +512,7 @@ def run_one(ctx: Context, strategy: str, runs_dir: Path) -> dict[str, Any]:
         if base == "none":
             preds = [NoCompensation() for _ in range(n)]
         elif base == "exponential":
-            preds = [FieldExponentialPredictor(ctx.terrain, ctx.exponential_table()) for _ in range(n)]
+            preds = [ExponentialPredictor(ctx.terrain, ctx.exponential_table()) for _ in range(n)]
         elif base == "ss_oracle":
             preds = [FieldOraclePredictor(ctx.terrain, ctx.ss_table) for _ in range(n)]
             if "comp" in mods:   # the steady state where the compensated wheels will turn

@@ -75,8 +75,8 @@ def terrain_from(values: dict[str, Any]) -> TerrainMap:
 
 def world_terrain_from(values: dict[str, Any]) -> Any:
     """The terrain the robots drive on: the field of ``terrain_field`` if set, else the patch map
-    (``terrain_from``). The simulator and the world's markers use this one; nodes that need a patch
-    layout (per-patch estimator, exponential constants) use ``terrain_from``."""
+    (``terrain_from``). The simulator, the world's markers and the exponential baseline use this one;
+    nodes that need a patch layout (the per-patch estimator) use ``terrain_from``."""
     spec = str(values.get("terrain_field", "") or "")
     if not spec:
         return terrain_from(values)

@@ -3,7 +3,7 @@
 For every GPS + IMU pair with the same stamp t it samples the robot's reference at t (with its
 phase offset), computes the compensated wheel command (control_law, seed eq. 7-10 and 19) and
 publishes it stamped t, with a tracking status. Strategies: `none` (unicycle baseline),
-`exponential` (constants of the patch the robot is on, docs/model.md 8), `irls` (the latest global
+`exponential` (constants at the friction under the robot, docs/model.md 8), `irls` (the latest global
 slip model from the consensus node; before the first one arrives it behaves as `none`),
 `irls_position` (the same with the position-aware map: one model over wheel speeds and the
 measured position), `replay` (the tracking floor: an earlier run's true slip, step by step, from
@@ -40,7 +40,7 @@ from slip_common.ros_util import (
     run_node,
 )
 from slip_common.rotations import yaw_from_quaternion
-from slip_common.shared_params import terrain_from
+from slip_common.shared_params import terrain_from, world_terrain_from
 from slip_common.stamps import RejectCounts, StampMatcher, is_stale, out_of_range
 from slip_common.topics import ACTUAL_PATH, GPS, IMU, MODEL_ACK, SLIP_MODEL, TRACKING_STATUS, WHEEL_CMD
 from slip_controller.compensated_inputs import CompensatedInputPredictor, components_for
@@ -88,7 +88,8 @@ class ControllerNode(Node):
             except (OSError, ValueError) as exc:
                 raise ParameterValidationError(
                     f"{self.get_fully_qualified_name()}: parameter 'exponential_constants': {exc}") from exc
-            self.predictor = ExponentialPredictor(self.terrain, table)
+            # the friction under the robot: the patches', or a smooth field's where it drives on one
+            self.predictor = ExponentialPredictor(world_terrain_from(p), table)
         self.replay: ReplayPredictor | None = None
         if self.strategy == "replay":
             try:

@@ -32,7 +32,8 @@ from scipy.optimize import least_squares
 from slip_common.share import share_path
 
 __all__ = ["ExponentialConstants", "exponential_slip", "fit_exponential", "load_constants",
-           "save_constants", "constants_for_friction", "default_constants_path", "CONSTANT_TABLES",
+           "save_constants", "constants_for_friction", "interpolate_constants", "default_constants_path",
+           "CONSTANT_TABLES",
            "DEFAULT_TABLE",
            "turning_radius", "STRAIGHT_RADIUS", "OMEGA_STRAIGHT"]
 
@@ -238,6 +239,38 @@ def save_constants(path: str | Path, table: Mapping[float, ExponentialConstants]
     text = "".join(f"# {line}\n" if line else "#\n" for line in header.splitlines())
     text += yaml.safe_dump(doc, default_flow_style=None, sort_keys=False)
     Path(path).write_text(text)
+
+
+def interpolate_constants(table: Mapping[float, Any], mu: float) -> Any:
+    """Exponential constants at friction mu: linear in mu between the two table entries that
+    bracket it, the end entry outside the table's range. Every (a, b) keeps its sign under a
+    convex combination, so the result is valid (ExponentialConstants checks the signs)."""
+    if not table:
+        raise ValueError("empty exponential constants table")
+    keys = sorted(float(k) for k in table)
+    by_key = {float(k): v for k, v in table.items()}
+    mu = float(mu)
+    if not math.isfinite(mu):
+        raise ValueError(f"friction must be finite, got {mu}")
+    if mu <= keys[0]:
+        return by_key[keys[0]]
+    if mu >= keys[-1]:
+        return by_key[keys[-1]]
+    j = int(np.searchsorted(keys, mu))
+    if keys[j] == mu:
+        return by_key[mu]
+    lo, hi = by_key[keys[j - 1]], by_key[keys[j]]
+    w = (mu - keys[j - 1]) / (keys[j] - keys[j - 1])
+
+    def mix(a: Any, b: Any) -> Any:
+        if isinstance(a, tuple):
+            return tuple((1.0 - w) * x + w * y for x, y in zip(a, b))
+        return (1.0 - w) * a + w * b
+
+    d_lo, d_hi = lo.to_dict(), hi.to_dict()
+    return ExponentialConstants.from_dict({k: mix(tuple(d_lo[k]) if isinstance(d_lo[k], list) else d_lo[k],
+                                                  tuple(d_hi[k]) if isinstance(d_hi[k], list) else d_hi[k])
+                                           for k in d_lo})
 
 
 def constants_for_friction(table: Mapping[float, ExponentialConstants], mu: float) -> ExponentialConstants:

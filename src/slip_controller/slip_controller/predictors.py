@@ -117,24 +117,39 @@ class NoCompensation:
 
 
 class ExponentialPredictor:
-    """Exponential slip approximation (docs/model.md 8) with the constants of the patch under the robot.
+    """Exponential slip approximation (docs/model.md 8) with the constants at the friction under the robot.
 
-    constants_table: {mu: ExponentialConstants}, as returned by exponential.load_constants();
-    the set for each patch is chosen once by exponential.constants_for_friction.
+    terrain: a patch map or a smooth friction field (``friction_at(x, y)``); constants_table:
+    {mu: ExponentialConstants}, as returned by exponential.load_constants(). The constants are
+    the table's, interpolated linearly in mu between the entries that bracket the friction
+    (exponential.interpolate_constants): on a patch map whose frictions are the table's entries,
+    each patch's own entry.
     """
 
+    CACHE_SIZE = 4096   # frictions remembered: a patch map has a few, a field one per position
+
     def __init__(self, terrain: Any, constants_table: Mapping[float, Any]) -> None:
-        from slip_controller.exponential import constants_for_friction, exponential_slip
+        from slip_controller.exponential import exponential_slip
 
         if not constants_table:
             raise ValueError("ExponentialPredictor: empty constants table")
+        if not callable(getattr(terrain, "friction_at", None)):
+            raise ValueError("ExponentialPredictor: terrain must have friction_at(x, y)")
         self.terrain = terrain
+        self.table = dict(constants_table)
         self._slip = exponential_slip
-        self.patch_constants = {i: constants_for_friction(constants_table, terrain.patch_friction(i))
-                                for i in range(terrain.num_patches)}
+        self._cache: dict[float, Any] = {}
 
     def constants_at(self, x: float, y: float) -> Any:
-        return self.patch_constants[self.terrain.patch_at(x, y)]
+        from slip_controller.exponential import interpolate_constants
+
+        mu = float(self.terrain.friction_at(x, y))
+        c = self._cache.get(mu)
+        if c is None:
+            c = interpolate_constants(self.table, mu)
+            if len(self._cache) < self.CACHE_SIZE:
+                self._cache[mu] = c
+        return c
 
     def predict(self, wheel_l_ff: float, wheel_r_ff: float, v_d: float, omega_d: float,
                 x: float, y: float, *, wheel_l_rate: float = 0.0, wheel_r_rate: float = 0.0,

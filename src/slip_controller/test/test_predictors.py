@@ -96,6 +96,49 @@ def test_oracle_uses_the_friction_of_the_patch():
         assert out.alpha_dot == pytest.approx(mu * (2.0 - 1.0))
 
 
+def test_interpolated_exponential_constants():
+    from slip_controller.exponential import interpolate_constants, load_constants
+
+    table = load_constants("loop")
+    keys = sorted(table)
+    assert interpolate_constants(table, keys[1]) == table[keys[1]]
+    assert interpolate_constants(table, 0.01) == table[keys[0]]
+    assert interpolate_constants(table, 9.0) == table[keys[-1]]
+    mid = 0.5 * (keys[0] + keys[1])
+    c = interpolate_constants(table, mid)
+    lo, hi = table[keys[0]], table[keys[1]]
+    assert c.C1 == pytest.approx(0.5 * (lo.C1 + hi.C1))
+    assert c.outer_right[1] == pytest.approx(0.5 * (lo.outer_right[1] + hi.outer_right[1]))
+
+
+def test_exponential_takes_the_constants_at_the_friction_under_the_robot():
+    from slip_controller import exponential
+    from slip_controller.predictors import ExponentialPredictor
+    from slip_domain.friction_field import GaussianBumpField
+
+    table = exponential.load_constants("loop")
+    keys = sorted(table)
+    v, w = 0.45, 0.6
+    # a patch between two of the table's frictions: interpolated, not the nearest entry
+    between = 0.25 * keys[0] + 0.75 * keys[1]
+    terrain = TerrainMap(x_min=0.0, y_min=0.0, patch_size=2.0, friction=np.array([[keys[0], between]]))
+    pred = ExponentialPredictor(terrain, table)
+    out = pred.predict(0.0, 0.0, v, w, 3.0, 1.0)
+    nearest = np.asarray(exponential.exponential_slip(v, w, table[keys[1]]), dtype=float)
+    got = np.array([out.beta_l, out.beta_r, out.alpha])
+    assert not np.allclose(got, nearest)
+    assert pred.constants_at(3.0, 1.0) == exponential.interpolate_constants(table, between)
+    assert pred.constants_at(1.0, 1.0) == table[keys[0]]
+    # a smooth field: the friction at the robot's position, every position its own
+    field = GaussianBumpField(0.1, [[0.0, 0.0, 1.0, 0.04]])
+    pred = ExponentialPredictor(field, table)
+    for x in (0.0, 0.5, 1.0, 50.0):
+        mu = float(field.friction_at(x, 0.0))
+        assert pred.constants_at(x, 0.0) == exponential.interpolate_constants(table, mu)
+    with pytest.raises(ValueError, match="friction_at"):
+        ExponentialPredictor(object(), table)
+
+
 def test_exponential_picks_the_patch_constants():
     from slip_controller import exponential
     from slip_controller.predictors import ExponentialPredictor

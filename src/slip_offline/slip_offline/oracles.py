@@ -1,5 +1,5 @@
-"""Oracle slip predictors for measuring the tracking floor (docs/research/tracking_floor.md), and the two
-baselines on terrains without patches.
+"""Oracle slip predictors for measuring the tracking floor (docs/research/tracking_floor.md), and the
+steady-state baseline on terrains without patches.
 
 Every predictor here satisfies ``predictors.SlipPredictor``. They know what a robot cannot:
 
@@ -9,9 +9,6 @@ Every predictor here satisfies ``predictors.SlipPredictor``. They know what a ro
   is ``predictors.OraclePredictor`` exactly; it also works on a smooth friction field.
 - ``FrictionSlipTable``: steady-state slip for any mu in a range, interpolated linearly in 1/mu
   between tables at fixed frictions (|alpha| grows roughly as 1/mu, docs/model.md section 8b).
-- ``FieldExponentialPredictor``: the exponential baseline (docs/model.md section 8) with constants interpolated
-  linearly in mu between the identified frictions that bracket mu under the robot (clamped to the
-  table's range); at a friction of the table it is ``predictors.ExponentialPredictor`` exactly.
 - ``InstantaneousOracle``: the simulator's *instantaneous* true slip (seed eq. 14-16 on the true
   state, not a table), handed to each robot's controller through the closed loop's
   ``before_control`` hook. What "instantaneous" can mean causally, and what each does:
@@ -39,14 +36,13 @@ Every predictor here satisfies ``predictors.SlipPredictor``. They know what a ro
 from __future__ import annotations
 
 import math
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
 from slip_controller.predictors import SlipPrediction, _as_three_by_n, _check_finite, _wheel_space_prediction
 
-__all__ = ["FieldOraclePredictor", "FrictionSlipTable", "FieldExponentialPredictor",
-           "interpolate_constants", "InstantaneousOracle", "ORACLE_MODES", "true_slip"]
+__all__ = ["FieldOraclePredictor", "FrictionSlipTable", "InstantaneousOracle", "ORACLE_MODES", "true_slip"]
 
 ORACLE_MODES = ("state", "replay", "hybrid")
 
@@ -127,83 +123,6 @@ class FrictionSlipTable:
         lo, hi = float(self.mus[j - 1]), float(self.mus[j])
         w = (1.0 / lo - 1.0 / mu) / (1.0 / lo - 1.0 / hi)   # weight of hi, linear in 1/mu
         return (1.0 - w) * self.table(wheel_l, wheel_r, lo) + w * self.table(wheel_l, wheel_r, hi)
-
-
-# ------------------------------------------------------------------------------ exponential
-def interpolate_constants(table: Mapping[float, Any], mu: float) -> Any:
-    """Exponential constants at friction mu: linear in mu between the two table entries that
-    bracket it, the end entry outside the table's range. Every (a, b) keeps its sign under a
-    convex combination, so the result is valid (ExponentialConstants checks the signs)."""
-    from slip_controller.exponential import ExponentialConstants
-
-    if not table:
-        raise ValueError("empty exponential constants table")
-    keys = sorted(float(k) for k in table)
-    by_key = {float(k): v for k, v in table.items()}
-    mu = float(mu)
-    if not math.isfinite(mu):
-        raise ValueError(f"friction must be finite, got {mu}")
-    if mu <= keys[0]:
-        return by_key[keys[0]]
-    if mu >= keys[-1]:
-        return by_key[keys[-1]]
-    j = int(np.searchsorted(keys, mu))
-    if keys[j] == mu:
-        return by_key[mu]
-    lo, hi = by_key[keys[j - 1]], by_key[keys[j]]
-    w = (mu - keys[j - 1]) / (keys[j] - keys[j - 1])
-
-    def mix(a: Any, b: Any) -> Any:
-        if isinstance(a, tuple):
-            return tuple((1.0 - w) * x + w * y for x, y in zip(a, b))
-        return (1.0 - w) * a + w * b
-
-    d_lo, d_hi = lo.to_dict(), hi.to_dict()
-    return ExponentialConstants.from_dict({k: mix(tuple(d_lo[k]) if isinstance(d_lo[k], list) else d_lo[k],
-                                                  tuple(d_hi[k]) if isinstance(d_hi[k], list) else d_hi[k])
-                                           for k in d_lo})
-
-
-class FieldExponentialPredictor:
-    """The exponential baseline (docs/model.md section 8) with constants interpolated by the friction under the
-    robot's measured centre (``interpolate_constants``); terrain: a patch map or a field."""
-
-    def __init__(self, terrain: Any, constants_table: Mapping[float, Any]) -> None:
-        from slip_controller.exponential import exponential_slip
-
-        if not constants_table:
-            raise ValueError("FieldExponentialPredictor: empty constants table")
-        if not callable(getattr(terrain, "friction_at", None)):
-            raise ValueError("terrain must have friction_at(xs, ys)")
-        self.terrain = terrain
-        self.table = dict(constants_table)
-        self._slip = exponential_slip
-        self._cache: dict[float, Any] = {}
-
-    def constants_at(self, x: float, y: float) -> Any:
-        mu = float(self.terrain.friction_at(x, y))
-        c = self._cache.get(mu)
-        if c is None:
-            c = interpolate_constants(self.table, mu)
-            if len(self._cache) < 4096:   # a patch map has few distinct values; a field many
-                self._cache[mu] = c
-        return c
-
-    def predict(self, wheel_l_ff: float, wheel_r_ff: float, v_d: float, omega_d: float,
-                x: float, y: float, *, wheel_l_rate: float = 0.0, wheel_r_rate: float = 0.0,
-                v_dot: float = 0.0, omega_dot: float = 0.0) -> SlipPrediction:
-        from slip_controller.predictors import ALPHA_DOT_STEP
-
-        _check_finite(v_d=v_d, omega_d=omega_d, x=x, y=y, v_dot=v_dot, omega_dot=omega_dot)
-        c = self.constants_at(x, y)
-        beta_l, beta_r, alpha = self._slip(v_d, omega_d, c)
-        alpha_dot = 0.0
-        if v_dot != 0.0 or omega_dot != 0.0:   # as predictors.ExponentialPredictor
-            h = ALPHA_DOT_STEP
-            a_plus = self._slip(v_d + h * v_dot, omega_d + h * omega_dot, c)[2]
-            a_minus = self._slip(v_d - h * v_dot, omega_d - h * omega_dot, c)[2]
-            alpha_dot = (float(a_plus) - float(a_minus)) / (2.0 * h)
-        return SlipPrediction(float(beta_l), float(beta_r), float(alpha), float(alpha_dot))
 
 
 # ------------------------------------------------------------------------------ instantaneous

@@ -1,24 +1,15 @@
-"""Oracles and field baselines: equal to the patch versions on a patch map, interpolation by
-friction, the instantaneous oracle's slip against an independent computation, and its stability."""
+"""Oracles: the field oracle equal to the patch one on a patch map, interpolation by friction, the
+instantaneous oracle's slip against an independent computation, and its stability."""
 import math
 
 import numpy as np
 import pytest
 
-from slip_controller.exponential import load_constants
-from slip_controller.predictors import ExponentialPredictor, NoCompensation, OraclePredictor
+from slip_controller.predictors import NoCompensation, OraclePredictor
 from slip_controller.trajectory import Trajectory
-from slip_domain.friction_field import GaussianBumpField
 from slip_domain.terrain import TerrainMap
 from slip_offline.closed_loop import SteadyStateSlipTable, simulate_fleet, steady_state_slips
-from slip_offline.oracles import (
-    FieldExponentialPredictor,
-    FieldOraclePredictor,
-    FrictionSlipTable,
-    InstantaneousOracle,
-    interpolate_constants,
-    true_slip,
-)
+from slip_offline.oracles import FieldOraclePredictor, FrictionSlipTable, InstantaneousOracle, true_slip
 from slip_sim.vehicle import VehicleBatch, VehicleParams
 
 
@@ -50,34 +41,6 @@ def test_friction_table_exact_at_its_frictions_and_close_in_between():
     assert err[0] < 5e-4 and err[1] < 5e-4 and err[2] < 2.5e-3
     # clamped outside the range
     np.testing.assert_array_equal(table(wl, wr, 0.5), plain(wl, wr, 0.115))
-
-
-def test_interpolated_exponential_constants():
-    table = load_constants("loop")
-    keys = sorted(table)
-    assert interpolate_constants(table, keys[1]) == table[keys[1]]
-    assert interpolate_constants(table, 0.01) == table[keys[0]]
-    assert interpolate_constants(table, 9.0) == table[keys[-1]]
-    mid = 0.5 * (keys[0] + keys[1])
-    c = interpolate_constants(table, mid)
-    lo, hi = table[keys[0]], table[keys[1]]
-    assert c.C1 == pytest.approx(0.5 * (lo.C1 + hi.C1))
-    assert c.outer_right[1] == pytest.approx(0.5 * (lo.outer_right[1] + hi.outer_right[1]))
-
-
-def test_field_exponential_is_the_patch_one_on_a_patch_map_and_follows_a_field():
-    terrain = TerrainMap.seed_default()
-    table = load_constants("loop")
-    a, b = FieldExponentialPredictor(terrain, table), ExponentialPredictor(terrain, table)
-    for (x, y), _ in zip(*_points()):
-        assert a.predict(0, 0, 0.5, 0.4, x, y, v_dot=0.1, omega_dot=0.2) == \
-            b.predict(0, 0, 0.5, 0.4, x, y, v_dot=0.1, omega_dot=0.2)
-    # on a field: the constants of the friction under the robot
-    field = GaussianBumpField(0.1, [[0.0, 0.0, 1.0, 0.04]])
-    p = FieldExponentialPredictor(field, table)
-    mu0 = float(field.friction_at(0.0, 0.0))
-    assert p.constants_at(0.0, 0.0) == interpolate_constants(table, mu0)
-    assert p.constants_at(50.0, 0.0) == interpolate_constants(table, 0.1)
 
 
 def test_true_slip_by_hand_and_slow_states():
