@@ -129,7 +129,7 @@ class ExponentialPredictor:
     CACHE_SIZE = 4096   # frictions remembered: a patch map has a few, a field one per position
 
     def __init__(self, terrain: Any, constants_table: Mapping[float, Any]) -> None:
-        from slip_controller.exponential import exponential_slip
+        from slip_controller.exponential import exponential_slip, interpolate_constants
 
         if not constants_table:
             raise ValueError("ExponentialPredictor: empty constants table")
@@ -138,15 +138,14 @@ class ExponentialPredictor:
         self.terrain = terrain
         self.table = dict(constants_table)
         self._slip = exponential_slip
+        self._interpolate = interpolate_constants
         self._cache: dict[float, Any] = {}
 
     def constants_at(self, x: float, y: float) -> Any:
-        from slip_controller.exponential import interpolate_constants
-
         mu = float(self.terrain.friction_at(x, y))
         c = self._cache.get(mu)
         if c is None:
-            c = interpolate_constants(self.table, mu)
+            c = self._interpolate(self.table, mu)
             if len(self._cache) < self.CACHE_SIZE:
                 self._cache[mu] = c
         return c
