@@ -904,13 +904,11 @@ def figures(out: Path, ctxs: dict[tuple[str, int], Context], metas, maps, seeds)
         for (mm, s, st), me in sorted(metas.items()):
             if mm != m:
                 continue
-            L = np.array(me["laps"])[2:5]
+            xy, heading = np.array(me["laps"])[2:5].mean(axis=0)
             first = s == seeds[0]
-            ax.plot(L[:, 0].mean(), L[:, 1].mean(), "o" if first else "s", color="k" if first else "grey",
-                    ms=5 if first else 4)
+            ax.plot(xy, heading, "o" if first else "s", color="k" if first else "grey", ms=5 if first else 4)
             if first:     # the other seeds' points (grey) sit next to these
-                ax.annotate(st, (L[:, 0].mean(), L[:, 1].mean()), fontsize=6, xytext=(4, 2),
-                            textcoords="offset points")
+                ax.annotate(st, (xy, heading), fontsize=6, xytext=(4, 2), textcoords="offset points")
             if me.get("mean_abs_alpha"):
                 floors.append(np.mean(me["mean_abs_alpha"][2:5]))
         if floors:
