@@ -78,14 +78,14 @@ MAX_EXTRA = 30      # scenarios drawn beyond --scenarios to replace those left o
 FIELD_IDENTIFY_POINTS = 6
 NEAR_LOOP = 0.5     # m either side of the loop: the frictions the robots meet
 NOISE_SEED_STRIDE = 10000   # noise seed j of a scenario: its fleet seed + j x this (scenario seeds: 1-9999)
-FLOAT_OPTIONS = {"smoothing", "ridge", "smoothing_per_sample", "tolerance"}
+FLOAT_OPTIONS = {"smoothing", "ridge", "smoothing_per_sample", "tolerance", "guard"}
 INT_OPTIONS = {"nx", "ny", "degree", "wheel_degree", "capacity", "rounds", "fits"}
 TEXT_OPTIONS = {"modulated"}
 
 
 # ------------------------------------------------------------------------------ strategies
 OPTIONS = {"none": set(), "exponential": set(),
-           "irls": {"capacity", "rounds", "wheel_degree", "ridge", "tolerance", "fits"},
+           "irls": {"capacity", "rounds", "wheel_degree", "ridge", "tolerance", "fits", "guard"},
            "irls_position": FLOAT_OPTIONS | INT_OPTIONS | TEXT_OPTIONS}
 
 
@@ -151,6 +151,12 @@ def build(spec: str, scenario: Any, plan: Any, out: Path) -> Any:
     from slip_controller.predictors import ExponentialPredictor, NoCompensation
 
     name, options, _ = parse_strategy(spec)
+    if "guard" in options:
+        from slip_offline.learning_loop import GuardedLearner
+
+        guard = options.pop("guard")
+        inner = ",".join(f"{k}={v}" for k, v in options.items())
+        return GuardedLearner(build(name + (f":{inner}" if inner else ""), scenario, plan, out), guard)
     if "fits" in options:
         from slip_offline.learning_loop import FrozenLearner
 

@@ -164,7 +164,8 @@ def _r2(pred: np.ndarray, truth: np.ndarray) -> list[float]:
 
 
 # options of a learner strategy, NAME:KEY=VALUE,... (module docstring), and their types
-FLOAT_OPTIONS = ("smoothing", "ridge", "tolerance", "alpha_smoothing", "max_wheel_accel", "smoothing_per_sample")
+FLOAT_OPTIONS = ("smoothing", "ridge", "tolerance", "alpha_smoothing", "max_wheel_accel", "smoothing_per_sample",
+                 "guard")
 TEXT_OPTIONS = ("modulated", "taus")
 
 
@@ -179,6 +180,12 @@ def strategy_options(strategy: str) -> dict[str, Any]:
 
 def learner_for(ctx: Context, strategy: str) -> Any:
     over = strategy_options(strategy)
+    if "guard" in over:
+        # LEARNER:...,guard=G: back to the model before when a new one tracks worse by more than G
+        from slip_offline.learning_loop import GuardedLearner
+        guard = over.pop("guard")
+        rest = ",".join(f"{k}={v}" for k, v in over.items())
+        return GuardedLearner(learner_for(ctx, strategy.partition(":")[0] + (f":{rest}" if rest else "")), guard)
     if "fits" in over:
         # LEARNER:...,fits=N: no fit after N updates, the fleet's estimator.max_updates
         from slip_offline.learning_loop import FrozenLearner

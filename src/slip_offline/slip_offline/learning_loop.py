@@ -22,6 +22,8 @@ A *learner* (``FleetLearner``) owns the robots' buffers and the global fit:
 - ``slip_offline.position_learning.PositionFleetLearner``: the position-aware map.
 - ``FrozenLearner``: either of them, no longer fitted after a given number of updates (as the
   fleet with ``estimator.max_updates``, which the plan's ``UpdateSchedule`` also follows).
+- ``GuardedLearner``: either of them, whose new model is kept only while the fleet tracks better
+  with it than with the model before (research; the fleet has no such rule).
 
 Differences from the ROS fleet, all deliberate: no message passing, no wall-clock timeouts, the
 pooled sums are formed once instead of in robot order (rounding), and everything runs in one
@@ -42,8 +44,8 @@ from slip_estimator.slip_map import DEFAULT_MAX_WHEEL_ACCEL
 from slip_offline.closed_loop import ClosedLoopResult, simulate_fleet
 
 __all__ = ["UpdateSchedule", "FleetLearner", "PatchFleetLearner", "OnlineLearningFleet",
-           "FrozenLearner", "LearningRun", "UpdateRecord", "simulate_learning_fleet", "plan_from_config",
-           "fleet_kwargs", "information_bytes", "simulate_side_by_side"]
+           "FrozenLearner", "GuardedLearner", "LearningRun", "UpdateRecord", "simulate_learning_fleet",
+           "plan_from_config", "fleet_kwargs", "information_bytes", "simulate_side_by_side"]
 
 
 # ------------------------------------------------------------------------------ plan
@@ -272,6 +274,61 @@ class FrozenLearner:
         return getattr(self.learner, name)
 
 
+class GuardedLearner:
+    """A learner whose new model replaces the one in use only while the fleet tracks better with
+    it: when the model of an update has driven the loop worse, by more than ``tolerance``
+    (fraction), than the model before it drove the same stretch a lap earlier, it goes back to
+    that model and keeps it (no fit after). Research only; the fleet has no such rule.
+
+    The hooks call ``track`` with every step's position errors of the fleet (the measured
+    position against the reference, what a robot knows); a window is the time from one update
+    to the next, and with the updates half a lap apart window w and window w - 2 cover the same
+    stretch of every robot's path. Windows 1 and 2 (lap 2) are only the reference for 3 and 4:
+    lap 1 holds the start-up ramp. ``update`` returns the model to use (the wrapped learner's
+    new one, or the earlier one it goes back to) or None (keep the one in use);
+    ``scoring_function`` and ``blob`` stay the wrapped learner's latest fit."""
+
+    def __init__(self, learner: Any, tolerance: float) -> None:
+        if isinstance(tolerance, bool) or not isinstance(tolerance, (int, float)) or not tolerance >= 0:
+            raise ValueError(f"tolerance must be a number >= 0, got {tolerance!r}")
+        self.learner, self.tolerance = learner, float(tolerance)
+        self.window_errors: list[float] = []     # mean position error of each finished window (m)
+        self.models: list[Any] = [None]          # the model of window w (0: before the first)
+        self.reverted_at: Optional[int] = None   # the window whose model was sent back
+        self._sum, self._count = 0.0, 0
+
+    def add_samples(self, *args: Any) -> np.ndarray:
+        return self.learner.add_samples(*args)
+
+    def track(self, errors: np.ndarray) -> None:
+        errors = np.asarray(errors, dtype=float)
+        errors = errors[np.isfinite(errors)]
+        self._sum += float(errors.sum())
+        self._count += int(errors.size)
+
+    def update(self) -> tuple[Any, dict[str, Any]]:
+        self.window_errors.append(self._sum / self._count if self._count else float("nan"))
+        self._sum, self._count = 0.0, 0
+        w = len(self.window_errors) - 1          # the window that just ended, under models[w]
+        if self.reverted_at is None and w >= 3 and self.models[w - 2] is not None \
+                and self.window_errors[w] > (1.0 + self.tolerance) * self.window_errors[w - 2]:
+            self.reverted_at = w
+            self.models.append(self.models[w - 2])
+            return self.models[w - 2], {"guard": "reverted", "window": w,
+                                        "error": self.window_errors[w], "earlier": self.window_errors[w - 2]}
+        if self.reverted_at is not None:
+            self.models.append(self.models[-1])
+            return None, {"guard": "held"}
+        predictor, details = self.learner.update()
+        self.models.append(predictor if predictor is not None else self.models[-1])
+        return predictor, details
+
+    def __getattr__(self, name: str) -> Any:     # scoring_function, blob, ... of the wrapped learner
+        if name == "learner":
+            raise AttributeError(name)
+        return getattr(self.learner, name)
+
+
 # ------------------------------------------------------------------------------ hooks
 class _Swappable:
     """A robot's predictor; the learning loop replaces ``inner`` at an update."""
@@ -311,6 +368,7 @@ class OnlineLearningFleet:
         self.updates: list[UpdateRecord] = []
         self._pending: list[list[tuple]] = [[] for _ in range(self.n)]
         self.accepted = 0
+        self._track = getattr(learner, "track", None)   # GuardedLearner: the fleet's position errors
 
     def predictors(self) -> list[_Swappable]:
         return self.views
@@ -320,6 +378,8 @@ class OnlineLearningFleet:
         if self.inputs == "feedforward":   # the reference's wheel speeds at this step
             from slip_controller.lyapunov import wheel_speeds
             self._ff = [wheel_speeds(ref.v, ref.omega, self.B, self.r) for ref in references]
+        if self._track is not None:
+            self._track(np.array([np.hypot(m.x - ref.x, m.y - ref.y) for m, ref in zip(measurements, references)]))
 
     def after_control(self, k: int, t: float, measurements: Sequence[Any], cmd_l: np.ndarray,
                       cmd_r: np.ndarray) -> None:
