@@ -78,14 +78,14 @@ MAX_EXTRA = 30      # scenarios drawn beyond --scenarios to replace those left o
 FIELD_IDENTIFY_POINTS = 6
 NEAR_LOOP = 0.5     # m either side of the loop: the frictions the robots meet
 NOISE_SEED_STRIDE = 10000   # noise seed j of a scenario: its fleet seed + j x this (scenario seeds: 1-9999)
-FLOAT_OPTIONS = {"smoothing", "ridge", "smoothing_per_sample", "tolerance", "guard"}
+FLOAT_OPTIONS = {"smoothing", "ridge", "smoothing_per_sample", "tolerance", "guard", "keep"}
 INT_OPTIONS = {"nx", "ny", "degree", "wheel_degree", "capacity", "rounds", "fits"}
 TEXT_OPTIONS = {"modulated"}
 
 
 # ------------------------------------------------------------------------------ strategies
 OPTIONS = {"none": set(), "exponential": set(),
-           "irls": {"capacity", "rounds", "wheel_degree", "ridge", "tolerance", "fits", "guard"},
+           "irls": {"capacity", "rounds", "wheel_degree", "ridge", "tolerance", "fits", "guard", "keep"},
            "irls_position": FLOAT_OPTIONS | INT_OPTIONS | TEXT_OPTIONS}
 
 
@@ -151,6 +151,7 @@ def build(spec: str, scenario: Any, plan: Any, out: Path) -> Any:
     from slip_controller.predictors import ExponentialPredictor, NoCompensation
 
     name, options, _ = parse_strategy(spec)
+    options.pop("keep", None)       # each robot's rule, not the learner's: guards_for
     if "guard" in options:
         from slip_offline.learning_loop import GuardedLearner
 
@@ -205,6 +206,12 @@ def wraps_for(specs: list[str]) -> dict[str, Any]:
     return wraps
 
 
+def guards_for(specs: list[str]) -> dict[str, Any]:
+    """The ``keep=T`` strategies' robot rule (the controller's keep_better_model with
+    model_guard_tolerance T); the others have the plan's."""
+    return {s: parse_strategy(s)[1]["keep"] for s in specs if "keep" in parse_strategy(s)[1]}
+
+
 def run_scenario(job: tuple[Path, int, int, list[str], int]) -> dict[str, Any]:
     """Run the strategies of one scenario not cached yet, for each of its noise seeds; returns
     its cached record (the scenario's own seed under "strategies", seed j >= 1 under
@@ -234,7 +241,7 @@ def run_scenario(job: tuple[Path, int, int, list[str], int]) -> dict[str, Any]:
         t0, c0 = time.perf_counter(), time.process_time()
         built = {s: build(s, scenario, plan, out) for s in todo}
         t_identify = time.perf_counter() - t0
-        runs = simulate_side_by_side(plan, built, wraps=wraps_for(todo),
+        runs = simulate_side_by_side(plan, built, wraps=wraps_for(todo), guards=guards_for(todo),
                                      snapshot=(lambda lr: lr.scoring_function()) if j == 0 else None)
         for s, run in runs.items():
             laps = np.array([per_lap_mean_errors(r) for r in run.results])     # (robots, laps, 2)

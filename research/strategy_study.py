@@ -68,7 +68,13 @@ from slip_controller.predictors import ExponentialPredictor, NoCompensation  # n
 from slip_domain.friction_field import friction_image, patch_layout  # noqa: E402
 from slip_domain.terrain import TerrainMap  # noqa: E402
 from slip_offline.closed_loop import SteadyStateSlipTable, per_lap_mean_errors, simulate_fleet  # noqa: E402
-from slip_offline.learning_loop import PatchFleetLearner, fleet_kwargs, plan_from_config, simulate_learning_fleet  # noqa: E402
+from slip_offline.learning_loop import (  # noqa: E402
+    PLAN,
+    PatchFleetLearner,
+    fleet_kwargs,
+    plan_from_config,
+    simulate_learning_fleet,
+)
 from slip_offline.oracles import FieldOraclePredictor, FrictionSlipTable, InstantaneousOracle  # noqa: E402
 
 # (the seed map is the shipped fleet config, src/slip_bringup/config/fleet.yaml)
@@ -165,7 +171,7 @@ def _r2(pred: np.ndarray, truth: np.ndarray) -> list[float]:
 
 # options of a learner strategy, NAME:KEY=VALUE,... (module docstring), and their types
 FLOAT_OPTIONS = ("smoothing", "ridge", "tolerance", "alpha_smoothing", "max_wheel_accel", "smoothing_per_sample",
-                 "guard")
+                 "guard", "keep")
 TEXT_OPTIONS = ("modulated", "taus")
 
 
@@ -180,6 +186,7 @@ def strategy_options(strategy: str) -> dict[str, Any]:
 
 def learner_for(ctx: Context, strategy: str) -> Any:
     over = strategy_options(strategy)
+    over.pop("keep", None)          # each robot's rule, not the learner's: run_one
     if "guard" in over:
         # LEARNER:...,guard=G: back to the model before when a new one tracks worse by more than G
         from slip_offline.learning_loop import GuardedLearner
@@ -545,8 +552,10 @@ def run_one(ctx: Context, strategy: str, runs_dir: Path) -> dict[str, Any]:
             wrap = lambda p: CompensatedInputPredictor(p, r, 2, components=which)  # noqa: E731
         inputs = "feedforward" if "ff" in mods else "measured"
         meta["inputs"] = inputs
+        # LEARNER:...,keep=T: each robot's controller.keep_better_model with tolerance T
+        guard = strategy_options(base).get("keep", PLAN)
         run = simulate_learning_fleet(plan, learner, snapshot=lambda lr: lr.scoring_function(),
-                                      inputs=inputs, wrap=wrap)
+                                      inputs=inputs, wrap=wrap, guard=guard)
         results, updates = run.results, run.updates
         meta["updates"] = [{"step": u.step, "t": u.t, "fit_wall_s": round(u.wall_time, 3),
                             **{k: v for k, v in u.details.items() if k in ("samples", "kept", "bytes",

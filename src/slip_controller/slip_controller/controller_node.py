@@ -10,9 +10,13 @@ measured position), `replay` (the tracking floor: an earlier run's true slip, st
 `replay_file`; slip_controller.replay). With `beta_at_commanded_speeds` (and/or
 `alpha_at_commanded_speeds`) a learned model's beta_l, beta_r (alpha and its rate) are evaluated at
 the wheel speeds the compensated command will turn (compensated_inputs.CompensatedInputPredictor).
+With `keep_better_model` a new model is judged by how this robot tracked with the one before it,
+against the same stretch of loop a lap earlier, and one that tracked worse sends the robot back to
+the earlier model for good (slip_controller.model_guard).
 
 Topics (robot namespace): gps, imu in (sensor QoS, taken raw: slip_common.cdr); slip_model in
-(reliable, transient local); model_ack out (StepAck MODEL: the round of the model now in use);
+(reliable, transient local); model_ack out (StepAck MODEL: the newest round taken, adopted or, with
+keep_better_model, judged and not adopted; tracking_status says the round in use);
 wheel_cmd out (JointState velocity, rad/s); tracking_status out; actual_path out (1 Hz, RViz).
 """
 from __future__ import annotations
@@ -47,6 +51,7 @@ from slip_controller.compensated_inputs import CompensatedInputPredictor, compon
 from slip_controller.control_law import compute_wheel_command
 from slip_controller.exponential import load_constants
 from slip_controller.lyapunov import ControllerGains, wrap_angle
+from slip_controller.model_guard import ModelGuard
 from slip_controller.params import CONTROLLER_PARAMS, LEARNED_STRATEGIES, trajectory_from
 from slip_controller.predictors import ExponentialPredictor, LearnedPredictor, NoCompensation, PositionAwarePredictor
 from slip_controller.replay import ReplayPredictor, load_replay
@@ -99,7 +104,12 @@ class ControllerNode(Node):
                     f"{self.get_fully_qualified_name()}: parameter 'replay_file': {exc}") from exc
             self.predictor = self.replay = ReplayPredictor(table, float(p["control_period"]))
         self.key = node_fleet_key(self, p, "the models it takes")
-        self.model_round = 0
+        self.model_round = 0           # the round of the model in use
+        self.latest_round = 0          # the newest round taken (kept or not)
+        # keep a new model only while this robot tracks better with it (slip_controller.model_guard)
+        self.guard = (ModelGuard(float(p["model_guard_tolerance"]), self.trajectory.lap_time)
+                      if p["keep_better_model"] and self.strategy in LEARNED_STRATEGIES else None)
+        self.last_step_ns = 0
         self.patch_models: dict = {}   # patch -> PatchModel of the predictor in use
         self.rejected = RejectCounts()
         self.last_command = (0.0, 0.0)
@@ -173,6 +183,7 @@ class ControllerNode(Node):
         # the sensors were not finite)
         e_x = e_y = e_xy = e_theta = 0.0
         beta_l = beta_r = alpha = alpha_dot = 0.0
+        guard_error = math.nan     # a step without a command of this model's is not the model's
         if not all_finite(x, y, imu.qx, imu.qy, imu.qz, imu.qw):
             # Keep the loop alive: hold the last command for this step, and say so.
             self._reject("non_finite_sensor", f"gps/imu at t = {t:.3f} s has non-finite values")
@@ -193,6 +204,10 @@ class ControllerNode(Node):
                 e_x, e_y, e_xy, e_theta = float(e.e_x), float(e.e_y), float(e.e_xy), float(e.e_theta)
                 pr = cmd.prediction
                 beta_l, beta_r, alpha, alpha_dot = pr.beta_l, pr.beta_r, pr.alpha, pr.alpha_dot
+                guard_error = e_xy
+        if self.guard is not None:
+            self.guard.record(t_ns, guard_error)
+        self.last_step_ns = t_ns
         self.last_command = (wl, wr)
         self.cmd_pub.publish(self._cmd_msg.pack(t_ns, wl, wr))
         self.status_pub.publish(self._status_msg.pack(
@@ -242,9 +257,25 @@ class ControllerNode(Node):
         except ValueError as exc:
             self._reject("slip_model", f"round {msg.round}: {exc}")
             return
-        if msg.round < self.model_round:
-            self._reject("stale_model", f"round {msg.round} older than {self.model_round}")
+        if msg.round < self.latest_round:
+            self._reject("stale_model", f"round {msg.round} older than {self.latest_round}")
             return
+        self.latest_round = int(msg.round)
+        if self.guard is not None and predictor is not self.predictor:
+            held = self.guard.held
+            chosen = self.guard.offer(self.last_step_ns, predictor, (int(msg.round), merged))
+            if chosen is not predictor:
+                if not held and chosen is not None:
+                    v = self.guard.last_verdict
+                    self.predictor = chosen
+                    self.model_round, self.patch_models = v.tag
+                    self.get_logger().warning(
+                        f"went back to the slip model of round {self.model_round}: the model of the rounds "
+                        f"after it tracked at {v.error:.4f} m against {v.earlier_error:.4f} m a lap earlier; "
+                        f"keeping it (controller.keep_better_model)")
+                self.model_ack_pub.publish(StepAck(kind=StepAck.MODEL, stamp=msg.header.stamp, robot=self.robot,
+                                                   node="controller", model_round=int(msg.round)))
+                return
         self.predictor = predictor
         self.patch_models = merged
         self.model_round = int(msg.round)

@@ -45,7 +45,7 @@ from slip_offline.closed_loop import ClosedLoopResult, simulate_fleet
 
 __all__ = ["UpdateSchedule", "FleetLearner", "PatchFleetLearner", "OnlineLearningFleet",
            "FrozenLearner", "GuardedLearner", "LearningRun", "UpdateRecord", "simulate_learning_fleet",
-           "plan_from_config", "fleet_kwargs", "information_bytes", "simulate_side_by_side"]
+           "plan_from_config", "fleet_kwargs", "information_bytes", "simulate_side_by_side", "model_guards"]
 
 
 # ------------------------------------------------------------------------------ plan
@@ -354,7 +354,8 @@ class OnlineLearningFleet:
 
     def __init__(self, learner: Any, n_robots: int, update_steps: Sequence[int], *,
                  track_spacing: float, sprocket_radius: float, snapshot: Any = None,
-                 inputs: str = "measured", wrap: Any = None) -> None:
+                 inputs: str = "measured", wrap: Any = None, guards: Optional[Sequence[Any]] = None,
+                 control_dt: float = 0.01) -> None:
         if inputs not in ("measured", "feedforward"):
             raise ValueError(f"inputs must be 'measured' or 'feedforward', got {inputs!r}")
         self.inputs, self.wrap = inputs, wrap
@@ -369,6 +370,12 @@ class OnlineLearningFleet:
         self._pending: list[list[tuple]] = [[] for _ in range(self.n)]
         self.accepted = 0
         self._track = getattr(learner, "track", None)   # GuardedLearner: the fleet's position errors
+        # each robot's slip_controller.model_guard.ModelGuard (controller.keep_better_model), fed as
+        # the controller node feeds it: the step's measured position error at integer-ns robot time
+        self.guards = list(guards) if guards is not None else None
+        if self.guards is not None and len(self.guards) != self.n:
+            raise ValueError(f"{len(self.guards)} model guards for {self.n} robots")
+        self._step_ns = int(round(float(control_dt) * 1e9))
 
     def predictors(self) -> list[_Swappable]:
         return self.views
@@ -380,6 +387,9 @@ class OnlineLearningFleet:
             self._ff = [wheel_speeds(ref.v, ref.omega, self.B, self.r) for ref in references]
         if self._track is not None:
             self._track(np.array([np.hypot(m.x - ref.x, m.y - ref.y) for m, ref in zip(measurements, references)]))
+        if self.guards is not None:
+            for g, m, ref in zip(self.guards, measurements, references):
+                g.record(k * self._step_ns, float(np.hypot(m.x - ref.x, m.y - ref.y)))
 
     def after_control(self, k: int, t: float, measurements: Sequence[Any], cmd_l: np.ndarray,
                       cmd_r: np.ndarray) -> None:
@@ -397,8 +407,10 @@ class OnlineLearningFleet:
             if predictor is not None:
                 if self.wrap is not None:
                     predictor = self.wrap(predictor)
-                for v in self.views:
-                    v.inner = predictor
+                for i, v in enumerate(self.views):
+                    chosen = predictor if self.guards is None else self.guards[i].offer(k * self._step_ns, predictor)
+                    if chosen is not None:
+                        v.inner = chosen
             state = self.snapshot(self.learner) if self.snapshot is not None else None
             self.updates.append(UpdateRecord(int(k), float(t), wall, details, state))
 
@@ -423,6 +435,26 @@ class OnlineLearningFleet:
                 self.learner.add_samples(i, t, x, y, ffl, ffr, bl, br, al)))
 
 
+PLAN = "plan"    # model_guards: the plan's controller.keep_better_model and model_guard_tolerance
+
+
+def model_guards(plan: Any, n_robots: int, tolerance: Any = PLAN) -> Optional[list[Any]]:
+    """One slip_controller.model_guard.ModelGuard per robot, as the controller nodes of ``plan``
+    have them (controller.keep_better_model, controller.model_guard_tolerance), or None (none).
+    tolerance: PLAN (the plan's), a number (guards with it) or None (no guards)."""
+    from slip_controller.model_guard import ModelGuard
+    from slip_controller.params import CONTROLLER_PARAMS
+
+    if isinstance(tolerance, str) and tolerance == PLAN:
+        defaults = {p.config: p.default for p in CONTROLLER_PARAMS if p.config}
+        ctl = plan.config.get("controller", {})
+        on = ctl.get("keep_better_model", defaults["controller.keep_better_model"])
+        tolerance = ctl.get("model_guard_tolerance", defaults["controller.model_guard_tolerance"]) if on else None
+    if tolerance is None:
+        return None
+    return [ModelGuard(float(tolerance), plan.trajectory.lap_time) for _ in range(int(n_robots))]
+
+
 @dataclass
 class LearningRun:
     results: list[ClosedLoopResult]
@@ -432,7 +464,7 @@ class LearningRun:
 
 def simulate_learning_fleet(plan: Any, learner: Any, *, duration: Optional[float] = None,
                             schedule: Optional[UpdateSchedule] = None, snapshot: Any = None,
-                            inputs: str = "measured", wrap: Any = None,
+                            inputs: str = "measured", wrap: Any = None, guard: Any = PLAN,
                             **overrides: Any) -> LearningRun:
     """Run the plan's fleet with online learning by ``learner`` (module docstring).
 
@@ -441,8 +473,9 @@ def simulate_learning_fleet(plan: Any, learner: Any, *, duration: Optional[float
     inputs: the wheel speeds a sample is filed under, "measured" (encoders, as the estimator
     node) or "feedforward" (the reference's, compensated_inputs docstring); wrap: optional
     callable(predictor) -> predictor applied to every new global model (e.g.
-    compensated_inputs.CompensatedInputPredictor); overrides: simulate_fleet keyword arguments
-    replacing those of ``fleet_kwargs(plan)``.
+    compensated_inputs.CompensatedInputPredictor); guard: each robot's rule for a new model
+    (``model_guards``: the plan's, a tolerance, or None for none); overrides: simulate_fleet keyword
+    arguments replacing those of ``fleet_kwargs(plan)``.
     """
     from slip_sim.vehicle import VehicleParams
 
@@ -454,7 +487,8 @@ def simulate_learning_fleet(plan: Any, learner: Any, *, duration: Optional[float
     n = len(kw["phases"])
     hooks = OnlineLearningFleet(learner, n, schedule.steps(n_steps), track_spacing=params.track_spacing,
                                 sprocket_radius=params.sprocket_radius, snapshot=snapshot,
-                                inputs=inputs, wrap=wrap)
+                                inputs=inputs, wrap=wrap, guards=model_guards(plan, n, guard),
+                                control_dt=kw["control_dt"])
     t0 = time.perf_counter()
     results = simulate_fleet(plan.trajectory, hooks.predictors(), duration, hooks=hooks, **kw)
     return LearningRun(results, hooks.updates, time.perf_counter() - t0)
@@ -480,7 +514,8 @@ class _SideBySide:
 
 def simulate_side_by_side(plan: Any, strategies: dict[str, Any], *, duration: Optional[float] = None,
                           schedule: Optional[UpdateSchedule] = None, snapshot: Any = None,
-                          wraps: Optional[dict[str, Any]] = None, **overrides: Any) -> dict[str, LearningRun]:
+                          wraps: Optional[dict[str, Any]] = None, guards: Optional[dict[str, Any]] = None,
+                          **overrides: Any) -> dict[str, LearningRun]:
     """Several strategies on the same plan, all their robots in one vehicle batch.
 
     strategies: name -> a list of predictors, one per robot (a fixed strategy, e.g.
@@ -489,7 +524,8 @@ def simulate_side_by_side(plan: Any, strategies: dict[str, Any], *, duration: Op
     interact, so every strategy's results equal its own run (test_learning_loop checks it); the
     physics is vectorised over the vehicles, so k strategies cost far less than k runs.
     duration, schedule, snapshot and overrides as ``simulate_learning_fleet``; wraps: name -> the
-    ``wrap`` of that learner (``simulate_learning_fleet``);
+    ``wrap`` of that learner (``simulate_learning_fleet``); guards: name -> the ``guard`` of that
+    learner (``simulate_learning_fleet``; the plan's where not given);
     ``wall_time`` of every run is the batch's. The hooks of a learner see only the measurements
     of its robots; ``before_control`` gets the whole batch, so oracles that read the true state
     from the batch are not for this runner.
@@ -515,7 +551,9 @@ def simulate_side_by_side(plan: Any, strategies: dict[str, Any], *, duration: Op
         else:
             hooks = OnlineLearningFleet(what, n, schedule.steps(n_steps), track_spacing=params.track_spacing,
                                         sprocket_radius=params.sprocket_radius, snapshot=snapshot,
-                                        wrap=(wraps or {}).get(name))
+                                        wrap=(wraps or {}).get(name),
+                                        guards=model_guards(plan, n, (guards or {}).get(name, PLAN)),
+                                        control_dt=kw["control_dt"])
             learners[name] = hooks
             predictors.extend(hooks.predictors())
             groups.append((slice(start, start + n), hooks))
