@@ -78,9 +78,9 @@ MAX_EXTRA = 30      # scenarios drawn beyond --scenarios to replace those left o
 FIELD_IDENTIFY_POINTS = 6
 NEAR_LOOP = 0.5     # m either side of the loop: the frictions the robots meet
 NOISE_SEED_STRIDE = 10000   # noise seed j of a scenario: its fleet seed + j x this (scenario seeds: 1-9999)
-FLOAT_OPTIONS = {"smoothing", "ridge", "smoothing_per_sample", "tolerance", "guard", "keep"}
+FLOAT_OPTIONS = {"smoothing", "ridge", "smoothing_per_sample", "tolerance", "guard"}
 INT_OPTIONS = {"nx", "ny", "degree", "wheel_degree", "capacity", "rounds", "fits"}
-TEXT_OPTIONS = {"modulated"}
+TEXT_OPTIONS = {"modulated", "keep"}
 
 
 # ------------------------------------------------------------------------------ strategies
@@ -207,9 +207,14 @@ def wraps_for(specs: list[str]) -> dict[str, Any]:
 
 
 def guards_for(specs: list[str]) -> dict[str, Any]:
-    """The ``keep=T`` strategies' robot rule (the controller's keep_better_model with
-    model_guard_tolerance T); the others have the plan's."""
-    return {s: parse_strategy(s)[1]["keep"] for s in specs if "keep" in parse_strategy(s)[1]}
+    """The ``keep=T`` strategies' robot rule: the controller's keep_better_model with
+    model_guard_tolerance T, or none with ``keep=off``; the others have the plan's (the default)."""
+    out = {}
+    for s in specs:
+        keep = parse_strategy(s)[1].get("keep")
+        if keep is not None:
+            out[s] = None if keep == "off" else float(keep)
+    return out
 
 
 def run_scenario(job: tuple[Path, int, int, list[str], int]) -> dict[str, Any]:

@@ -171,8 +171,8 @@ def _r2(pred: np.ndarray, truth: np.ndarray) -> list[float]:
 
 # options of a learner strategy, NAME:KEY=VALUE,... (module docstring), and their types
 FLOAT_OPTIONS = ("smoothing", "ridge", "tolerance", "alpha_smoothing", "max_wheel_accel", "smoothing_per_sample",
-                 "guard", "keep")
-TEXT_OPTIONS = ("modulated", "taus")
+                 "guard")
+TEXT_OPTIONS = ("modulated", "taus", "keep")
 
 
 def strategy_options(strategy: str) -> dict[str, Any]:
@@ -552,8 +552,9 @@ def run_one(ctx: Context, strategy: str, runs_dir: Path) -> dict[str, Any]:
             wrap = lambda p: CompensatedInputPredictor(p, r, 2, components=which)  # noqa: E731
         inputs = "feedforward" if "ff" in mods else "measured"
         meta["inputs"] = inputs
-        # LEARNER:...,keep=T: each robot's controller.keep_better_model with tolerance T
-        guard = strategy_options(base).get("keep", PLAN)
+        # LEARNER:...,keep=T: each robot's controller.keep_better_model with tolerance T (keep=off: none)
+        keep = strategy_options(base).get("keep")
+        guard = PLAN if keep is None else None if keep == "off" else float(keep)
         run = simulate_learning_fleet(plan, learner, snapshot=lambda lr: lr.scoring_function(),
                                       inputs=inputs, wrap=wrap, guard=guard)
         results, updates = run.results, run.updates

@@ -116,11 +116,11 @@ controller:
   # turn (as beta_at_commanded_speeds does beta_l, beta_r; both true: all three slips there). Lowers
   # the position error further, raises the body-heading error (docs/research/compensated_inputs.md)
   alpha_at_commanded_speeds: false
-  # Learned models: judge each model when the next one arrives, by this robot's mean position error
-  # over the stretch of loop it drove against the same stretch a lap earlier; one worse by more than
-  # model_guard_tolerance sends the robot back to the earlier model, which it keeps
-  # (slip_controller.model_guard)
-  keep_better_model: false
+  # [seed reproduction] Learned models: judge each model when the next one arrives, by this robot's
+  # mean position error over the stretch of loop it drove against the same stretch a lap earlier;
+  # one worse by more than model_guard_tolerance sends the robot back to the earlier model, which it
+  # keeps (slip_controller.model_guard); false adopts every newer model, as the seed
+  keep_better_model: true
   # How much worse a model may track than the one a lap earlier before keep_better_model goes back
   # (fraction of the earlier mean position error)
   model_guard_tolerance: 0.03

@@ -9,5 +9,7 @@ estimator:
   seed_iterations: 1
 consensus:
   patch_ridge: 0.0           # the pooled information solved as it is (Algorithm 1 line 27)
+controller:
+  keep_better_model: false   # every newer model adopted
 trajectory:
   exact_omega_dot: false     # the seed's eq. 26 feeds d(omega_d)/dt = 0 forward

@@ -71,13 +71,14 @@ CONTROLLER_PARAMS: tuple[Param, ...] = (
           "compensated command will turn (as beta_at_commanded_speeds does beta_l, beta_r; both true: all three slips "
           "there). Lowers the position error further, raises the body-heading error "
           "(docs/research/compensated_inputs.md)", None, "controller.alpha_at_commanded_speeds", group=COMMON),
-    Param("keep_better_model", False, "Learned models: judge each model when the next one arrives, by this robot's "
+    Param("keep_better_model", True, "Learned models: judge each model when the next one arrives, by this robot's "
           "mean position error over the stretch of loop it drove against the same stretch a lap earlier; one worse "
           "by more than model_guard_tolerance sends the robot back to the earlier model, which it keeps "
-          "(slip_controller.model_guard)", None, "controller.keep_better_model", group=COMMON),
+          "(slip_controller.model_guard); false adopts every newer model, as the seed", None,
+          "controller.keep_better_model", group=SEED),
     Param("model_guard_tolerance", 0.03, "How much worse a model may track than the one a lap earlier before "
           "keep_better_model goes back (fraction of the earlier mean position error)", non_negative,
-          "controller.model_guard_tolerance", group=COMMON),
+          "controller.model_guard_tolerance"),
     Param("exponential_constants", DEFAULT_TABLE, "Exponential-model constants per friction (strategy "
           "exponential): a shipped table (loop: identified at the loop's speed and turning radii; seed: "
           "docs/model.md 8's protocol) or a YAML path", None, "controller.exponential_constants", group=COMMON),
