@@ -261,11 +261,11 @@ class ControllerNode(Node):
             self._reject("stale_model", f"round {msg.round} older than {self.latest_round}")
             return
         self.latest_round = int(msg.round)
-        if self.guard is not None and predictor is not self.predictor:
-            held = self.guard.held
-            chosen = self.guard.offer(self.last_step_ns, predictor, (int(msg.round), merged))
+        if self.guard is not None and (self.guard.held or predictor is not self.predictor):
+            chosen = None if self.guard.held else self.guard.offer(self.last_step_ns, predictor,
+                                                                    (int(msg.round), merged))
             if chosen is not predictor:
-                if not held and chosen is not None:
+                if chosen is not None:      # went back: the earlier model, its round and patches
                     v = self.guard.last_verdict
                     self.predictor = chosen
                     self.model_round, self.patch_models = v.tag
@@ -273,6 +273,7 @@ class ControllerNode(Node):
                         f"went back to the slip model of round {self.model_round}: the model of the rounds "
                         f"after it tracked at {v.error:.4f} m against {v.earlier_error:.4f} m a lap earlier; "
                         f"keeping it (controller.keep_better_model)")
+                # taken, not adopted: the estimator's update may end all the same
                 self.model_ack_pub.publish(StepAck(kind=StepAck.MODEL, stamp=msg.header.stamp, robot=self.robot,
                                                    node="controller", model_round=int(msg.round)))
                 return

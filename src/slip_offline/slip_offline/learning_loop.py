@@ -22,8 +22,9 @@ A *learner* (``FleetLearner``) owns the robots' buffers and the global fit:
 - ``slip_offline.position_learning.PositionFleetLearner``: the position-aware map.
 - ``FrozenLearner``: either of them, no longer fitted after a given number of updates (as the
   fleet with ``estimator.max_updates``, which the plan's ``UpdateSchedule`` also follows).
-- ``GuardedLearner``: either of them, whose new model is kept only while the fleet tracks better
-  with it than with the model before (research; the fleet has no such rule).
+- ``GuardedLearner``: either of them, whose new model is kept only while the whole fleet tracks
+  better with it than with the model before (research: the fleet's controllers judge each robot
+  alone, ``controller.keep_better_model``, which ``model_guards`` gives the pure loop).
 
 Differences from the ROS fleet, all deliberate: no message passing, no wall-clock timeouts, the
 pooled sums are formed once instead of in robot order (rounding), and everything runs in one
@@ -278,7 +279,9 @@ class GuardedLearner:
     """A learner whose new model replaces the one in use only while the fleet tracks better with
     it: when the model of an update has driven the loop worse, by more than ``tolerance``
     (fraction), than the model before it drove the same stretch a lap earlier, it goes back to
-    that model and keeps it (no fit after). Research only; the fleet has no such rule.
+    that model and keeps it (no fit after). Research: the fleet's controllers judge each robot on
+    its own error (slip_controller.model_guard); this judges on every robot's together, which the
+    ring does not carry.
 
     The hooks call ``track`` with every step's position errors of the fleet (the measured
     position against the reference, what a robot knows); a window is the time from one update
