@@ -8,12 +8,14 @@ import math
 
 import numpy as np
 import pytest
+from rclpy.serialization import deserialize_message
 
 from slip_common.cdr import ImuFields, OdometryFields
 from slip_common.ros_util import parameter_overrides
 from slip_controller.controller_node import ControllerNode
 from slip_estimator.msg_conversions import patch_models_to_msg
 from slip_estimator.slip_map import PatchModel
+from slip_msgs.msg import TrackingStatus
 
 from test_trust import FEATURES
 
@@ -45,6 +47,11 @@ def test_a_model_that_tracked_worse_sends_the_robot_back(ros_context, keep):
          "model_guard_tolerance": 0.03}))
     acks = []
     ctl.model_ack_pub.publish = lambda msg: acks.append(msg.model_round)
+    statuses = []                                      # the tracking status as published (CDR bytes)
+    ctl.status_pub.publish = statuses.append
+
+    def published_round() -> int:
+        return int(deserialize_message(statuses[-1], TrackingStatus).model_round)
     half = int(LAP * 1e9) // 2
     try:
         predictors = {}
@@ -64,14 +71,18 @@ def test_a_model_that_tracked_worse_sends_the_robot_back(ros_context, keep):
         offer(4)
         assert acks == [1, 2, 3, 4]                    # every round answered: the update may end
         assert ctl.latest_round == 4
+        _drive(ctl, 5 * half, 5 * half + STEP_NS, 0.03)
         if not keep:
-            assert ctl.guard is None and ctl.model_round == 4
+            assert ctl.guard is None and ctl.model_round == 4 and published_round() == 4
             return
         assert ctl.model_round == 1 and ctl.predictor is predictors[1]
+        assert published_round() == 1                  # what `ros2 topic echo tracking_status` shows
         assert ctl.guard.held and ctl.guard.last_verdict.error == pytest.approx(0.052)
-        _drive(ctl, 5 * half, 6 * half, 0.03)
+        _drive(ctl, 5 * half + STEP_NS, 6 * half, 0.03)
         offer(5)                                       # held: taken, answered, not adopted
+        _drive(ctl, 6 * half, 6 * half + STEP_NS, 0.03)
         assert acks[-1] == 5 and ctl.model_round == 1 and ctl.predictor is predictors[1]
+        assert published_round() == 1
         assert not ctl.rejected
     finally:
         ctl.destroy_node()
