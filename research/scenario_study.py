@@ -209,12 +209,9 @@ def wraps_for(specs: list[str]) -> dict[str, Any]:
 def guards_for(specs: list[str]) -> dict[str, Any]:
     """The ``keep=T`` strategies' robot rule: the controller's keep_better_model with
     model_guard_tolerance T, or none with ``keep=off``; the others have the plan's (the default)."""
-    out = {}
-    for s in specs:
-        keep = parse_strategy(s)[1].get("keep")
-        if keep is not None:
-            out[s] = None if keep == "off" else float(keep)
-    return out
+    from slip_offline.learning_loop import guard_tolerance
+
+    return {s: guard_tolerance(keep) for s in specs if (keep := parse_strategy(s)[1].get("keep")) is not None}
 
 
 def run_scenario(job: tuple[Path, int, int, list[str], int]) -> dict[str, Any]:

@@ -69,9 +69,9 @@ from slip_domain.friction_field import friction_image, patch_layout  # noqa: E40
 from slip_domain.terrain import TerrainMap  # noqa: E402
 from slip_offline.closed_loop import SteadyStateSlipTable, per_lap_mean_errors, simulate_fleet  # noqa: E402
 from slip_offline.learning_loop import (  # noqa: E402
-    PLAN,
     PatchFleetLearner,
     fleet_kwargs,
+    guard_tolerance,
     plan_from_config,
     simulate_learning_fleet,
 )
@@ -553,8 +553,7 @@ def run_one(ctx: Context, strategy: str, runs_dir: Path) -> dict[str, Any]:
         inputs = "feedforward" if "ff" in mods else "measured"
         meta["inputs"] = inputs
         # LEARNER:...,keep=T: each robot's controller.keep_better_model with tolerance T (keep=off: none)
-        keep = strategy_options(base).get("keep")
-        guard = PLAN if keep is None else None if keep == "off" else float(keep)
+        guard = guard_tolerance(strategy_options(base).get("keep"))
         run = simulate_learning_fleet(plan, learner, snapshot=lambda lr: lr.scoring_function(),
                                       inputs=inputs, wrap=wrap, guard=guard)
         results, updates = run.results, run.updates

@@ -262,8 +262,7 @@ class ControllerNode(Node):
             return
         self.latest_round = int(msg.round)
         if self.guard is not None and (self.guard.held or predictor is not self.predictor):
-            chosen = None if self.guard.held else self.guard.offer(self.last_step_ns, predictor,
-                                                                    (int(msg.round), merged))
+            chosen = self.guard.offer(self.last_step_ns, predictor, (int(msg.round), merged))   # None: held
             if chosen is not predictor:
                 if chosen is not None:      # went back: the earlier model, its round and patches
                     v = self.guard.last_verdict

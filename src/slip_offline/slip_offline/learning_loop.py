@@ -46,7 +46,8 @@ from slip_offline.closed_loop import ClosedLoopResult, simulate_fleet
 
 __all__ = ["UpdateSchedule", "FleetLearner", "PatchFleetLearner", "OnlineLearningFleet",
            "FrozenLearner", "GuardedLearner", "LearningRun", "UpdateRecord", "simulate_learning_fleet",
-           "plan_from_config", "fleet_kwargs", "information_bytes", "simulate_side_by_side", "model_guards"]
+           "plan_from_config", "fleet_kwargs", "information_bytes", "simulate_side_by_side", "model_guards",
+           "guard_tolerance"]
 
 
 # ------------------------------------------------------------------------------ plan
@@ -439,6 +440,12 @@ class OnlineLearningFleet:
 
 
 PLAN = "plan"    # model_guards: the plan's controller.keep_better_model and model_guard_tolerance
+
+
+def guard_tolerance(keep: Optional[str]) -> Any:
+    """``model_guards``' tolerance from a study's ``keep`` option: not given -> PLAN, "off" -> None
+    (every model adopted), a number -> that tolerance."""
+    return PLAN if keep is None else None if keep == "off" else float(keep)
 
 
 def model_guards(plan: Any, n_robots: int, tolerance: Any = PLAN) -> Optional[list[Any]]:

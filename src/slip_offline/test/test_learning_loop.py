@@ -17,7 +17,9 @@ from slip_offline.learning_loop import (
     PatchFleetLearner,
     UpdateSchedule,
     fleet_kwargs,
+    guard_tolerance,
     information_bytes,
+    model_guards,
     plan_from_config,
     simulate_learning_fleet,
     simulate_side_by_side,
@@ -67,6 +69,17 @@ def _samples(n, rng, t0=6.0):
     Y = np.stack([0.002 * (wl - wr), 0.003 * (wr - wl), 0.01 * (wl - wr) * (1 + 0.1 * x)], axis=1)
     Y = Y + rng.normal(0, 0.002, Y.shape)
     return t, x, y, wl, wr, Y
+
+
+def test_model_guards_follow_the_plan_or_the_study_option():
+    fleet = plan_from_config(load_config())                       # keep_better_model on by default
+    seed = plan_from_config(load_config("seed_paper"))            # every newer model adopted
+    guards = model_guards(fleet, 3, guard_tolerance(None))
+    assert len(guards) == 3 and guards[0].tolerance == 0.03 and guards[0] is not guards[1]
+    assert guards[0].lap_ns == round(fleet.trajectory.lap_time * 1e9)
+    assert model_guards(seed, 3, guard_tolerance(None)) is None
+    assert model_guards(fleet, 3, guard_tolerance("off")) is None
+    assert [g.tolerance for g in model_guards(seed, 2, guard_tolerance("0.06"))] == [0.06, 0.06]
 
 
 def test_patch_learner_is_the_pooled_fit_and_the_node_rules():
